@@ -1,0 +1,5 @@
+import sys
+
+from pacgen.cli import main
+
+sys.exit(main())

@@ -1,0 +1,246 @@
+"""CasADi functions of the environment model (19), estimator (20), predictor (6) and tightening (9).
+
+These are the building blocks every backend shares: the IPOPT reference
+evaluates them symbolically inside the OCP, code generation exports them to C,
+and the numpy wrappers drive the closed-loop simulator.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+from scipy.stats import norm
+
+from pacgen import expr
+from pacgen.errors import SpecError
+from pacgen.spec import Problem
+
+# Under-root offset that keeps the tightening (9) differentiable at Sigma = 0; it makes gamma
+# larger by at most sqrt(SQRT_SMOOTHING) = 1e-6, i.e. conservative.
+SQRT_SMOOTHING = 1e-12
+
+
+def vech(M):
+    """Lower-triangular entries column by column (the independent entries of a symmetric matrix)."""
+    n = M.shape[0]
+    return ca.vertcat(*[M[i, j] for j in range(n) for i in range(j, n)])
+
+
+def unvech(v, n):
+    """Inverse of ``vech``: a symmetric CasADi matrix."""
+    rows = [[None] * n for _ in range(n)]
+    k = 0
+    for j in range(n):
+        for i in range(j, n):
+            rows[i][j] = rows[j][i] = v[k]
+            k += 1
+    return ca.vertcat(*[ca.horzcat(*r) for r in rows])
+
+
+def vech_np(M: np.ndarray) -> np.ndarray:
+    n = M.shape[0]
+    return np.array([M[i, j] for j in range(n) for i in range(j, n)])
+
+
+def unvech_np(v: np.ndarray, n: int) -> np.ndarray:
+    M = np.zeros((n, n))
+    k = 0
+    for j in range(n):
+        for i in range(j, n):
+            M[i, j] = M[j, i] = v[k]
+            k += 1
+    return M
+
+
+def frobenius_sq_vech(v, n):
+    """||M||_F^2 from vech(M): off-diagonal entries count twice (cost (22))."""
+    k, total = 0, 0
+    for j in range(n):
+        for i in range(j, n):
+            total = total + (1 if i == j else 2) * v[k] ** 2
+            k += 1
+    return total
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Model:
+    """Symbolic model of one ``Problem``; build once with ``Model(problem)``."""
+
+    problem: Problem
+
+    @property
+    def ns(self) -> int:
+        """Number of independent entries of a symmetric ne x ne covariance."""
+        ne = self.problem.ne
+        return ne * (ne + 1) // 2
+
+    # --------------------------------------------------------------- sensing (19b)
+    @cached_property
+    def sensing(self) -> ca.Function:
+        """(x, u, xe) -> (C^e, D^e) of (19b)."""
+        p = self.problem
+        x, u, xe = ca.SX.sym("x", p.nx), ca.SX.sym("u", p.nu), ca.SX.sym("xe", p.ne)
+        C = _matrix_expr(p.C, "environment.C", (p.nye, p.ne), x, u, xe, p.parameters)
+        D = _matrix_expr(p.D, "environment.D", (p.nye, p.nzeta), x, u, xe, p.parameters)
+        return ca.Function("sensing", [x, u, xe], [C, D], ["x", "u", "xe"], ["C", "D"])
+
+    @cached_property
+    def sensing_uses_xe(self) -> bool:
+        """Whether C^e or D^e depend on xe; then Sigma^r depends on the estimate mu^e."""
+        xe = ca.SX.sym("xe", self.problem.ne)
+        x, u = ca.SX.sym("x", self.problem.nx), ca.SX.sym("u", self.problem.nu)
+        C, D = self.sensing(x, u, xe)
+        return bool(ca.depends_on(ca.vertcat(ca.vec(C), ca.vec(D)), xe))
+
+    # --------------------------------------------------------------- estimator gain
+    def gain_expr(self, C, D, Sigma):
+        """L_k of (20): the constant Luenberger gain, or the predictor-form Kalman gain
+        L = -A^e Sigma C^T (C Sigma C^T + D Sigma_zeta D^T)^-1 (sign so that Lambda = A^e + L C)."""
+        p = self.problem
+        if p.gain == "luenberger":
+            return ca.DM(p.L)
+        S = C @ Sigma @ C.T + D @ ca.DM(p.Sigma_zeta) @ D.T
+        return -ca.DM(p.Ae) @ Sigma @ C.T @ ca.inv(S) if p.nye <= 3 else \
+            -ca.DM(p.Ae) @ Sigma @ ca.solve(S, C).T
+
+    def _step(self, x, u, mu, Sigma, extra_cov):
+        """Shared part of (20b)/(6b): Lambda Sigma Lambda^T + Q + L (D Sz D^T + extra) L^T."""
+        p = self.problem
+        C, D = self.sensing(x, u, mu)
+        L = self.gain_expr(C, D, Sigma)
+        Lam = ca.DM(p.Ae) + L @ C
+        Qe = ca.DM(p.Be @ p.Sigma_psi @ p.Be.T)
+        R = L @ (D @ ca.DM(p.Sigma_zeta) @ D.T + extra_cov) @ L.T
+        Sigma_next = Lam @ Sigma @ Lam.T + Qe + R
+        return C, D, L, Lam, 0.5 * (Sigma_next + Sigma_next.T)
+
+    # --------------------------------------------------------------- estimator (20)
+    @cached_property
+    def estimator(self) -> ca.Function:
+        """(x, u, y, mu, Sigma) -> (mu+, Sigma+): (20a), (20b). Sigma is the a-priori covariance;
+        (20a) subtracts the measurement-noise mean D mu_zeta, which is zero in the paper."""
+        p = self.problem
+        x, u = ca.SX.sym("x", p.nx), ca.SX.sym("u", p.nu)
+        y, mu = ca.SX.sym("y", p.nye), ca.SX.sym("mu", p.ne)
+        Sigma = ca.SX.sym("Sigma", p.ne, p.ne)
+        C, D, L, Lam, Sigma_next = self._step(x, u, mu, Sigma, ca.DM.zeros(p.nye, p.nye))
+        mu_next = Lam @ mu + ca.DM(p.Be @ p.mu_psi) - L @ (y - D @ ca.DM(p.mu_zeta))  # (20a)
+        return ca.Function("estimator", [x, u, y, mu, Sigma], [mu_next, Sigma_next],
+                           ["x", "u", "y", "mu", "Sigma"], ["mu_next", "Sigma_next"])
+
+    @cached_property
+    def covariance_step(self) -> ca.Function:
+        """(x, u, mu, vech Sigma) -> vech Sigma+: g_Sigma of (8d), i.e. (20b) with R."""
+        return self._vech_step("covariance_step", np.zeros((self.problem.nye,) * 2))
+
+    @cached_property
+    def predictor_step(self) -> ca.Function:
+        """(x, u, mu, vech Sigma-hat) -> vech Sigma-hat+: g-hat_Sigma of (6b)/(8c), R-hat with Sigma^y."""
+        return self._vech_step("predictor_step", self.problem.Sigma_y)
+
+    def _vech_step(self, name, extra):
+        p = self.problem
+        x, u, mu = ca.SX.sym("x", p.nx), ca.SX.sym("u", p.nu), ca.SX.sym("mu", p.ne)
+        s = ca.SX.sym("s", self.ns)
+        *_, Sigma_next = self._step(x, u, mu, unvech(s, p.ne), ca.DM(extra))
+        return ca.Function(name, [x, u, mu, s], [vech(Sigma_next)], ["x", "u", "mu", "s"], ["s_next"])
+
+    def mean_prediction(self, mu):
+        """(6a) with mu^y = C mu + D mu_zeta replacing y in (20a): mu+ = A^e mu + B^e mu_psi."""
+        return ca.DM(self.problem.Ae) @ mu + ca.DM(self.problem.Be @ self.problem.mu_psi)
+
+    # --------------------------------------------------------------- tightening (9)
+    @cached_property
+    def z_quantile(self) -> np.ndarray:
+        """Phi^-1(1 - eps_i) of (9)."""
+        return norm.ppf(1.0 - self.problem.epsilon)
+
+    def gamma_expr(self, mu, s):
+        """gamma(M) of (9): h_e mu + Phi^-1(1-eps) sqrt(h_e Sigma h_e^T), smoothed at Sigma = 0."""
+        p = self.problem
+        Sigma = unvech(s, p.ne)
+        out = []
+        for i in range(p.nc):
+            he = ca.DM(p.h_e[i]).T
+            var = he @ Sigma @ he.T
+            out.append(he @ mu + float(self.z_quantile[i]) * ca.sqrt(var + SQRT_SMOOTHING))
+        return ca.vertcat(*out)
+
+    @cached_property
+    def gamma(self) -> ca.Function:
+        mu, s = ca.SX.sym("mu", self.problem.ne), ca.SX.sym("s", self.ns)
+        return ca.Function("gamma", [mu, s], [self.gamma_expr(mu, s)], ["mu", "s"], ["gamma"])
+
+    # --------------------------------------------------------------- numpy wrappers
+    def estimate(self, x, u, y, mu, Sigma):
+        """One estimator step (20) in numpy."""
+        mu_n, S_n = self.estimator(x, u, y, mu, Sigma)
+        return np.asarray(mu_n).ravel(), np.asarray(S_n)
+
+    def gamma_np(self, mu, Sigma) -> np.ndarray:
+        return np.asarray(self.gamma(mu, vech_np(np.asarray(Sigma)))).ravel()
+
+    def sensing_np(self, x, u, xe):
+        C, D = self.sensing(x, u, xe)
+        return np.asarray(C), np.asarray(D)
+
+    def sigma_ref(self, r_x, r_u, mu) -> np.ndarray:
+        """Sigma^r: the Lyapunov solution of (22) at the reference, with the steady-state gain.
+
+        Luenberger: Sigma = Lambda Sigma Lambda^T + Q + R (scipy). Kalman: the filter's
+        steady-state (DARE) solution. ``mu`` matters only when C^e or D^e involve xe.
+        """
+        p = self.problem
+        C, D = self.sensing_np(r_x, r_u, mu)
+        Qe = p.Be @ p.Sigma_psi @ p.Be.T
+        Rz = D @ p.Sigma_zeta @ D.T
+        if p.gain == "luenberger":
+            Lam = p.Ae + p.L @ C
+            radius = max(abs(np.linalg.eigvals(Lam)))
+            if radius >= 1.0:
+                raise SpecError("estimator.L", f"Lambda = A^e + L C^e at the reference has spectral radius "
+                                f"{radius:.4g} >= 1: no steady-state covariance Sigma^r exists")
+            Sig = scipy.linalg.solve_discrete_lyapunov(Lam, Qe + p.L @ Rz @ p.L.T)
+        else:
+            Sig = _kalman_steady_state(p.Ae, C, Qe, Rz)
+        return 0.5 * (Sig + Sig.T)
+
+
+def _kalman_steady_state(Ae, C, Qe, Rz):
+    """A-priori steady-state covariance of the Kalman filter; a clear error where none is stabilizing."""
+    reason = None
+    try:
+        Sig = scipy.linalg.solve_discrete_are(Ae.T, C.T, Qe, Rz)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        reason = str(exc)
+    else:
+        S = C @ Sig @ C.T + Rz
+        Lam = Ae - Ae @ Sig @ C.T @ np.linalg.solve(S, C)
+        if max(abs(np.linalg.eigvals(Lam))) < 1.0 - 1e-9 and np.all(np.isfinite(Sig)):
+            return Sig
+        reason = "the Riccati solution does not give a stable error dynamics"
+    raise SpecError("estimator.gain", "no stabilizing steady-state Kalman covariance Sigma^r exists at the "
+                    f"reference ({reason}); with A^e = I this happens when there is no process noise "
+                    "(B^e Sigma_psi B^e^T = 0) or the measurement noise is singular: use a Luenberger gain")
+
+
+def _matrix_expr(entries, field, shape, x, u, xe, parameters):
+    """A sensing matrix from spec entries (numbers or expression strings) or a Python callable."""
+    if callable(entries):
+        try:
+            M = ca.SX(entries(x, u, xe))
+        except Exception as exc:  # a user callable may raise anything; report it against the field
+            raise SpecError(field, f"the Python callable failed on CasADi symbols: {exc}") from None
+        if M.shape != shape:
+            raise SpecError(field, f"the callable must return shape {shape}, got {M.shape}")
+        return M
+    symbols = {"x": x, "u": u, "xe": xe}
+    rows = []
+    for i, row in enumerate(entries):
+        rows.append(ca.horzcat(*[expr.parse(e, f"{field}[{i}][{j}]", symbols, parameters) if isinstance(e, str)
+                                 else ca.SX(e) for j, e in enumerate(row)]))
+    return ca.vertcat(*rows)

@@ -1,0 +1,333 @@
+"""The OCP (8) as one CasADi NLP, and the IPOPT reference controller that solves it.
+
+Multiple shooting over the system state and the covariance predictors keeps the
+expression graph linear in N (the Kalman gain nests inverses otherwise). The
+same NLP is what the CasADi code generator exports for the C backend.
+
+Decision vector, stage by stage j = 0..N-1:  u_j, x_{j+1}, vech Sigma_{j+1}, [vech Sigma-hat_{j+1}]
+(the last block only when Sigma^y != 0; otherwise (8c) and (8d) coincide and share variables).
+Parameters: x_0, mu_0, vech Sigma_0, r^x, r^u, vech Sigma^r   (8i).
+Chance constraints (8g)/(9) act on the predicted states x_1..x_N: x_0 is measured, not decided.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from pacgen import status as st
+from pacgen.model import Model, frobenius_sq_vech, unvech_np, vech_np
+from pacgen.spec import Problem
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Terminal:
+    """Terminal ingredients: controller (13), costs (21b)/(22) and the set (8h)/(14).
+
+    The terminal set is O_inf(eta) = {(x, r): Hx x + Hr r + Heta eta <= h} with eta = gamma(M-hat_N)
+    and r = (r^x, r^u); empty rows mean no terminal constraint.
+    """
+
+    K_f: np.ndarray
+    F_f: np.ndarray
+    P_c: np.ndarray
+    W_c: float
+    Hx: np.ndarray
+    Hr: np.ndarray
+    Heta: np.ndarray
+    h: np.ndarray
+
+    def control(self, x, r_x, r_u):
+        """kappa_f(x, r) = K_f x + F_f r of (13)."""
+        return self.K_f @ x + self.F_f @ np.concatenate([r_x, r_u])
+
+
+@dataclasses.dataclass
+class SolveResult:
+    """What a controller returns for one sampling time."""
+
+    u: np.ndarray                   # applied input u_0 (10)
+    status: int                     # pacgen status code (see pacgen.status)
+    iterations: int
+    cost: float                     # V_N at the returned plan (nan when no plan)
+    solve_time_s: float
+    plan_u: np.ndarray | None = None      # N x nu
+    plan_x: np.ndarray | None = None      # (N+1) x nx
+    plan_Sigma: np.ndarray | None = None  # (N+1) x ne x ne, (8d)
+    plan_Sigma_hat: np.ndarray | None = None  # (N+1) x ne x ne, (8c)
+    plan_gamma: np.ndarray | None = None  # (N+1) x nc, gamma(M-hat_j) of (9)
+    solver_status: str = ""
+
+
+class OCP:
+    """Symbolic OCP (8) for one problem and terminal ingredients."""
+
+    def __init__(self, problem: Problem, terminal: Terminal):
+        self.problem, self.terminal = problem, terminal
+        self.model = Model(problem)
+        p = problem
+        self.ns = self.model.ns
+        self.separate_hat = bool(np.any(p.Sigma_y != 0))
+        self.stage = p.nu + p.nx + self.ns * (2 if self.separate_hat else 1)
+        self.nw = p.horizon * self.stage
+        self.np_ = p.nx + p.ne + self.ns + p.nx + p.nu + self.ns
+        self._build()
+
+    # ------------------------------------------------------------------ layout helpers
+    def pack_params(self, x0, mu0, Sigma0, r_x, r_u, Sigma_r) -> np.ndarray:
+        return np.concatenate([x0, mu0, vech_np(Sigma0), r_x, r_u, vech_np(Sigma_r)])
+
+    def _split_params(self, prm):
+        p, ns = self.problem, self.ns
+        sizes = [p.nx, p.ne, ns, p.nx, p.nu, ns]
+        out, k = [], 0
+        for n in sizes:
+            out.append(prm[k:k + n])
+            k += n
+        return out
+
+    def unpack(self, w: np.ndarray, prm: np.ndarray) -> dict:
+        """Decision vector -> trajectories, with x_0, Sigma_0 taken from the parameters."""
+        p, ns = self.problem, self.ns
+        x0, mu0, s0, *_ = self._split_params(prm)
+        W = np.asarray(w).reshape(p.horizon, self.stage)
+        u = W[:, :p.nu]
+        x = np.vstack([x0, W[:, p.nu:p.nu + p.nx]])
+        s = np.vstack([s0, W[:, p.nu + p.nx:p.nu + p.nx + ns]])
+        sh = np.vstack([s0, W[:, p.nu + p.nx + ns:]]) if self.separate_hat else s
+        return {"u": u, "x": x, "s": s, "s_hat": sh}
+
+    def pack(self, u, x, s, s_hat) -> np.ndarray:
+        blocks = [u, x[1:], s[1:]] + ([s_hat[1:]] if self.separate_hat else [])
+        return np.hstack(blocks).ravel()
+
+    # ------------------------------------------------------------------ construction
+    def _build(self):
+        p, m, T = self.problem, self.model, self.terminal
+        N, ns = p.horizon, self.ns
+        w = ca.SX.sym("w", self.nw)
+        prm = ca.SX.sym("p", self.np_)
+        x0, mu0, s0, r_x, r_u, s_r = self._split_params(prm)
+        A, B = ca.DM(p.A), ca.DM(p.B)
+        Q, R, P = ca.DM(p.Q), ca.DM(p.R), ca.DM(T.P_c)
+
+        g, lbg, ubg = [], [], []
+        lbw, ubw = [], []
+        floor = np.full(ns, -np.inf)
+        floor[[self._diag_index(i) for i in range(p.ne)]] = p.options["sigma_floor"]
+        x, s, sh, mu = x0, s0, s0, mu0
+        mus, shs, xs = [mu0], [s0], [x0]
+        cost = 0
+        for j in range(N):
+            blk = w[j * self.stage:(j + 1) * self.stage]
+            u = blk[:p.nu]
+            x_n = blk[p.nu:p.nu + p.nx]
+            s_n = blk[p.nu + p.nx:p.nu + p.nx + ns]
+            sh_n = blk[p.nu + p.nx + ns:] if self.separate_hat else s_n
+            # stage cost (21a) + (22)
+            cost += ca.bilin(Q, x - r_x, x - r_x) + ca.bilin(R, u - r_u, u - r_u) \
+                + p.S * frobenius_sq_vech(s - s_r, p.ne)
+            # dynamics (8b), covariance (8d) and covariance prediction (8c)
+            g += [x_n - (A @ x + B @ u), s_n - m.covariance_step(x, u, mu, s)]
+            lbg += [0.0] * (p.nx + ns)
+            ubg += [0.0] * (p.nx + ns)
+            if self.separate_hat:
+                g.append(sh_n - m.predictor_step(x, u, mu, sh))
+                lbg += [0.0] * ns
+                ubg += [0.0] * ns
+            mu = m.mean_prediction(mu)  # (6a)
+            # general polytopes (12) beyond the boxes
+            if p.Hu.shape[0]:
+                g.append(ca.DM(p.Hu) @ u)
+                lbg += [-np.inf] * p.Hu.shape[0]
+                ubg += list(p.Ku)
+            if p.Hx.shape[0]:
+                g.append(ca.DM(p.Hx) @ x_n)
+                lbg += [-np.inf] * p.Hx.shape[0]
+                ubg += list(p.Kx)
+            lbw += list(p.u_min) + list(p.x_min) + list(floor) * (2 if self.separate_hat else 1)
+            ubw += list(p.u_max) + list(p.x_max) + [np.inf] * ns * (2 if self.separate_hat else 1)
+            x, s, sh = x_n, s_n, sh_n
+            xs.append(x)
+            mus.append(mu)
+            shs.append(sh)
+        # chance constraints (8g) via tightening (9) on x_1..x_N
+        lag = 1 if p.options["tightening"] == "causal" else 0
+        gammas = [m.gamma_expr(mus[j], shs[j]) for j in range(N + 1)]
+        for j in range(1, N + 1):
+            g.append(ca.DM(p.h_s) @ xs[j] + gammas[j - lag])
+            lbg += [-np.inf] * p.nc
+            ubg += list(p.h_b)
+        # terminal set (8h): (x_N, r) in O_inf(gamma(M-hat_N))
+        if T.h.shape[0]:
+            r = ca.vertcat(r_x, r_u)
+            g.append(ca.DM(T.Hx) @ xs[N] + ca.DM(T.Hr) @ r + ca.DM(T.Heta) @ gammas[N])
+            lbg += [-np.inf] * T.h.shape[0]
+            ubg += list(T.h)
+        # terminal cost (21b) + (22)
+        cost += ca.bilin(P, x - r_x, x - r_x) + T.W_c * frobenius_sq_vech(s - s_r, p.ne)
+
+        self.w_sym, self.p_sym = w, prm
+        self.g_sym = ca.vertcat(*g)
+        self.f_sym = cost
+        self.lbw, self.ubw = np.array(lbw, float), np.array(ubw, float)
+        self.lbg, self.ubg = np.array(lbg, float), np.array(ubg, float)
+        self.gamma_traj = ca.Function("gamma_traj", [prm, w], [ca.horzcat(*gammas).T])
+        self.n_chance = N * p.nc
+
+    def _diag_index(self, i):
+        """Position of Sigma_ii in vech order."""
+        n = self.problem.ne
+        return sum(n - k for k in range(i))
+
+    @property
+    def nlp(self) -> dict:
+        return {"x": self.w_sym, "p": self.p_sym, "f": self.f_sym, "g": self.g_sym}
+
+    @cached_property
+    def cost_function(self) -> ca.Function:
+        return ca.Function("cost", [self.w_sym, self.p_sym], [self.f_sym])
+
+    # ------------------------------------------------------------------ guesses
+    def forward_guess(self, prm: np.ndarray) -> np.ndarray:
+        """Dynamically feasible initial guess: the terminal controller (13), clipped to U."""
+        p, m, T = self.problem, self.model, self.terminal
+        x0, mu0, s0, r_x, r_u, _ = self._split_params(prm)
+        us = []
+        x = x0.copy()
+        for _ in range(p.horizon):
+            u = np.clip(T.control(x, r_x, r_u), p.u_min, p.u_max)
+            us.append(u)
+            x = p.A @ x + p.B @ u
+        return self.rollout(np.array(us), prm)
+
+    def rollout(self, us: np.ndarray, prm: np.ndarray) -> np.ndarray:
+        """Decision vector obtained by simulating (8b)-(8d) under the inputs ``us``."""
+        p, m = self.problem, self.model
+        x0, mu0, s0, *_ = self._split_params(prm)
+        xs, ss, shs = [x0], [s0], [s0]
+        mu = mu0
+        for u in us:
+            xs.append(p.A @ xs[-1] + p.B @ u)
+            ss.append(np.asarray(m.covariance_step(xs[-2], u, mu, ss[-1])).ravel())
+            shs.append(np.asarray(m.predictor_step(xs[-2], u, mu, shs[-1])).ravel())
+            mu = np.asarray(m.mean_prediction(mu)).ravel()
+        return self.pack(us, np.array(xs), np.array(ss), np.array(shs))
+
+    def shifted_guess(self, w_prev: np.ndarray, prm_prev: np.ndarray, prm: np.ndarray) -> np.ndarray:
+        """Warm start: previous inputs shifted by one, the terminal controller appended, and
+        re-simulated from the new x_0 and estimate so the guess is dynamically feasible."""
+        p, T = self.problem, self.terminal
+        old = self.unpack(w_prev, prm_prev)
+        _, _, _, r_x, r_u, _ = self._split_params(prm)
+        us = np.vstack([old["u"][1:], np.clip(T.control(old["x"][-1], r_x, r_u), p.u_min, p.u_max)])
+        return self.rollout(us, prm)
+
+    def shifted_input(self, w_prev: np.ndarray | None, prm: np.ndarray, steps_since: int) -> np.ndarray | None:
+        """The previous plan's input for the current time (fallback), if one exists."""
+        if w_prev is None or steps_since >= self.problem.horizon:
+            return None
+        u = self.unpack(w_prev, prm)["u"][steps_since]
+        return np.clip(u, self.problem.u_min, self.problem.u_max)
+
+    def max_violation(self, w, prm) -> float:
+        """Largest violation of bounds and constraints (the convergence check shared by all backends)."""
+        g = np.asarray(ca.Function("g", [self.w_sym, self.p_sym], [self.g_sym])(w, prm)).ravel()
+        w = np.asarray(w).ravel()
+        parts = [self.lbg - g, g - self.ubg, self.lbw - w, w - self.ubw]
+        return float(max(0.0, max(np.max(np.where(np.isfinite(v), v, -np.inf)) for v in parts if v.size)))
+
+
+class ReferenceController:
+    """The IPOPT reference: solves (8) at each sampling time and applies u_0 (10)."""
+
+    def __init__(self, problem: Problem, terminal: Terminal | None = None, ipopt_options: dict | None = None):
+        from pacgen import design
+
+        self.problem = problem
+        self.terminal = terminal if terminal is not None else design.terminal(problem)
+        self.ocp = OCP(problem, self.terminal)
+        self.model = self.ocp.model
+        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                "ipopt.tol": problem.options["ipopt_tol"],
+                "ipopt.max_iter": problem.options["ipopt_max_iter"],
+                "ipopt.bound_relax_factor": 0.0, "ipopt.honor_original_bounds": "yes"}
+        opts.update(ipopt_options or {})
+        self.solver = ca.nlpsol("pacmpc", "ipopt", self.ocp.nlp, opts)
+        self.set_reference(problem.r_x, problem.r_u)
+
+    name = "reference"
+
+    def set_reference(self, r_x, r_u):
+        self.r_x, self.r_u = np.asarray(r_x, float), np.asarray(r_u, float)
+        self._sigma_r_cache = None
+        self.reset()
+
+    def reset(self):
+        self.w_prev, self.prm_prev, self.steps_since = None, None, 0
+
+    def sigma_ref(self, mu):
+        """Sigma^r (22): fixed for the reference unless C^e/D^e involve xe (then at mu^e)."""
+        if self.model.sensing_uses_xe:
+            return self.model.sigma_ref(self.r_x, self.r_u, mu)
+        if self._sigma_r_cache is None:
+            self._sigma_r_cache = self.model.sigma_ref(self.r_x, self.r_u, mu)
+        return self._sigma_r_cache
+
+    def params(self, x, mu, Sigma):
+        return self.ocp.pack_params(np.asarray(x, float), np.asarray(mu, float), np.asarray(Sigma, float),
+                                    self.r_x, self.r_u, self.sigma_ref(mu))
+
+    def solve(self, x, mu, Sigma) -> SolveResult:
+        """Solve (8) for the current state and estimate; fall back to a safe input on failure."""
+        p = self.problem
+        bad = st.check_inputs(x, mu, Sigma)
+        if bad:
+            return self._fallback(x, bad, 0.0, 0)
+        prm = self.params(x, mu, Sigma)
+        guess = self.ocp.forward_guess(prm) if self.w_prev is None else \
+            self.ocp.shifted_guess(self.w_prev, self.prm_prev, prm)
+        t0 = time.perf_counter()
+        sol = self.solver(x0=guess, p=prm, lbx=self.ocp.lbw, ubx=self.ocp.ubw, lbg=self.ocp.lbg, ubg=self.ocp.ubg)
+        elapsed = time.perf_counter() - t0
+        stats = self.solver.stats()
+        w = np.asarray(sol["x"]).ravel()
+        iters = int(stats.get("iter_count", 0))
+        ret = stats.get("return_status", "")
+        if stats.get("success") or ret in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+            code = st.OK
+        elif ret == "Maximum_Iterations_Exceeded" and self.ocp.max_violation(w, prm) < 1e-6:
+            code = st.ITERATION_LIMIT
+        else:
+            result = self._fallback(x, st.SOLVER_FAILED, elapsed, iters)
+            result.solver_status = ret
+            return result
+        self.w_prev, self.prm_prev, self.steps_since = w, prm, 0
+        return self._result(w, prm, code, iters, elapsed, float(sol["f"]), ret)
+
+    def _result(self, w, prm, code, iters, elapsed, cost, ret) -> SolveResult:
+        tr = self.ocp.unpack(w, prm)
+        ne = self.problem.ne
+        return SolveResult(
+            u=tr["u"][0].copy(), status=code, iterations=iters, cost=cost, solve_time_s=elapsed,
+            plan_u=tr["u"], plan_x=tr["x"],
+            plan_Sigma=np.array([unvech_np(s, ne) for s in tr["s"]]),
+            plan_Sigma_hat=np.array([unvech_np(s, ne) for s in tr["s_hat"]]),
+            plan_gamma=np.asarray(self.ocp.gamma_traj(prm, w)), solver_status=ret)
+
+    def _fallback(self, x, reason, elapsed, iters) -> SolveResult:
+        """A safe input inside U: the shifted previous plan, else the terminal controller clipped."""
+        self.steps_since += 1
+        u = self.ocp.shifted_input(self.w_prev, self.prm_prev, self.steps_since)
+        if u is not None:
+            code = st.fallback_code(reason, shifted=True)
+        else:
+            xv = np.asarray(x, float)
+            xv = xv if np.all(np.isfinite(xv)) else self.r_x
+            u = np.clip(self.terminal.control(xv, self.r_x, self.r_u), self.problem.u_min, self.problem.u_max)
+            code = st.fallback_code(reason, shifted=False)
+        return SolveResult(u=u, status=code, iterations=iters, cost=float("nan"), solve_time_s=elapsed)

@@ -1,0 +1,508 @@
+"""The problem specification: one frozen ``Problem`` built from TOML or Python and checked once.
+
+Everything downstream (model, design, OCP, code generation, validation) reads
+this object and never re-validates it. Equations refer to
+``shared/paper/pac-mpc-stability.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Callable, Union
+
+import numpy as np
+
+from pacgen.errors import SpecError
+
+NAME_RE = re.compile(r"^[a-z][a-z0-9_]*$")
+Entry = Union[float, str]
+Sensing = Union[tuple, Callable]  # tuple of tuples of Entry, or f(x, u, xe) -> CasADi matrix
+
+BUILTIN = ("paper_input", "paper_state")
+
+# Allowed keys per table; anything else is rejected so that a typo never goes unnoticed.
+SCHEMA = {
+    "": {"name", "horizon", "system", "parameters", "environment", "estimator",
+         "chance_constraints", "cost", "reference", "options", "simulation", "terminal"},
+    "system": {"A", "B", "E", "x_min", "x_max", "u_min", "u_max", "Hx", "Kx", "Hu", "Ku"},
+    "environment": {"A", "B", "C", "D", "mu_psi", "Sigma_psi", "mu_zeta", "Sigma_zeta"},
+    "estimator": {"gain", "L", "Sigma_y"},
+    "chance_constraints": {"h_s", "h_e", "h_b", "epsilon"},
+    "cost": {"Q", "R", "S", "W", "P"},
+    "reference": {"x", "u", "x_min", "x_max", "u_min", "u_max"},
+    "options": {"tightening", "ipopt_tol", "ipopt_max_iter", "sigma_floor", "terminal_set"},
+    "simulation": {"x0", "mu0", "Sigma0", "xe", "steps", "seed"},
+    "terminal": {"K_f"},
+}
+OPTION_DEFAULTS = {"tightening": "predicted", "ipopt_tol": 1e-10, "ipopt_max_iter": 500,
+                   "sigma_floor": 1e-6, "terminal_set": True}
+
+
+def _frozen(a) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Problem:
+    """A PAC-MPC problem: system (11)-(12), environment (19), estimator (20), ICCs (4), cost (21)-(22)."""
+
+    name: str
+    horizon: int
+    # system (11)-(12)
+    A: np.ndarray
+    B: np.ndarray
+    E: np.ndarray
+    x_min: np.ndarray
+    x_max: np.ndarray
+    u_min: np.ndarray
+    u_max: np.ndarray
+    Hx: np.ndarray
+    Kx: np.ndarray
+    Hu: np.ndarray
+    Ku: np.ndarray
+    parameters: dict
+    # environment (19)
+    Ae: np.ndarray
+    Be: np.ndarray
+    C: Sensing
+    D: Sensing
+    mu_psi: np.ndarray
+    Sigma_psi: np.ndarray
+    mu_zeta: np.ndarray
+    Sigma_zeta: np.ndarray
+    # estimator (20) and predictor (6)
+    gain: str
+    L: np.ndarray | None
+    Sigma_y: np.ndarray
+    # chance constraints (4): rows h_s x + h_e xe <= h_b with probability 1 - eps
+    h_s: np.ndarray
+    h_e: np.ndarray
+    h_b: np.ndarray
+    epsilon: np.ndarray
+    # cost (21)-(22)
+    Q: np.ndarray
+    R: np.ndarray
+    S: float
+    W: float | str
+    P: np.ndarray | str
+    # reference (steady state) and admissible reference box H^r r <= K^r of (14)
+    r_x: np.ndarray
+    r_u: np.ndarray
+    r_x_min: np.ndarray
+    r_x_max: np.ndarray
+    r_u_min: np.ndarray
+    r_u_max: np.ndarray
+    K_f: np.ndarray | None
+    options: dict
+    # closed-loop scenario
+    x0: np.ndarray
+    mu0: np.ndarray
+    Sigma0: np.ndarray
+    xe: np.ndarray | None
+    steps: int
+    seed: int
+
+    @property
+    def nx(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def nu(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def ne(self) -> int:
+        return self.Ae.shape[0]
+
+    @property
+    def nye(self) -> int:
+        return self.Sigma_y.shape[0]
+
+    @property
+    def nc(self) -> int:
+        return self.h_s.shape[0]
+
+    @property
+    def npsi(self) -> int:
+        return self.Be.shape[1]
+
+    @property
+    def nzeta(self) -> int:
+        return self.Sigma_zeta.shape[0]
+
+    def replace(self, **changes) -> "Problem":
+        """A new validated problem with some fields changed (e.g. horizon for a sweep)."""
+        data = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        data.update(changes)
+        return _checked(data)
+
+    def to_dict(self) -> dict:
+        """A JSON-ready canonical form (floats as numbers, sensing entries as strings)."""
+        out = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, np.ndarray):
+                value = value.tolist()
+            elif callable(value):
+                value = f"<python callable {getattr(value, '__name__', 'function')}>"
+            elif isinstance(value, tuple):
+                value = [list(row) for row in value]
+            out[f.name] = value
+        return out
+
+
+# ----------------------------------------------------------------------------- loading
+
+def load(source: str | Path) -> Problem:
+    """A built-in example name or a TOML path -> validated ``Problem``."""
+    text, origin = _read_source(str(source))
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(origin, f"not valid TOML: {exc}") from None
+    return from_dict(data)
+
+
+def builtin_text(name: str) -> str:
+    return resources.files("pacgen.examples").joinpath(f"{name}.toml").read_text()
+
+
+def _read_source(source: str) -> tuple[str, str]:
+    if source in BUILTIN:
+        return builtin_text(source), source
+    path = Path(source)
+    if not path.is_file():
+        raise SpecError("SPEC", f"'{source}' is neither a TOML file nor a built-in example "
+                        f"({', '.join(BUILTIN)})")
+    return path.read_text(), str(path)
+
+
+def from_dict(data: dict) -> Problem:
+    """Build a ``Problem`` from the TOML schema (also usable from Python; C/D may be callables)."""
+    _check_keys(data, "")
+    for table in ("system", "environment", "estimator", "cost", "reference", "options",
+                  "simulation", "terminal", "parameters"):
+        if table in data and not isinstance(data[table], dict):
+            raise SpecError(table, "must be a table")
+        if table in SCHEMA and table in data:
+            _check_keys(data[table], table)
+    for i, cc in enumerate(data.get("chance_constraints", [])):
+        if not isinstance(cc, dict):
+            raise SpecError(f"chance_constraints[{i}]", "must be a table")
+        _check_keys(cc, "chance_constraints", f"chance_constraints[{i}]")
+
+    sys_ = _require(data, "system")
+    env = _require(data, "environment")
+    est = data.get("estimator", {})
+    cost = _require(data, "cost")
+    ref = _require(data, "reference")
+    sim = data.get("simulation", {})
+    opts = {**OPTION_DEFAULTS, **data.get("options", {})}
+    ccs = data.get("chance_constraints", [])
+    if not ccs:
+        raise SpecError("chance_constraints", "at least one [[chance_constraints]] entry is required")
+
+    A = _matrix(sys_, "A", "system.A")
+    nx = A.shape[0]
+    B = _matrix(sys_, "B", "system.B")
+    nu = B.shape[1]
+    Ae = _matrix(env, "A", "environment.A")
+    ne = Ae.shape[0]
+    Be = _matrix(env, "B", "environment.B", default=np.zeros((ne, ne)))
+    npsi = Be.shape[1]
+    Sigma_zeta = _matrix(env, "Sigma_zeta", "environment.Sigma_zeta")
+    C = _sensing(env, "C", "environment.C")
+    D = _sensing(env, "D", "environment.D")
+    nye = _sensing_shape(C, "environment.C")[0] if not callable(C) else None
+
+    def vec(table, key, field, n, default=None):
+        return _vector(table, key, field, n, default)
+
+    parameters = data.get("parameters", {})
+    for key, value in parameters.items():
+        if not key.isidentifier() or key in ("x", "u", "xe"):
+            raise SpecError(f"parameters.{key}", "parameter names must be identifiers other than x, u, xe")
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise SpecError(f"parameters.{key}", "must be a number")
+
+    r_x = vec(ref, "x", "reference.x", nx)
+    r_u = vec(ref, "u", "reference.u", nu)
+    out = dict(
+        name=data.get("name", "pacgen_problem"),
+        horizon=data.get("horizon", 10),
+        A=A, B=B, E=_matrix(sys_, "E", "system.E", default=np.eye(nx)),
+        x_min=vec(sys_, "x_min", "system.x_min", nx, -np.inf), x_max=vec(sys_, "x_max", "system.x_max", nx, np.inf),
+        u_min=vec(sys_, "u_min", "system.u_min", nu, -np.inf), u_max=vec(sys_, "u_max", "system.u_max", nu, np.inf),
+        Hx=_matrix(sys_, "Hx", "system.Hx", default=np.zeros((0, nx))),
+        Kx=vec(sys_, "Kx", "system.Kx", None, np.zeros(0)),
+        Hu=_matrix(sys_, "Hu", "system.Hu", default=np.zeros((0, nu))),
+        Ku=vec(sys_, "Ku", "system.Ku", None, np.zeros(0)),
+        parameters={k: float(v) for k, v in parameters.items()},
+        Ae=Ae, Be=Be, C=C, D=D,
+        mu_psi=vec(env, "mu_psi", "environment.mu_psi", npsi, 0.0),
+        Sigma_psi=_matrix(env, "Sigma_psi", "environment.Sigma_psi", default=np.eye(npsi)),
+        mu_zeta=vec(env, "mu_zeta", "environment.mu_zeta", Sigma_zeta.shape[0], 0.0),
+        Sigma_zeta=Sigma_zeta,
+        gain=est.get("gain", "luenberger"),
+        L=_matrix(est, "L", "estimator.L") if "L" in est else None,
+        Sigma_y=_matrix(est, "Sigma_y", "estimator.Sigma_y",
+                        default=np.zeros((nye, nye)) if nye else None),
+        h_s=np.array([_vector(cc, "h_s", f"chance_constraints[{i}].h_s", nx) for i, cc in enumerate(ccs)]),
+        h_e=np.array([_vector(cc, "h_e", f"chance_constraints[{i}].h_e", ne) for i, cc in enumerate(ccs)]),
+        h_b=np.array([_scalar(cc, "h_b", f"chance_constraints[{i}].h_b", 0.0) for i, cc in enumerate(ccs)]),
+        epsilon=np.array([_scalar(cc, "epsilon", f"chance_constraints[{i}].epsilon") for i, cc in enumerate(ccs)]),
+        Q=_matrix(cost, "Q", "cost.Q"), R=_matrix(cost, "R", "cost.R"),
+        S=_scalar(cost, "S", "cost.S", 1.0),
+        W=cost.get("W", "auto") if cost.get("W", "auto") == "auto" else _scalar(cost, "W", "cost.W"),
+        P=cost.get("P", "auto") if cost.get("P", "auto") == "auto" else _matrix(cost, "P", "cost.P"),
+        r_x=r_x, r_u=r_u,
+        r_x_min=vec(ref, "x_min", "reference.x_min", nx, r_x), r_x_max=vec(ref, "x_max", "reference.x_max", nx, r_x),
+        r_u_min=vec(ref, "u_min", "reference.u_min", nu, r_u), r_u_max=vec(ref, "u_max", "reference.u_max", nu, r_u),
+        K_f=_matrix(data.get("terminal", {}), "K_f", "terminal.K_f") if "K_f" in data.get("terminal", {}) else None,
+        options=opts,
+        x0=vec(sim, "x0", "simulation.x0", nx, 0.0),
+        mu0=vec(sim, "mu0", "simulation.mu0", ne, 0.0),
+        Sigma0=_matrix(sim, "Sigma0", "simulation.Sigma0", default=np.eye(ne)),
+        xe=vec(sim, "xe", "simulation.xe", ne) if "xe" in sim else None,
+        steps=sim.get("steps", 40), seed=sim.get("seed", 0),
+    )
+    if out["Sigma_y"] is None:  # callable C: measurement size known only from Sigma_y
+        raise SpecError("estimator.Sigma_y", "required when environment.C is a Python callable")
+    return _checked(out)
+
+
+# ----------------------------------------------------------------------------- validation
+
+def _checked(d: dict) -> Problem:
+    """Check every cross-field rule, freeze arrays, build the Problem."""
+    if not isinstance(d["name"], str) or not NAME_RE.match(d["name"]):
+        raise SpecError("name", f"{d['name']!r} is not a C identifier prefix: use [a-z][a-z0-9_]*")
+    for key in ("horizon", "steps", "seed"):
+        if isinstance(d[key], bool) or not isinstance(d[key], int) or d[key] < (0 if key == "seed" else 1):
+            raise SpecError(key if key == "horizon" else f"simulation.{key}",
+                            "must be a positive integer" if key != "seed" else "must be a non-negative integer")
+    nx, nu, ne = d["A"].shape[0], d["B"].shape[1], d["Ae"].shape[0]
+    _shape(d["A"], (nx, nx), "system.A")
+    _shape(d["B"], (nx, nu), "system.B")
+    if d["E"].ndim != 2 or d["E"].shape[1] != nx:
+        raise SpecError("system.E", f"must have {nx} columns, got shape {d['E'].shape}")
+    if np.any(d["x_min"] > d["x_max"]):
+        raise SpecError("system.x_min", "must not exceed system.x_max")
+    if np.any(d["u_min"] > d["u_max"]):
+        raise SpecError("system.u_min", "must not exceed system.u_max")
+    _shape(d["Hx"], (d["Kx"].shape[0], nx), "system.Hx")
+    _shape(d["Hu"], (d["Ku"].shape[0], nu), "system.Hu")
+    _shape(d["Ae"], (ne, ne), "environment.A")
+    if d["Be"].shape[0] != ne:
+        raise SpecError("environment.B", f"must have {ne} rows, got shape {d['Be'].shape}")
+    npsi = d["Be"].shape[1]
+    _covariance(d["Sigma_psi"], npsi, "environment.Sigma_psi")
+    _shape(d["mu_psi"], (npsi,), "environment.mu_psi")
+    nzeta = d["Sigma_zeta"].shape[0]
+    _covariance(d["Sigma_zeta"], nzeta, "environment.Sigma_zeta")
+    nye = d["Sigma_y"].shape[0]
+    if not callable(d["C"]):
+        _shape_of_sensing(d["C"], (nye, ne), "environment.C")
+    if not callable(d["D"]):
+        _shape_of_sensing(d["D"], (nye, nzeta), "environment.D")
+    _covariance(d["Sigma_y"], nye, "estimator.Sigma_y")
+    _parse_sensing(d, nx, nu, ne)
+    if d["gain"] not in ("luenberger", "kalman"):
+        raise SpecError("estimator.gain", f"must be 'luenberger' or 'kalman', got {d['gain']!r}")
+    if d["gain"] == "luenberger":
+        if d["L"] is None:
+            raise SpecError("estimator.L", "required when estimator.gain = 'luenberger'")
+        _shape(d["L"], (ne, nye), "estimator.L")
+    elif d["L"] is not None:
+        raise SpecError("estimator.L", "must be omitted when estimator.gain = 'kalman' (L comes from Sigma_k)")
+    nc = d["h_s"].shape[0]
+    for i in range(nc):
+        if not 0.0 < d["epsilon"][i] < 0.5:
+            raise SpecError(f"chance_constraints[{i}].epsilon",
+                            f"must lie in (0, 0.5), got {d['epsilon'][i]}")
+    _shape(d["Q"], (nx, nx), "cost.Q")
+    _shape(d["R"], (nu, nu), "cost.R")
+    _definite(d["Q"], "cost.Q")
+    _definite(d["R"], "cost.R")
+    if not d["S"] > 0:
+        raise SpecError("cost.S", "must be positive")
+    if d["W"] != "auto" and not d["W"] > 0:
+        raise SpecError("cost.W", "must be positive or 'auto'")
+    if not isinstance(d["P"], str):
+        _shape(d["P"], (nx, nx), "cost.P")
+        _definite(d["P"], "cost.P")
+    elif d["P"] != "auto":
+        raise SpecError("cost.P", "must be a matrix or 'auto'")
+    if d["K_f"] is not None:
+        _shape(d["K_f"], (nu, nx), "terminal.K_f")
+    _steady_state(d["A"], d["B"], d["r_x"], d["r_u"], "reference")
+    for key in ("x_min", "x_max", "u_min", "u_max"):
+        _shape(d["r_" + key], (nx if key[0] == "x" else nu,), f"reference.{key}")
+    if np.any(d["r_x_min"] > d["r_x"]) or np.any(d["r_x_max"] < d["r_x"]) or \
+            np.any(d["r_u_min"] > d["r_u"]) or np.any(d["r_u_max"] < d["r_u"]):
+        raise SpecError("reference", "the reference must lie inside its own x_min/x_max, u_min/u_max bounds")
+    _check_options(d["options"])
+    _shape(d["x0"], (nx,), "simulation.x0")
+    _shape(d["mu0"], (ne,), "simulation.mu0")
+    _covariance(d["Sigma0"], ne, "simulation.Sigma0")
+    for key, value in list(d.items()):
+        if isinstance(value, np.ndarray):
+            if not np.all(np.isfinite(value)) and key not in ("x_min", "x_max", "u_min", "u_max"):
+                raise SpecError(key, "must be finite")
+            d[key] = _frozen(value)
+    d["options"] = dict(d["options"])
+    return Problem(**d)
+
+
+def _parse_sensing(d, nx, nu, ne):
+    """Parse every expression once so that a bad name or function fails at load time."""
+    import casadi as ca
+
+    from pacgen import expr
+
+    symbols = {"x": ca.SX.sym("x", nx), "u": ca.SX.sym("u", nu), "xe": ca.SX.sym("xe", ne)}
+    for key in ("C", "D"):
+        if callable(d[key]):
+            continue
+        for i, row in enumerate(d[key]):
+            for j, entry in enumerate(row):
+                if isinstance(entry, str):
+                    expr.parse(entry, f"environment.{key}[{i}][{j}]", symbols, d["parameters"])
+
+
+def _check_options(opts):
+    if opts["tightening"] not in ("predicted", "causal"):
+        raise SpecError("options.tightening", f"must be 'predicted' or 'causal', got {opts['tightening']!r}")
+    for key in ("ipopt_tol", "sigma_floor"):
+        if isinstance(opts[key], bool) or not isinstance(opts[key], (int, float)) or not opts[key] > 0:
+            raise SpecError(f"options.{key}", "must be a positive number")
+    if isinstance(opts["ipopt_max_iter"], bool) or not isinstance(opts["ipopt_max_iter"], int) \
+            or opts["ipopt_max_iter"] < 1:
+        raise SpecError("options.ipopt_max_iter", "must be a positive integer")
+    if not isinstance(opts["terminal_set"], bool):
+        raise SpecError("options.terminal_set", "must be true or false")
+
+
+def _check_keys(table: dict, schema: str, where: str | None = None):
+    unknown = sorted(set(table) - SCHEMA[schema])
+    if unknown:
+        prefix = (where or schema) + "." if (where or schema) else ""
+        raise SpecError(prefix + unknown[0], "unknown key (allowed: " + ", ".join(sorted(SCHEMA[schema])) + ")")
+
+
+def _require(data, key):
+    if key not in data:
+        raise SpecError(key, "required table is missing")
+    return data[key]
+
+
+def _matrix(table, key, field, default=None) -> np.ndarray:
+    if key not in table:
+        if default is None:
+            raise SpecError(field, "required")
+        return np.asarray(default, dtype=float)
+    value = table[key]
+    try:
+        a = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise SpecError(field, "must be a matrix of numbers (a list of equal-length rows)") from None
+    if a.ndim == 1 and a.size == 0:
+        a = a.reshape(0, 0)
+    if a.ndim != 2:
+        raise SpecError(field, f"must be a matrix (list of rows), got {a.ndim} dimension(s)")
+    return a
+
+
+def _vector(table, key, field, n, default=None) -> np.ndarray:
+    if key not in table:
+        if default is None:
+            raise SpecError(field, "required")
+        return np.broadcast_to(np.asarray(default, dtype=float), (n,) if n is not None else np.shape(default)).copy()
+    try:
+        a = np.array(table[key], dtype=float)
+    except (TypeError, ValueError):
+        raise SpecError(field, "must be a list of numbers") from None
+    if a.ndim != 1 or (n is not None and a.shape[0] != n):
+        raise SpecError(field, f"must be a vector of length {n}, got shape {a.shape}")
+    return a
+
+
+def _scalar(table, key, field, default=None) -> float:
+    if key not in table:
+        if default is None:
+            raise SpecError(field, "required")
+        return float(default)
+    value = table[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SpecError(field, f"must be a number, got {value!r}")
+    return float(value)
+
+
+def _sensing(table, key, field) -> Sensing:
+    if key not in table:
+        raise SpecError(field, "required")
+    value = table[key]
+    if callable(value):
+        return value
+    if not isinstance(value, list) or not value or not all(isinstance(r, list) for r in value):
+        raise SpecError(field, "must be a matrix whose entries are numbers or expression strings")
+    rows = []
+    for i, row in enumerate(value):
+        out = []
+        for j, entry in enumerate(row):
+            if isinstance(entry, bool) or not isinstance(entry, (int, float, str)):
+                raise SpecError(f"{field}[{i}][{j}]", f"must be a number or an expression string, got {entry!r}")
+            out.append(entry if isinstance(entry, str) else float(entry))
+        rows.append(tuple(out))
+    if len({len(r) for r in rows}) != 1:
+        raise SpecError(field, "rows must have equal length")
+    return tuple(rows)
+
+
+def _sensing_shape(s, field):
+    return (len(s), len(s[0]))
+
+
+def _shape_of_sensing(s, shape, field):
+    if _sensing_shape(s, field) != shape:
+        raise SpecError(field, f"must have shape {shape}, got {_sensing_shape(s, field)}")
+
+
+def _shape(a, shape, field):
+    if a.shape != shape:
+        raise SpecError(field, f"must have shape {shape}, got {a.shape}")
+
+
+def _covariance(a, n, field):
+    _shape(a, (n, n), field)
+    scale = max(1.0, float(np.max(np.abs(a)))) if a.size else 1.0
+    if not np.allclose(a, a.T, atol=1e-12 * scale, rtol=0):
+        raise SpecError(field, "must be symmetric")
+    if a.size and np.min(np.linalg.eigvalsh(a)) < -1e-12 * scale:
+        raise SpecError(field, f"must be positive semidefinite (smallest eigenvalue "
+                        f"{np.min(np.linalg.eigvalsh(a)):.3g})")
+
+
+def _definite(a, field):
+    if not np.allclose(a, a.T, atol=1e-12 * max(1.0, np.max(np.abs(a)))):
+        raise SpecError(field, "must be symmetric")
+    if np.min(np.linalg.eigvalsh(a)) <= 0:
+        raise SpecError(field, "must be positive definite")
+
+
+def _steady_state(A, B, x, u, field):
+    residual = A @ x + B @ u - x
+    if np.max(np.abs(residual)) > 1e-9 * max(1.0, np.max(np.abs(x))):
+        raise SpecError(f"{field}.x", f"(x, u) is not a steady state: A x + B u - x = {residual.tolist()}")
+
+
+def template() -> str:
+    """A commented spec template for ``pacgen init``: the built-in input-dependent example."""
+    return builtin_text("paper_input")
+
