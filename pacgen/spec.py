@@ -22,7 +22,7 @@ NAME_RE = re.compile(r"^[a-z][a-z0-9_]*$")
 Entry = Union[float, str]
 Sensing = Union[tuple, Callable]  # tuple of tuples of Entry, or f(x, u, xe) -> CasADi matrix
 
-BUILTIN = ("paper_input", "paper_state")
+BUILTIN = ("paper_input", "paper_state", "paper_kalman")
 
 # Allowed keys per table; anything else is rejected so that a typo never goes unnoticed.
 SCHEMA = {
@@ -209,10 +209,12 @@ def from_dict(data: dict) -> Problem:
         raise SpecError("chance_constraints", "at least one [[chance_constraints]] entry is required")
 
     A = _matrix(sys_, "A", "system.A")
+    _shape(A, (A.shape[0],) * 2, "system.A")  # square first: every other size derives from it
     nx = A.shape[0]
     B = _matrix(sys_, "B", "system.B")
     nu = B.shape[1]
     Ae = _matrix(env, "A", "environment.A")
+    _shape(Ae, (Ae.shape[0],) * 2, "environment.A")
     ne = Ae.shape[0]
     Be = _matrix(env, "B", "environment.B", default=np.zeros((ne, ne)))
     npsi = Be.shape[1]

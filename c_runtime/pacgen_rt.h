@@ -1,0 +1,171 @@
+/*
+ * pacgen_rt.h: the problem-independent C core shared by every generated pacgen controller.
+ *
+ * Hand-written once and unit-tested in tests/c/test_runtime.c; `pacgen build` copies it
+ * unchanged next to each generated controller. Every function is `static` so that two
+ * controllers linked into one program never clash. C99, no heap, no globals, no I/O.
+ * Matrices are dense and row-major unless stated otherwise.
+ */
+#ifndef PACGEN_RT_H
+#define PACGEN_RT_H
+
+#include <math.h>
+#include <stddef.h>
+#include <time.h>
+
+/* Status codes: identical to pacgen/status.py. Negative codes -1..-9 applied the shifted
+ * previous plan; the same reason minus 10 (-11..-19) applied the clipped terminal controller. */
+#define PGRT_OK 0
+#define PGRT_ITERATION_LIMIT 1
+#define PGRT_NULL_POINTER (-1)
+#define PGRT_NONFINITE_INPUT (-2)
+#define PGRT_SIGMA_NOT_SYMMETRIC (-3)
+#define PGRT_SIGMA_INDEFINITE (-4)
+#define PGRT_SOLVER_FAILED (-5)
+#define PGRT_TERMINAL_OFFSET (-10)
+
+#define PGRT_SYMMETRY_TOL 1e-9
+#define PGRT_PSD_TOL 1e-12
+#define PGRT_MAX_NE 16
+
+/* Seconds from a monotonic clock (POSIX); used only for the solve-time diagnostic. */
+static double pgrt_now(void) {
+#if defined(CLOCK_MONOTONIC) && !defined(PACGEN_NO_CLOCK)
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+#else
+    return (double)clock() / (double)CLOCKS_PER_SEC;
+#endif
+}
+
+static int pgrt_all_finite(const double *v, size_t n) {
+    size_t i;
+    for (i = 0; i < n; ++i) {
+        if (!isfinite(v[i])) return 0;
+    }
+    return 1;
+}
+
+static double pgrt_max_abs(const double *v, size_t n) {
+    double m = 0.0;
+    size_t i;
+    for (i = 0; i < n; ++i) {
+        if (fabs(v[i]) > m) m = fabs(v[i]);
+    }
+    return m;
+}
+
+/* 1 when the n x n matrix S is positive semidefinite up to tol * scale: an LDL^T
+ * factorization of S + tol * scale * I, without pivoting (n <= PGRT_MAX_NE). */
+static int pgrt_is_psd(const double *S, int n, double tol) {
+    double L[PGRT_MAX_NE * PGRT_MAX_NE];
+    double d[PGRT_MAX_NE];
+    double scale = pgrt_max_abs(S, (size_t)n * (size_t)n);
+    double shift;
+    int i, j, k;
+    if (n > PGRT_MAX_NE) return 0;
+    if (scale < 1.0) scale = 1.0;
+    shift = tol * scale;
+    for (j = 0; j < n; ++j) {
+        double dj = S[j * n + j] + shift;
+        for (k = 0; k < j; ++k) dj -= L[j * n + k] * L[j * n + k] * d[k];
+        if (dj < 0.0) return 0;
+        d[j] = dj;
+        for (i = j + 1; i < n; ++i) {
+            double lij = S[i * n + j];
+            for (k = 0; k < j; ++k) lij -= L[i * n + k] * L[j * n + k] * d[k];
+            L[i * n + j] = dj > 0.0 ? lij / dj : 0.0;
+            if (dj == 0.0 && fabs(lij) > shift) return 0;
+        }
+    }
+    return 1;
+}
+
+/* The input checks of every backend (pacgen.status.check_inputs): 0 or a negative reason. */
+static int pgrt_check_inputs(const double *x, int nx, const double *mu, int ne, const double *Sigma) {
+    double scale;
+    int i, j;
+    if (!pgrt_all_finite(x, (size_t)nx) || !pgrt_all_finite(mu, (size_t)ne) ||
+        !pgrt_all_finite(Sigma, (size_t)ne * (size_t)ne))
+        return PGRT_NONFINITE_INPUT;
+    scale = pgrt_max_abs(Sigma, (size_t)ne * (size_t)ne);
+    if (scale < 1.0) scale = 1.0;
+    for (i = 0; i < ne; ++i) {
+        for (j = i + 1; j < ne; ++j) {
+            if (fabs(Sigma[i * ne + j] - Sigma[j * ne + i]) > PGRT_SYMMETRY_TOL * scale)
+                return PGRT_SIGMA_NOT_SYMMETRIC;
+        }
+    }
+    if (!pgrt_is_psd(Sigma, ne, PGRT_PSD_TOL)) return PGRT_SIGMA_INDEFINITE;
+    return PGRT_OK;
+}
+
+/* vech: lower-triangular entries column by column (pacgen.model.vech_np). */
+static void pgrt_vech(const double *S, int n, double *v) {
+    int i, j, k = 0;
+    for (j = 0; j < n; ++j) {
+        for (i = j; i < n; ++i) v[k++] = 0.5 * (S[i * n + j] + S[j * n + i]);
+    }
+}
+
+static void pgrt_clip(double *v, const double *lo, const double *hi, int n) {
+    int i;
+    for (i = 0; i < n; ++i) {
+        if (v[i] < lo[i]) v[i] = lo[i];
+        if (v[i] > hi[i]) v[i] = hi[i];
+    }
+}
+
+/* Terminal controller (13): u = K_f x + F_f r with r = (r_x, r_u), clipped to [u_min, u_max]. */
+static void pgrt_terminal_control(const double *K_f, const double *F_f, const double *x, const double *r_x,
+                                  const double *r_u, int nx, int nu, const double *u_min,
+                                  const double *u_max, double *u) {
+    int i, j;
+    for (i = 0; i < nu; ++i) {
+        double s = 0.0;
+        for (j = 0; j < nx; ++j) s += K_f[i * nx + j] * x[j];
+        for (j = 0; j < nx; ++j) s += F_f[i * (nx + nu) + j] * r_x[j];
+        for (j = 0; j < nu; ++j) s += F_f[i * (nx + nu) + nx + j] * r_u[j];
+        u[i] = s;
+    }
+    pgrt_clip(u, u_min, u_max, nu);
+}
+
+/* Largest violation of lo <= v <= hi (infinite bounds are skipped). */
+static double pgrt_bound_violation(const double *v, const double *lo, const double *hi, size_t n) {
+    double m = 0.0;
+    size_t i;
+    for (i = 0; i < n; ++i) {
+        if (isfinite(lo[i]) && lo[i] - v[i] > m) m = lo[i] - v[i];
+        if (isfinite(hi[i]) && v[i] - hi[i] > m) m = v[i] - hi[i];
+    }
+    return m;
+}
+
+/* Shift a plan of n_stage inputs by one stage: u_seq[k] <- u_seq[k+1], last stage left to the caller. */
+static void pgrt_shift_inputs(double *u_seq, int n_stage, int nu) {
+    int k, i;
+    for (k = 0; k + 1 < n_stage; ++k) {
+        for (i = 0; i < nu; ++i) u_seq[k * nu + i] = u_seq[(k + 1) * nu + i];
+    }
+}
+
+/* x_next = A x + B u (11a). */
+static void pgrt_linear_step(const double *A, const double *B, const double *x, const double *u, int nx, int nu,
+                             double *x_next) {
+    int i, j;
+    for (i = 0; i < nx; ++i) {
+        double s = 0.0;
+        for (j = 0; j < nx; ++j) s += A[i * nx + j] * x[j];
+        for (j = 0; j < nu; ++j) s += B[i * nu + j] * u[j];
+        x_next[i] = s;
+    }
+}
+
+static void pgrt_copy(const double *src, double *dst, size_t n) {
+    size_t i;
+    for (i = 0; i < n; ++i) dst[i] = src[i];
+}
+
+#endif /* PACGEN_RT_H */

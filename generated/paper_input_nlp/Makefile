@@ -1,0 +1,34 @@
+# Builds libpaper_input_nlp.so and libpaper_input_nlp.a from the generated sources (pacgen 0.1.0).
+# pacgen's own C is compiled with -Wall -Wextra -Werror. Generated solver sources
+# (paper_input_nlp_casadi.c) come from CasADi/OSQP code generators, whose output triggers
+# unused-parameter/variable and sign-compare warnings under -Wextra: those files use
+# GEN_CFLAGS, which silences exactly those warnings and does not use -Werror.
+CC ?= gcc
+AR ?= ar
+OWN_CFLAGS = -std=c99 -O2 -fPIC -fvisibility=hidden -Wall -Wextra -Werror -D_POSIX_C_SOURCE=199309L
+GEN_CFLAGS = -std=c99 -O2 -fPIC -fvisibility=hidden -Wall -Wextra -Wno-unused-parameter -Wno-unused-variable -Wno-unused-but-set-variable -Wno-unused-function -Wno-sign-compare -Wno-maybe-uninitialized
+OWN = paper_input_nlp.c
+GEN = paper_input_nlp_casadi.c
+OBJ = $(OWN:.c=.o) $(GEN:.c=.o)
+
+all: libpaper_input_nlp.so libpaper_input_nlp.a
+
+$(OWN:.c=.o): %.o: %.c paper_input_nlp.h pacgen_rt.h
+	$(CC) $(OWN_CFLAGS)  -c $< -o $@
+
+$(GEN:.c=.o): %.o: %.c
+	$(CC) $(GEN_CFLAGS)  -c $< -o $@
+
+libpaper_input_nlp.so: $(OBJ)
+	$(CC) -shared -o $@ $(OBJ) -lm
+
+libpaper_input_nlp.a: $(OBJ)
+	$(AR) rcs $@ $(OBJ)
+
+main: main.c libpaper_input_nlp.a
+	$(CC) -std=c99 -O2 -Wall -Wextra -Werror -D_POSIX_C_SOURCE=199309L main.c libpaper_input_nlp.a -lm -o $@
+
+clean:
+	rm -f *.o libpaper_input_nlp.so libpaper_input_nlp.a main
+
+.PHONY: all clean

@@ -1,0 +1,120 @@
+"""`pacgen build` and `pacgen validate`."""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+from pacgen import spec
+from pacgen.errors import SpecError
+
+BACKENDS = ("nlp", "rti")
+
+
+def _backends(choice: str) -> list:
+    return list(BACKENDS) if choice == "all" else [choice]
+
+
+def _available(backend: str) -> bool:
+    if backend == "nlp":
+        return True
+    try:
+        import pacgen.codegen_rti  # noqa: F401
+    except ModuleNotFoundError:
+        return False
+    return True
+
+
+def _check_backends(names):
+    for b in names:
+        if not _available(b):
+            raise SpecError("--backend", f"backend {b!r} is not available in this version")
+
+
+def cmd_build(args):
+    from pacgen import codegen, runtime
+    from pacgen.validate import reference_runs, validate_backend
+
+    problem = spec.load(args.spec)
+    names = _backends(args.backend)
+    _check_backends(names)
+    if args.name and len(names) > 1:
+        raise SpecError("--name", "give --name only with a single --backend")
+    if args.float:
+        raise SpecError("--float", "single precision is not supported by this version; build in double")
+    out = Path(args.out)
+    results = []
+    for backend in names:
+        print(f"building {backend} backend of {problem.name} ...", file=sys.stderr, flush=True)
+        results.append(codegen.build(problem, backend, out, args.name))
+    for r in results:
+        print(f"{r.prefix}: {r.directory}/  ({len(r.files)} source files, lib{r.prefix}.a "
+              f"{r.library_bytes / 1024:.0f} KiB, workspace {r.workspace_bytes} B, "
+              f"compiled in {r.compile_time_s:.1f} s)")
+    _print_certificate(problem)
+    if not args.no_validate:
+        runs = reference_runs(problem, min(problem.steps, 15), 1)
+        for r in results:
+            rep = validate_backend(problem, runtime.load(r.directory), runs)
+            print(f"quick validation of {r.prefix} ({rep.steps} steps vs IPOPT): max |du| = {rep.max_abs_du:.2e}, "
+                  f"closed-loop max |dx| = {rep.max_abs_dx_closed_loop:.2e}: "
+                  f"{'PASS' if rep.passed else 'FAIL'}")
+    return 0
+
+
+def _print_certificate(problem):
+    try:
+        from pacgen.design import certificate
+    except ImportError:
+        return
+    cert = certificate(problem)
+    failed = [c for c in cert.conditions if not c.passed]
+    print(f"design certificate: {len(cert.conditions) - len(failed)}/{len(cert.conditions)} conditions pass"
+          + ("" if not failed else " (failing: " + ", ".join(c.name for c in failed) + ")"))
+
+
+def cmd_validate(args):
+    from pacgen import codegen, runtime
+    from pacgen.validate import reference_runs, validate_backend
+
+    problem = spec.load(args.spec)
+    names = _backends(args.backend)
+    _check_backends(names)
+    steps = args.steps or problem.steps
+    print(f"reference closed loops: {args.seeds} seed(s) x {steps} steps ...", file=sys.stderr, flush=True)
+    runs = reference_runs(problem, steps, args.seeds)
+    reports = []
+    with tempfile.TemporaryDirectory(prefix="pacgen-validate-") as tmp:
+        for backend in names:
+            print(f"building and validating {backend} ...", file=sys.stderr, flush=True)
+            built = codegen.build(problem, backend, Path(tmp), None)
+            reports.append(validate_backend(problem, runtime.load(built.directory), runs))
+    if args.json:
+        print(json.dumps({"backends": [r.to_dict() for r in reports]}))
+    else:
+        for r in reports:
+            print(f"{r.backend}: max |du| = {r.max_abs_du:.3e} (tolerance {r.extra['tolerance_du']:.0e}), "
+                  f"closed-loop max |dx| = {r.max_abs_dx_closed_loop:.3e}, {r.steps} steps, "
+                  f"statuses {r.statuses}: {'PASS' if r.passed else 'FAIL'}")
+    return 0 if all(r.passed for r in reports) else 1
+
+
+def register(sub):
+    p = sub.add_parser("build", help="generate and compile the C controller(s)")
+    p.add_argument("spec", nargs="?", default="paper_input")
+    p.add_argument("--backend", choices=["nlp", "rti", "all"], default="nlp")
+    p.add_argument("--out", default="generated", help="output directory (default generated/)")
+    p.add_argument("--name", help="C symbol prefix (default <name>_<backend>)")
+    p.add_argument("--float", action="store_true", help="single precision (not supported yet)")
+    p.add_argument("--no-validate", action="store_true", help="skip the quick validation")
+    p.set_defaults(func=cmd_build)
+
+    p = sub.add_parser("validate", help="prove the C controllers agree with the IPOPT reference")
+    p.add_argument("spec", nargs="?", default="paper_input")
+    p.add_argument("--backend", choices=["nlp", "rti", "all"], default="nlp")
+    p.add_argument("--steps", type=int)
+    p.add_argument("--seeds", type=int, default=1)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_validate)

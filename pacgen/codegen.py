@@ -1,0 +1,308 @@
+"""C code generation for the exact-NLP backend: CasADi functions + data + thin glue.
+
+What is generated: the CasADi functions (the SQP solver of the OCP (8), its KKT residual, the
+dynamically feasible initial guess, the estimator (20), Sigma^r (22) and the sensing model
+(19b)) in ``<prefix>_casadi.c``, and the glue ``<prefix>.c`` that holds the problem data and calls
+them. What is not generated: the shared core ``pacgen_rt.h`` (checks, fallback, shifting, timing)
+is copied unchanged from ``c_runtime/``. Output is deterministic: no timestamps, floats ``%.17g``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import string
+import subprocess
+import time
+from importlib import resources
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from pacgen import __version__
+from pacgen import status as st
+from pacgen.design import terminal as design_terminal
+from pacgen.errors import SolverError, SpecError
+from pacgen.model import Model, unvech
+from pacgen.ocp import OCP, Terminal
+from pacgen.spec import NAME_RE, Problem
+
+RUNTIME_DIR = Path(__file__).resolve().parent.parent / "c_runtime"
+# CasADi's generated C warns under -Wextra about these; silenced for that file only (documented in Makefile).
+GEN_SILENCE = ["-Wno-unused-parameter", "-Wno-unused-variable", "-Wno-unused-but-set-variable",
+               "-Wno-unused-function", "-Wno-sign-compare", "-Wno-maybe-uninitialized"]
+SQP_OPTIONS = {
+    "qpsol": "qrqp",
+    "qpsol_options": {"print_iter": False, "print_header": False, "error_on_fail": False},
+    "print_header": False, "print_iteration": False, "print_status": False, "print_time": False,
+    "error_on_fail": False, "max_iter": 100, "tol_pr": 1e-9, "tol_du": 1e-9, "min_step_size": 1e-16,
+    "convexify_strategy": "eigen-clip",
+}
+RICCATI_ITERATIONS = 400
+
+
+def fmt(values) -> str:
+    """C initializer text for an array: %.17g, infinities as INFINITY (math.h)."""
+    out = []
+    for v in np.asarray(values, float).ravel():
+        out.append("INFINITY" if v == np.inf else "-INFINITY" if v == -np.inf else "%.17g" % v)
+    return ", ".join(out) if out else "0"
+
+
+def render(template: str, **values) -> str:
+    text = resources.files("pacgen.templates").joinpath(template).read_text()
+    return string.Template(text).substitute(values)
+
+
+def runtime_header() -> Path:
+    path = RUNTIME_DIR / "pacgen_rt.h"
+    if not path.is_file():
+        raise SolverError(f"the C runtime {path} is missing: run pacgen from its source checkout")
+    return path
+
+
+# ----------------------------------------------------------------------------- CasADi functions
+
+def sigma_ref_function(model: Model, name: str) -> ca.Function:
+    """(r_x, r_u, mu) -> Sigma^r of (22), for C: Luenberger by the Kronecker linear solve of the
+    Lyapunov equation, Kalman by RICCATI_ITERATIONS filter Riccati steps (checked against scipy)."""
+    p = model.problem
+    Qe = ca.DM(p.Be @ p.Sigma_psi @ p.Be.T)
+    if p.gain == "luenberger":
+        r_x, r_u, mu = ca.SX.sym("r_x", p.nx), ca.SX.sym("r_u", p.nu), ca.SX.sym("mu", p.ne)
+        C, D = model.sensing(r_x, r_u, mu)
+        L = ca.DM(p.L)
+        Lam = ca.DM(p.Ae) + L @ C
+        rhs = ca.vec(Qe + L @ D @ ca.DM(p.Sigma_zeta) @ D.T @ L.T)
+        Sig = ca.reshape(ca.solve(ca.DM.eye(p.ne ** 2) - ca.kron(Lam, Lam), rhs), p.ne, p.ne)
+    else:
+        S, Cs = ca.SX.sym("S", p.ne, p.ne), ca.SX.sym("C", p.nye, p.ne)
+        Rs = ca.SX.sym("R", p.nye, p.nye)
+        Ae = ca.DM(p.Ae)
+        gain = Ae @ S @ Cs.T @ ca.inv(Cs @ S @ Cs.T + Rs)
+        step = ca.Function(f"{name}_step", [S, Cs, Rs], [Ae @ S @ Ae.T + Qe - gain @ Cs @ S @ Ae.T])
+        r_x, r_u, mu = ca.MX.sym("r_x", p.nx), ca.MX.sym("r_u", p.nu), ca.MX.sym("mu", p.ne)
+        C, D = model.sensing(r_x, r_u, mu)
+        Rz = D @ ca.DM(p.Sigma_zeta) @ D.T
+        Sig = ca.MX(ca.DM.eye(p.ne) * (1.0 + float(np.trace(p.Be @ p.Sigma_psi @ p.Be.T))))
+        for _ in range(RICCATI_ITERATIONS):  # a chain of calls: compact generated code
+            Sig = step(Sig, C, Rz)
+    Sig = 0.5 * (Sig + Sig.T)
+    return ca.Function(name, [r_x, r_u, mu], [Sig], ["r_x", "r_u", "mu"], ["Sigma_r"])
+
+
+def casadi_functions(ocp: OCP, prefix: str) -> dict:
+    """All CasADi functions the C glue calls, keyed by their C name."""
+    p, model = ocp.problem, ocp.model
+    w, prm = ocp.w_sym, ocp.p_sym
+    nlp = ca.nlpsol(f"{prefix}_cs_nlp", "sqpmethod", ocp.nlp, SQP_OPTIONS)
+    lam_x, lam_g = ca.SX.sym("lam_x", ocp.nw), ca.SX.sym("lam_g", ocp.g_sym.shape[0])
+    lag = ocp.f_sym + ca.dot(lam_g, ocp.g_sym) + ca.dot(lam_x, w)   # CasADi's multiplier sign convention
+    kkt = ca.Function(f"{prefix}_cs_kkt", [w, prm, lam_x, lam_g], [ca.gradient(lag, w), ca.gradient(ocp.f_sym, w)])
+    useq = ca.SX.sym("useq", p.horizon * p.nu)
+    guess = ca.Function(f"{prefix}_cs_guess", [useq, prm], [_rollout_expr(ocp, useq, prm)])
+    x, u, y = ca.SX.sym("x", p.nx), ca.SX.sym("u", p.nu), ca.SX.sym("y", p.nye)
+    mu, Sigma = ca.SX.sym("mu", p.ne), ca.SX.sym("Sigma", p.ne, p.ne)
+    est = model.estimator
+    estimator = ca.Function(f"{prefix}_cs_estimator", [x, u, y, mu, Sigma], est(x, u, y, mu, Sigma))
+    xe = ca.SX.sym("xe", p.ne)
+    sensing = ca.Function(f"{prefix}_cs_sensing", [x, u, xe], model.sensing(x, u, xe))
+    return {"nlp": nlp, "kkt": kkt, "guess": guess, "estimator": estimator,
+            "sigma_ref": sigma_ref_function(model, f"{prefix}_cs_sigma_ref"), "sensing": sensing}
+
+
+def _rollout_expr(ocp: OCP, useq, prm):
+    """Decision vector from simulating (8b)-(8d) under ``useq``: the symbolic twin of OCP.rollout."""
+    p, m = ocp.problem, ocp.model
+    x0, mu0, s0, *_ = ocp._split_params(prm)
+    x, s, sh, mu = x0, s0, s0, mu0
+    blocks = []
+    for j in range(p.horizon):
+        u = useq[j * p.nu:(j + 1) * p.nu]
+        x_n = ca.DM(p.A) @ x + ca.DM(p.B) @ u
+        s_n = m.covariance_step(x, u, mu, s)
+        sh_n = m.predictor_step(x, u, mu, sh)
+        blocks += [u, x_n, s_n] + ([sh_n] if ocp.separate_hat else [])
+        x, s, sh, mu = x_n, s_n, sh_n, m.mean_prediction(mu)
+    return ca.vertcat(*blocks)
+
+
+# ----------------------------------------------------------------------------- files
+
+@dataclasses.dataclass
+class BuildResult:
+    directory: Path
+    prefix: str
+    files: list
+    compile_time_s: float
+    library_bytes: int
+    workspace_bytes: int
+
+
+def default_prefix(problem: Problem, backend: str) -> str:
+    return f"{problem.name}_{backend}"
+
+
+def check_prefix(prefix: str) -> str:
+    if not NAME_RE.match(prefix):
+        raise SpecError("--name", f"{prefix!r} is not a C identifier prefix: use [a-z][a-z0-9_]*")
+    return prefix
+
+
+def problem_json(problem: Problem, terminal: Terminal, backend: str, extra: dict) -> str:
+    data = {"pacgen_version": __version__, "backend": backend, "problem": problem.to_dict(),
+            "design": {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                       for k, v in dataclasses.asdict(terminal).items()}, **extra}
+    return json.dumps(data, indent=1, sort_keys=True, default=float) + "\n"
+
+
+def status_cases() -> str:
+    codes = [0, 1] + [c for c in range(-1, -6, -1)] + [c + st.TERMINAL_OFFSET for c in range(-1, -6, -1)]
+    return "\n".join(f'    case {c}: return "{st.message(c)}";' for c in codes)
+
+
+def common_values(problem: Problem, prefix: str, backend: str) -> dict:
+    p = problem
+    return dict(prefix=prefix, P=prefix, name=p.name, version=__version__, backend=backend,
+                nx=p.nx, nu=p.nu, ne=p.ne, nye=p.nye, N=p.horizon, nc=p.nc, nzeta=p.nzeta, npsi=p.npsi)
+
+
+def workspace_members(sizes: dict, ocp: OCP, P: str) -> str:
+    p = ocp.problem
+    ng = ocp.g_sym.shape[0]
+    lines = [
+        f"    const double *arg[{sizes['arg']}];  /* CasADi work arrays */",
+        f"    double *res[{sizes['res']}];",
+        f"    long long iw[{sizes['iw']}];",
+        f"    double w[{sizes['w']}];",
+        f"    double z[{ocp.nw}], z0[{ocp.nw}], lam_x[{ocp.nw}], grad[{ocp.nw}], grad_f[{ocp.nw}];  /* decision vector, multipliers */",
+        f"    double g[{ng}], lam_g[{ng}];",
+        f"    double p[{ocp.np_}];  /* OCP parameters (8i) */",
+        f"    double useq[{p.horizon * p.nu}];  /* current plan u_0..u_(N-1) */",
+        "    double f;",
+        f"    double r_x[{p.nx}], r_u[{p.nu}], sigma_r[{p.ne * p.ne}];",
+        "    int has_plan, steps_since;",
+        f"    {P}_info info;",
+    ]
+    return "\n".join(lines)
+
+
+def main_values(problem: Problem) -> dict:
+    from pacgen.simulate import Noise, _sqrt_psd
+
+    p = problem
+    xe0 = Noise.draw(p, 1, p.seed).xe0
+    return dict(A=fmt(p.A), B=fmt(p.B), Ae=fmt(p.Ae), Be=fmt(p.Be), mu_psi=fmt(p.mu_psi),
+                sqrt_Sigma_psi=fmt(_sqrt_psd(p.Sigma_psi)), mu_zeta=fmt(p.mu_zeta),
+                sqrt_Sigma_zeta=fmt(_sqrt_psd(p.Sigma_zeta)), x0=fmt(p.x0), mu0=fmt(p.mu0),
+                Sigma0=fmt(p.Sigma0), xe0=fmt(xe0), steps=p.steps)
+
+
+def generate_nlp(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal | None = None) -> list:
+    """Write the nlp backend's sources into ``out_dir``; returns the written file names."""
+    terminal = terminal or design_terminal(problem)
+    ocp = OCP(problem, terminal)
+    funcs = casadi_functions(ocp, prefix)
+    _check_sigma_ref(ocp.model, funcs["sigma_ref"])
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cg_name = f"{prefix}_casadi"
+    cg = ca.CodeGenerator(f"{cg_name}.c", {"with_header": False})
+    for key in ("nlp", "kkt", "guess", "estimator", "sigma_ref", "sensing"):
+        cg.add(funcs[key])
+    cg.generate(str(out_dir) + "/")
+    _patch_iteration_counter(out_dir / f"{cg_name}.c", cg_name)
+    sizes = {k: max(1, max(int(getattr(f, f"sz_{k}")()) for f in funcs.values()))
+             for k in ("arg", "res", "iw", "w")}
+    sens = funcs["sensing"]
+    p = problem
+    values = common_values(problem, prefix, "nlp")
+    values.update(
+        ws_kib="%.1f" % (8 * (sizes["w"] + sizes["iw"] + 6 * ocp.nw) / 1024),
+        thread_note="the CasADi-generated SQP keeps per-library solver memory, so call the "
+                    "functions of one library from one thread at a time.",
+        backend_defines=f"#define {prefix}_NW {ocp.nw}   /* NLP decision variables */\n"
+                        f"#define {prefix}_NG {ocp.g_sym.shape[0]}   /* NLP constraints */\n",
+        workspace_members=workspace_members(sizes, ocp, prefix))
+    files = {f"{prefix}.h": render("header.h", **values)}
+    glue = dict(values, ns=ocp.ns, nw=ocp.nw, ng=ocp.g_sym.shape[0], np=ocp.np_,
+                lbw=fmt(ocp.lbw), ubw=fmt(ocp.ubw), lbg=fmt(ocp.lbg), ubg=fmt(ocp.ubg),
+                K_f=fmt(terminal.K_f), F_f=fmt(terminal.F_f), A=fmt(p.A), B=fmt(p.B),
+                u_min=fmt(p.u_min), u_max=fmt(p.u_max), r_x=fmt(p.r_x), r_u=fmt(p.r_u),
+                sigma_r_uses_mu=int(ocp.model.sensing_uses_xe), status_cases=status_cases(),
+                sensing_sz_arg=max(1, sens.sz_arg()), sensing_sz_res=max(1, sens.sz_res()),
+                sensing_sz_iw=max(1, sens.sz_iw()), sensing_sz_w=max(1, sens.sz_w()))
+    files[f"{prefix}.c"] = render("nlp_glue.c", **glue)
+    build_vals = dict(values, own_sources=f"{prefix}.c", gen_sources=f"{cg_name}.c",
+                      generated_list=f"{cg_name}.c", gen_silence=" ".join(GEN_SILENCE),
+                      gen_silence_cmake=";".join(GEN_SILENCE), extra_include="", cmake_include="")
+    files["Makefile"] = render("Makefile", **build_vals)
+    files["CMakeLists.txt"] = render("CMakeLists.txt", **build_vals)
+    files["main.c"] = render("main.c", **values, **main_values(problem))
+    files["problem.json"] = problem_json(problem, terminal, "nlp", {
+        "prefix": prefix, "nw": ocp.nw, "ng": int(ocp.g_sym.shape[0]), "np": ocp.np_,
+        "sqp_options": SQP_OPTIONS, "sigma_r_uses_mu": bool(ocp.model.sensing_uses_xe)})
+    for name, text in files.items():
+        (out_dir / name).write_text(text)
+    shutil.copyfile(runtime_header(), out_dir / "pacgen_rt.h")
+    return sorted(list(files) + [f"{cg_name}.c", "pacgen_rt.h"])
+
+
+def _patch_iteration_counter(path: Path, cg_name: str) -> None:
+    """Expose the SQP iteration count: CasADi keeps it in a local variable of the generated solver.
+
+    One hidden, prefixed counter is added; the build fails loudly if CasADi's code changes shape.
+    """
+    text = path.read_text()
+    anchor, hook = "\n    iter_count++;\n", f"\n    iter_count++;\n    {cg_name}_sqp_iterations = iter_count;\n"
+    decl_anchor = "#ifndef casadi_int\n#define casadi_int long long int\n#endif\n"
+    if text.count(anchor) != 1 or text.count(decl_anchor) != 1:
+        raise SolverError(f"unexpected CasADi output in {path.name}: cannot attach the iteration counter")
+    text = text.replace(anchor, hook).replace(
+        decl_anchor, decl_anchor + f"\n/* pacgen: SQP iteration count of the last solve */\n"
+                                   f"casadi_int {cg_name}_sqp_iterations = 0;\n")
+    path.write_text(text)
+
+
+def _check_sigma_ref(model: Model, f: ca.Function) -> None:
+    """The C-side Sigma^r must equal the scipy solution (Luenberger solve, Kalman iterations)."""
+    p = model.problem
+    mu = p.mu0
+    ref = model.sigma_ref(p.r_x, p.r_u, mu)
+    got = np.asarray(f(p.r_x, p.r_u, mu))
+    if not np.allclose(got, ref, rtol=1e-9, atol=1e-12):
+        raise SolverError(f"Sigma^r for C differs from scipy's by {np.max(np.abs(got - ref)):.3g}; "
+                          "the Riccati iteration did not converge")
+
+
+def compile_dir(out_dir: Path, prefix: str) -> float:
+    """Run the generated Makefile; raise with the compiler's stderr on failure. Returns seconds."""
+    t0 = time.perf_counter()
+    proc = subprocess.run(["make", "-s", "-C", str(out_dir), "-j2", "all"], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise SolverError(f"compiling {out_dir} failed:\n{proc.stderr.strip()}")
+    return time.perf_counter() - t0
+
+
+def build(problem: Problem, backend: str, out: Path, prefix: str | None = None, compile: bool = True,
+          terminal: Terminal | None = None) -> BuildResult:
+    """Generate (and compile) one backend into ``out/<prefix>/``."""
+    prefix = check_prefix(prefix or default_prefix(problem, backend))
+    out_dir = Path(out) / prefix
+    if backend == "nlp":
+        files = generate_nlp(problem, out_dir, prefix, terminal)
+    elif backend == "rti":
+        from pacgen.codegen_rti import generate_rti
+
+        files = generate_rti(problem, out_dir, prefix, terminal)
+    else:
+        raise SpecError("--backend", f"unknown backend {backend!r} (nlp, rti)")
+    seconds = compile_dir(out_dir, prefix) if compile else 0.0
+    lib = out_dir / f"lib{prefix}.a"
+    ws = 0
+    if compile:
+        from pacgen.runtime import workspace_bytes
+
+        ws = workspace_bytes(out_dir)
+    return BuildResult(out_dir, prefix, files, seconds, lib.stat().st_size if lib.exists() else 0, ws)

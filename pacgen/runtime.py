@@ -1,0 +1,123 @@
+"""Load a compiled pacgen controller with cffi; same interface as the reference controller.
+
+The cdef is written here (cffi cannot parse CasADi's macros) from the sizes in problem.json;
+the workspace is opaque to Python and allocated once with ``P_workspace_size()`` bytes.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cffi
+import numpy as np
+
+from pacgen.errors import SolverError
+from pacgen.ocp import SolveResult
+
+CDEF = """
+typedef struct {{ int status; int iterations; double cost; double solve_time_s; }} {P}_info;
+typedef struct {P}_workspace {P}_workspace;
+unsigned long {P}_workspace_size(void);
+int {P}_init({P}_workspace *ws);
+int {P}_set_reference({P}_workspace *ws, const double *r_x, const double *r_u);
+int {P}_solve({P}_workspace *ws, const double *x, const double *mu_e, const double *Sigma_e, double *u);
+int {P}_estimate({P}_workspace *ws, const double *x, const double *u, const double *y_e,
+                 double *mu_e, double *Sigma_e);
+int {P}_sensing(const double *x, const double *u, const double *xe, double *C, double *D);
+void {P}_get_info(const {P}_workspace *ws, {P}_info *info);
+const char *{P}_status_message(int status);
+"""
+
+
+def _meta(directory: Path) -> dict:
+    path = directory / "problem.json"
+    if not path.is_file():
+        raise SolverError(f"{directory} holds no problem.json: is it a `pacgen build` output directory?")
+    return json.loads(path.read_text())
+
+
+def workspace_bytes(directory: Path) -> int:
+    return CController(directory).workspace_size
+
+
+class CController:
+    """A generated C controller driven through its shared library."""
+
+    def __init__(self, directory: str | Path):
+        directory = Path(directory)
+        meta = _meta(directory)
+        self.meta, self.prefix, self.backend = meta, meta["prefix"], meta["backend"]
+        self.name = self.backend
+        lib = directory / f"lib{self.prefix}.so"
+        if not lib.is_file():
+            raise SolverError(f"{lib} is missing: run `pacgen build` (or `make`) in {directory}")
+        prob = meta["problem"]
+        self.nx, self.nu = len(prob["A"]), len(prob["B"][0])
+        self.ne, self.nye = len(prob["Ae"]), len(prob["Sigma_y"])
+        self.nzeta = len(prob["Sigma_zeta"])
+        self.u_min, self.u_max = np.array(prob["u_min"], float), np.array(prob["u_max"], float)
+        self.ffi = cffi.FFI()
+        self.ffi.cdef(CDEF.format(P=self.prefix))
+        self.lib = self.ffi.dlopen(str(lib.resolve()))
+        self.workspace_size = int(self._fn("workspace_size")())
+        self._ws = self.ffi.new("char[]", self.workspace_size)
+        self.ws = self.ffi.cast(f"{self.prefix}_workspace *", self._ws)
+        self._u = self.ffi.new("double[]", self.nu)
+        self._info = self.ffi.new(f"{self.prefix}_info *")
+        self._fn("init")(self.ws)
+        self.r_x, self.r_u = np.array(prob["r_x"], float), np.array(prob["r_u"], float)
+
+    def _fn(self, name):
+        return getattr(self.lib, f"{self.prefix}_{name}")
+
+    def _arr(self, a, n):
+        a = np.ascontiguousarray(np.asarray(a, dtype=float).ravel())
+        if a.size != n:
+            raise ValueError(f"expected {n} values, got {a.size}")
+        return self.ffi.from_buffer("double[]", a), a
+
+    def set_reference(self, r_x, r_u) -> int:
+        (rx, _a), (ru, _b) = self._arr(r_x, self.nx), self._arr(r_u, self.nu)
+        code = self._fn("set_reference")(self.ws, rx, ru)
+        if code == 0:
+            self.r_x, self.r_u = np.array(r_x, float), np.array(r_u, float)
+        return code
+
+    def reset(self):
+        """Forget the previous plan (P_set_reference does, keeping the reference)."""
+        self.set_reference(self.r_x, self.r_u)
+
+    def solve(self, x, mu, Sigma) -> SolveResult:
+        (cx, _a), (cm, _b), (cS, _c) = self._arr(x, self.nx), self._arr(mu, self.ne), \
+            self._arr(Sigma, self.ne * self.ne)
+        code = self._fn("solve")(self.ws, cx, cm, cS, self._u)
+        self._fn("get_info")(self.ws, self._info)
+        info = self._info
+        return SolveResult(u=np.frombuffer(self.ffi.buffer(self._u), dtype=float).copy(), status=int(code),
+                           iterations=int(info.iterations), cost=float(info.cost),
+                           solve_time_s=float(info.solve_time_s))
+
+    def estimate(self, x, u, y, mu, Sigma):
+        mu = np.array(mu, float).copy()
+        Sigma = np.array(Sigma, float).copy()
+        args = [self._arr(x, self.nx), self._arr(u, self.nu), self._arr(y, self.nye)]
+        cmu = self.ffi.from_buffer("double[]", mu)
+        cS = self.ffi.from_buffer("double[]", Sigma)
+        code = self._fn("estimate")(self.ws, args[0][0], args[1][0], args[2][0], cmu, cS)
+        return code, mu, Sigma
+
+    def sensing(self, x, u, xe):
+        C = np.zeros(self.nye * self.ne)
+        D = np.zeros(self.nye * self.nzeta)
+        code = self._fn("sensing")(self._arr(x, self.nx)[0], self._arr(u, self.nu)[0], self._arr(xe, self.ne)[0],
+                                   self.ffi.from_buffer("double[]", C), self.ffi.from_buffer("double[]", D))
+        return code, C.reshape(self.nye, self.ne), D.reshape(self.nye, self.nzeta)
+
+    def status_message(self, code: int) -> str:
+        return self.ffi.string(self._fn("status_message")(code)).decode()
+
+
+def load(directory: str | Path) -> CController:
+    """``pacgen.load(DIR)``: the controller compiled in DIR."""
+    return CController(directory)
