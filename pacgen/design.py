@@ -1,14 +1,62 @@
-"""Terminal ingredients of the OCP: controller (13), costs (21b)/(22), terminal set (8h)."""
+"""Stabilizing design of Sections III-IV: terminal controller (13), terminal set O_inf(eta) (14)
+used as Z_f in (8h), Corollary 3 synthesis of (rho, W_c, M_c, P_c) from (23a)-(23c), and the
+numerical certificate printed by ``pacgen design``.
+
+Equations refer to ``shared/paper/pac-mpc-stability.md``. Choices the paper leaves open, or where
+its statements only hold with care, are documented at the function that makes them:
+
+* Z_f(M^e) = O_inf(gamma(M^e)) (Corollary 3). Every quantity "over Z_f" (theta_Lambda, (23a)) is
+  taken over the union of Z_f over all estimates, so one (rho, W_c, M_c, P_c) serves every step:
+  O_inf(eta) shrinks as eta grows (Corollary 2), and since gamma(M) >= h_e mu the union over the
+  covariances is O_inf(h_e mu) (or O_inf(eta_lo) when the sensing model does not involve xe).
+* When C^e or D^e involve xe, the predictor evaluates them at mu^e, so R, Sigma^r and Lambda
+  depend on the estimate; Corollary 3 is then certified on the design box of estimates
+  ``mu0 +- 3 sqrt(diag Sigma0)`` (:func:`mu_box`), an assumption the report states.
+* R-bar of (23a): the paper's proof of (18b) uses Sigma-bar+ = Lambda Sigma-bar Lambda^T + R-bar,
+  true when Lambda does not depend on (x, u). In general we take
+  R-bar = Lambda Sigma^r Lambda^T + Q + R(x, u) - Sigma^r (the one-step deviation of (20b) from
+  Sigma^r), which makes that identity exact and equals R(x, u) - R(r^x, r^u) when Lambda is constant.
+* Corollary 3 needs the estimator gain L = L(x, u) of (20). With the Kalman gain (L depends on
+  Sigma) (23a) bounds nothing: the certificate reports it as not applicable, P = "auto" uses
+  M_c = 0 (so only the control part (18a) holds) and W = "auto" is refused.
+* (23b) and (23c) are made strict by small documented factors (``TAU``, ``EPS_P``) so that every
+  margin is positive rather than zero up to rounding.
+* Assumptions 2-3 cannot hold for every measurement realization (the innovation moves mu^e by a
+  Gaussian amount): what the proof of Theorem 1 uses deterministically is their covariance part,
+  with the mean at its predicted value (unbiased by Assumption 1); the remainder is what the
+  probability prod(1 - eps_i) accounts for. (The paper's Theorems 1-2 print prod(eps_i); it should
+  read prod(1 - eps_i).) See :func:`assumption2_margin`, :func:`assumption3_margin`.
+"""
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import weakref
+
+import casadi as ca
 import numpy as np
 import scipy.linalg
+from scipy.optimize import linprog, minimize
 
-from pacgen.errors import DesignError
+from pacgen import sets
+from pacgen.errors import DesignError, SpecError
+from pacgen.model import Model, vech_np
 from pacgen.ocp import Terminal
 from pacgen.spec import Problem
 
+TAU = 1e-2           # (23b) is met with slack TAU * S_c
+EPS_P = 1e-2         # (23c): P_c solves the Lyapunov equation with (1 + EPS_P)(Q + K^T R K + M_c)
+M_SAFETY = 1e-2      # M_c of (23a) is inflated by this factor after the optimization
+N_VERIFY = 10_000    # sampled points of Z_f for (23a) and theta_Lambda verification
+N_ASSUME = 2_000     # sampled (x, u, M) for Assumptions 2-3
+MU_SIGMAS = 3.0      # design box of estimates: mu0 +- MU_SIGMAS sqrt(diag Sigma0)
+CHECK_TOL = 1e-9     # a margin >= -CHECK_TOL passes (LP / eigenvalue rounding)
+NOTE_PROBABILITY = ("Theorems 1-2 (and Corollaries 1-3): the probability of recursive feasibility at each "
+                    "step is prod_i (1 - eps_i); the paper's prod_i eps_i is a typo.")
+
+
+# ----------------------------------------------------------------------------- terminal controller (13)
 
 def lqr_gain(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
     """K_f of (13) (u = K_f x, so A + B K_f is stable) and the DARE solution of (A, B, Q_c, R_c)."""
@@ -18,29 +66,626 @@ def lqr_gain(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise DesignError(f"no LQR terminal controller: the DARE of (A, B, Q_c, R_c) has no solution ({exc})")
     K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    K[np.abs(K) < 1e-14 * max(1.0, np.max(np.abs(K)))] = 0.0  # exact zeros for inputs without effect
     return K, P
 
 
 def feedforward(problem: Problem, K_f: np.ndarray) -> np.ndarray:
     """F_f of (13) for r = (r^x, r^u): kappa_f = r^u + K_f (x - r^x), so r^x is the closed-loop steady state."""
-    return np.hstack([-K_f, np.eye(problem.nu)])
+    return np.hstack([-K_f, np.eye(problem.nu)]) + 0.0  # + 0.0: no negative zeros
+
+
+def reference_set(problem: Problem) -> sets.ReferenceSet:
+    """Admissible references H^r r <= K^r of (14): steady states inside the [reference] bounds."""
+    p = problem
+    return sets.reference_set(p.A, p.B, p.r_x, p.r_u, np.concatenate([p.r_x_min, p.r_u_min]),
+                              np.concatenate([p.r_x_max, p.r_u_max]))
+
+
+def steady_state_residual(problem: Problem, K_f, F_f, ref: sets.ReferenceSet) -> float:
+    """max over the admissible references (r0 and r0 + G e_j) of |x_ss - r^x| + |kappa_f(x_ss, r) - r^u|,
+    x_ss = (I - A - B K_f)^-1 B F_f r: zero iff the reference is the steady state of (11a), (13)."""
+    p = problem
+    A_K = p.A + p.B @ K_f
+    worst = 0.0
+    for r in [ref.r0] + [ref.r0 + ref.G[:, j] for j in range(ref.ntheta)]:
+        x_ss = np.linalg.solve(np.eye(p.nx) - A_K, p.B @ F_f @ r)
+        u_ss = K_f @ x_ss + F_f @ r
+        worst = max(worst, float(np.max(np.abs(x_ss - r[:p.nx]))), float(np.max(np.abs(u_ss - r[p.nx:]))))
+    return worst
+
+
+def terminal_controller(problem: Problem):
+    """(K_f, F_f) of (13): LQR of (A, B, Q_c, R_c) unless terminal.K_f is given; checked."""
+    p = problem
+    K = lqr_gain(p)[0] if p.K_f is None else np.array(p.K_f, float)
+    radius = max(abs(np.linalg.eigvals(p.A + p.B @ K)))
+    if radius >= 1.0:
+        raise DesignError(f"terminal.K_f does not stabilize A + B K_f (spectral radius {radius:.4g} >= 1), "
+                          "so no terminal set O_inf and no Lyapunov P_c (23c) exist")
+    return K, feedforward(p, K)
+
+
+# ----------------------------------------------------------------------------- design object
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Design:
+    """Everything designed for one problem; ``terminal`` is what the OCP uses."""
+
+    K_f: np.ndarray
+    F_f: np.ndarray
+    o_inf: sets.OInf
+    theta_Lambda: float
+    lambda_constant: bool
+    rho: float
+    W_c: float
+    S_c: float
+    M_c: np.ndarray
+    P_c: np.ndarray
+    mu_box: tuple | None            # (lo, hi) of estimates covered, when sensing involves xe
+    applicable: bool                # Corollary 3 applies (Luenberger-type gain of (20))
+    reason: str                     # why not, or why (23b) has no solution, else ""
+    sources: dict                   # {"W": "auto"|"given", "P": "auto"|"given"}
+    m_unit: np.ndarray              # quadratic bound of ||R-bar||_F^2 (M_c = W_c (1 + rho) m_unit)
+    terminal: Terminal
+    notes: tuple = ()
+
+
+_CACHE: "weakref.WeakKeyDictionary[Problem, Design]" = weakref.WeakKeyDictionary()
+_CONTENT_CACHE: dict = {}
+
+
+def _content_key(problem: Problem):
+    if callable(problem.C) or callable(problem.D):
+        return None
+    return json.dumps(problem.to_dict(), sort_keys=True, default=str)
+
+
+def synthesize(problem: Problem) -> Design:
+    """The stabilizing design (cached per problem: the same spec gives the same object)."""
+    if problem in _CACHE:
+        return _CACHE[problem]
+    key = _content_key(problem)
+    if key is not None and key in _CONTENT_CACHE:
+        d = _CONTENT_CACHE[key]
+    else:
+        d = _synthesize(problem)
+        if key is not None:
+            _CONTENT_CACHE[key] = d
+    _CACHE[problem] = d
+    return d
 
 
 def terminal(problem: Problem) -> Terminal:
-    """Terminal ingredients; "auto" weights need the Corollary 3 synthesis."""
-    K, P_dare = lqr_gain(problem) if problem.K_f is None else (problem.K_f, None)
-    if max(abs(np.linalg.eigvals(problem.A + problem.B @ K))) >= 1:
-        raise DesignError("terminal.K_f does not stabilize A + B K_f")
-    if isinstance(problem.P, str):
-        if P_dare is None:
-            P_dare = scipy.linalg.solve_discrete_lyapunov((problem.A + problem.B @ K).T,
-                                                           problem.Q + K.T @ problem.R @ K)
-        P_c = P_dare
-    else:
-        P_c = problem.P
+    """Terminal ingredients for the OCP (8): kappa_f (13), P_c (21b)/(23c), W_c (22)/(23b) and the
+    terminal set (8h) Z_f = O_inf(gamma(M-hat_N)) (off with options.terminal_set = false)."""
+    return synthesize(problem).terminal
+
+
+def mu_box(problem: Problem):
+    """Design box of estimates when C^e/D^e involve xe: mu0 +- 3 sqrt(diag Sigma0) (None otherwise)."""
+    if not Model(problem).sensing_uses_xe:
+        return None
+    s = MU_SIGMAS * np.sqrt(np.diag(problem.Sigma0))
+    return problem.mu0 - s, problem.mu0 + s
+
+
+# ----------------------------------------------------------------------------- Z_f domain
+
+class Domain:
+    """Union of Z_f = O_inf(gamma(M)) over the estimates, as a polytope in v = (x, theta[, mu])."""
+
+    def __init__(self, problem: Problem, o: sets.OInf, box):
+        p = problem
+        self.problem, self.o, self.box = p, o, box
+        self.nx, self.nth = p.nx, o.ref.ntheta
+        if box is None:
+            H = np.hstack([o.Hx, o.Hth])
+            h = o.h - o.Heta @ o.eta_lo
+            self.nmu = 0
+        else:
+            ne = p.ne
+            H = np.hstack([o.Hx, o.Hth, o.Heta @ p.h_e])
+            h = o.h.copy()
+            I = np.eye(ne)
+            pad = np.zeros((ne, p.nx + self.nth))
+            H = np.vstack([H, np.hstack([pad, I]), np.hstack([pad, -I])])
+            h = np.concatenate([h, box[1], -box[0]])
+            self.nmu = ne
+        self.H, self.h = sets.normalize(H, h)
+        self.lo, self.hi = sets.bounding_box(self.H, self.h)
+
+    def split(self, V):
+        V = np.atleast_2d(V)
+        nx, nth = self.nx, self.nth
+        x = V[:, :nx]
+        r = self.o.ref.r0 + V[:, nx:nx + nth] @ self.o.ref.G.T
+        mu = V[:, nx + nth:] if self.nmu else np.tile(self.problem.mu0, (len(V), 1))
+        return x, r, mu
+
+    def sample(self, n, seed):
+        return sets.sample(self.H, self.h, n, np.random.default_rng(seed), self.lo, self.hi)
+
+    def vertices(self):
+        try:
+            return sets.vertices(self.H, self.h)
+        except (DesignError, Exception):  # degenerate (flat) domains: sampling covers them
+            return np.zeros((0, self.H.shape[1]))
+
+
+# ----------------------------------------------------------------------------- symbolic pieces
+
+def _eval_map(f: ca.Function, *args):
+    """Evaluate a CasADi function column-wise on n points (args: arrays n x dim)."""
+    n = args[0].shape[0]
+    out = f.map(n)(*[np.asarray(a, float).T for a in args])
+    if isinstance(out, (list, tuple)):
+        return [np.asarray(o) for o in out]
+    return np.asarray(out)
+
+
+class _Sym:
+    """Lambda(x, u) and R-bar(x, u) of (20), (23a) as CasADi functions."""
+
+    def __init__(self, problem: Problem, K_f, F_f):
+        p, m = problem, Model(problem)
+        self.model = m
+        x, mu = ca.SX.sym("x", p.nx), ca.SX.sym("mu", p.ne)
+        r = ca.SX.sym("r", p.nx + p.nu)
+        u = ca.DM(K_f) @ x + ca.DM(F_f) @ r                      # kappa_f (13)
+        C, D = m.sensing(x, u, mu)
+        L = ca.DM(p.L) if p.gain == "luenberger" else None
+        self.luenberger = L is not None
+        if L is None:
+            return
+        Lam = ca.DM(p.Ae) + L @ C
+        self.lam_fro = ca.Function("lam_fro", [x, r, mu], [ca.sumsqr(Lam)])
+        Sz = ca.DM(p.Sigma_zeta)
+        R = L @ D @ Sz @ D.T @ L.T
+        Cr, Dr = m.sensing(r[:p.nx], r[p.nx:], mu)
+        Rr = L @ Dr @ Sz @ Dr.T @ L.T
+        Lam_r = ca.DM(p.Ae) + L @ Cr
+        self.lambda_constant = not bool(ca.depends_on(ca.vec(Lam), ca.vertcat(x, r, mu)))
+        Sr_v = ca.SX.sym("Sr", p.ne * p.ne)                       # column-major Sigma^r
+        Sr = ca.reshape(Sr_v, p.ne, p.ne)
+        Qe = ca.DM(p.Be @ p.Sigma_psi @ p.Be.T)
+        if self.lambda_constant:
+            Rbar = R - Rr                                         # (23a) as in the paper
+        else:
+            Rbar = Lam @ Sr @ Lam.T + Qe + R - Sr                 # exact one-step deviation (see module doc)
+        self.rbar_sq = ca.Function("rbar_sq", [x, r, mu, Sr_v], [ca.sumsqr(Rbar)])
+        self.lam_r_fro = ca.Function("lam_r", [r, mu], [ca.sumsqr(Lam_r)])
+
+    def sigma_r(self, r, mu):
+        p = self.model.problem
+        return self.model.sigma_ref(r[:p.nx], r[p.nx:], mu)
+
+    def rbar(self, problem, x, r, mu):
+        """||R-bar||_F^2 at n points."""
+        n = x.shape[0]
+        if self.lambda_constant:
+            Sr = np.zeros((n, problem.ne * problem.ne))
+        elif not self.model.sensing_uses_xe and np.allclose(r, r[0]):
+            Sr = np.tile(self.sigma_r(r[0], mu[0]).T.ravel(), (n, 1))
+        else:
+            Sr = np.array([self.sigma_r(r[i], mu[i]).T.ravel() for i in range(n)])
+        out = _eval_map(self.rbar_sq, x, r, mu, Sr)
+        return np.asarray(out).ravel()
+
+    def lam(self, x, r, mu):
+        return np.asarray(_eval_map(self.lam_fro, x, r, mu)).ravel()
+
+
+# ----------------------------------------------------------------------------- Corollary 3
+
+def _theta_lambda(sym: _Sym, dom: Domain, V) -> float:
+    """theta_Lambda = max over Z_f of ||Lambda(x, kappa_f(x, r))||_F^2 (Corollary 3): exact when
+    Lambda is constant, else the max over vertices and samples refined by a local optimization."""
+    x, r, mu = dom.split(V[:1])
+    if sym.lambda_constant:
+        return float(sym.lam(x, r, mu)[0])
+    vals = sym.lam(*dom.split(V))
+    best = float(vals.max())
+    cons = {"type": "ineq", "fun": lambda v: dom.h - dom.H @ v, "jac": lambda v: -dom.H}
+    for i in np.argsort(-vals)[:5]:
+        res = minimize(lambda v: -float(sym.lam(*dom.split(v[None]))[0]), V[i], constraints=[cons],
+                       method="SLSQP", options={"maxiter": 100})
+        if np.all(dom.H @ res.x <= dom.h + 1e-9):
+            best = max(best, -float(res.fun))
+    return best
+
+
+def _quadratic_bound(problem, sym: _Sym, dom: Domain, V_fit, seed=1):
+    """m_unit >= 0 with (x - r^x)^T m_unit (x - r^x) >= ||R-bar||_F^2 on Z_f, for (23a).
+
+    An LP over the entries of m_unit (minimizing tr(Y m_unit), Y = sum_k A_K^k A_K^k^T, i.e. the
+    trace of the P_c it adds through (23c)) with one constraint per point: the vertices and samples
+    of Z_f plus points close to r^x in many directions (the ratio's limit there is a squared
+    directional derivative). Cutting planes enforce m_unit >= 0; the violation is then maximized
+    over the polytope (SLSQP from the worst points) and any violating point added, and finally
+    m_unit is inflated by (1 + M_SAFETY) and verified by dense sampling in :func:`_verify_23a`.
+    """
+    p = problem
+    nx = p.nx
+    rng = np.random.default_rng(seed)
+    x, r, mu = dom.split(V_fit)
+    F = sym.rbar(p, x, r, mu)
+    if np.max(F, initial=0.0) <= 1e-300:
+        return np.zeros((nx, nx)), 0
+    # points near r^x: r^x + t d for small t, with the (theta, mu) of random fit points
+    pts = [V_fit]
+    span = np.maximum(dom.hi[:nx] - dom.lo[:nx], 1e-6)
+    dirs = np.vstack([np.eye(nx), -np.eye(nx), rng.standard_normal((8 * nx * nx, nx))])
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    base = V_fit[rng.integers(0, len(V_fit), len(dirs))].copy()
+    _, rb, _ = dom.split(base)
+    base[:, :nx] = rb[:, :nx] + 1e-4 * dirs * span
+    inside = np.all(base @ dom.H.T <= dom.h, axis=1)
+    pts.append(base[inside])
+    V = np.vstack(pts)
+    iu = np.triu_indices(nx)
+
+    def coef(Xt):
+        # x~^T M x~ = sum_{i<=j} c_ij M_ij with c_ii = x~_i^2, c_ij = 2 x~_i x~_j
+        C = Xt[:, iu[0]] * Xt[:, iu[1]]
+        C[:, iu[0] != iu[1]] *= 2.0
+        return C
+
+    A_K = dom.o.A_K                                          # A + B K_f
+    Y = scipy.linalg.solve_discrete_lyapunov(A_K, np.eye(nx))
+    cY = Y[iu]
+    cY = np.where(iu[0] == iu[1], cY, 2.0 * cY)
+    cuts = []
+    M = np.zeros((nx, nx))
+    for _ in range(8):
+        x, r, mu = dom.split(V)
+        F = sym.rbar(p, x, r, mu)
+        Xt = x - r[:, :nx]
+        nrm = np.maximum(np.sum(Xt ** 2, axis=1), 1e-300)
+        scale = 1.0 / nrm                                   # constraints per unit ||x~||^2
+        A_ub = -coef(Xt) * scale[:, None]
+        b_ub = -F * scale
+        if cuts:
+            A_ub = np.vstack([A_ub, -coef(np.array(cuts))])
+            b_ub = np.concatenate([b_ub, np.zeros(len(cuts))])
+        res = linprog(cY, A_ub=A_ub, b_ub=b_ub, bounds=[(None, None)] * len(cY), method="highs-ds")
+        if res.status != 0:
+            raise DesignError(f"no quadratic bound M_c for (23a) ({res.message}): ||R-bar||_F^2 does not "
+                              "vanish quadratically at the reference")
+        M = np.zeros((nx, nx))
+        M[iu] = res.x
+        M = M + M.T - np.diag(np.diag(M))
+        w, Vec = np.linalg.eigh(M)
+        if w[0] < -1e-12 * max(1.0, w[-1]):
+            cuts.extend(list(Vec[:, w < 0].T))
+            continue
+        # maximize the violation ratio over the polytope from the worst points
+        ratio = (F - np.sum((Xt @ M) * Xt, axis=1)) * scale
+        cons = {"type": "ineq", "fun": lambda v: dom.h - dom.H @ v, "jac": lambda v: -dom.H}
+
+        def neg_ratio(v, M=M):
+            xx, rr, mm = dom.split(v[None])
+            d = xx[0] - rr[0, :nx]
+            return -(sym.rbar(p, xx, rr, mm)[0] - d @ M @ d) / max(d @ d, 1e-12)
+
+        found = []
+        for i in np.argsort(-ratio)[:6]:
+            out = minimize(neg_ratio, V[i], constraints=[cons], method="SLSQP", options={"maxiter": 60})
+            if -out.fun > 1e-12 and np.all(dom.H @ out.x <= dom.h + 1e-9):
+                found.append(out.x)
+        if not found:
+            break
+        V = np.vstack([V, np.array(found)])
+    M = 0.5 * (M + M.T)
+    w, Vec = np.linalg.eigh(M)
+    M = (Vec * np.clip(w, 0.0, None)) @ Vec.T
+    return (1.0 + M_SAFETY) * M, len(V)
+
+
+def _verify_23a(problem, sym: _Sym, dom: Domain, m_unit, V):
+    """min over V of (x~^T M x~ - ||R-bar||^2) / ||x~||^2 (per unit W_c (1 + rho)), and the worst ratio."""
+    x, r, mu = dom.split(V)
+    F = sym.rbar(problem, x, r, mu)
+    Xt = x - r[:, :problem.nx]
+    nrm = np.sum(Xt ** 2, axis=1)
+    ok = nrm > 1e-16
+    q = np.sum((Xt @ m_unit) * Xt, axis=1)
+    rel = (q[ok] - F[ok]) / nrm[ok]
+    worst = float(np.max(F[ok] / np.maximum(q[ok], 1e-300))) if np.any(F[ok] > 0) else 0.0
+    return float(np.min(rel, initial=0.0)), worst
+
+
+def choose_rho_W(problem: Problem, theta: float):
+    """(rho, W_c, reason) from (23b) S_c <= W_c [1 - (1 + 1/rho) theta_Lambda^2].
+
+    W = "auto": minimize W_c (1 + rho) (the factor of M_c in (23a), hence of P_c) subject to (23b)
+    with slack TAU S_c; the optimum is rho = theta/(1 - theta), W_c = (1 + TAU) S_c / (1 - theta).
+    W given: the smallest rho meeting (23b) with slack TAU S_c (or half the available slack).
+    A design exists only if theta_Lambda < 1 (then some rho makes (1 + 1/rho) theta^2 < 1)."""
+    S = float(problem.S)
+    if theta >= 1.0:
+        reason = (f"(23b) needs (1 + 1/rho) theta_Lambda^2 < 1 for some rho > 0, i.e. theta_Lambda < 1, but "
+                  f"theta_Lambda = max ||Lambda||_F^2 over Z_f = {theta:.6g} >= 1 (Lambda = A^e + L C^e): the "
+                  "estimator (20) does not contract the covariance fast enough in the Frobenius norm; choose "
+                  "estimator.L so that ||A^e + L C^e||_F^2 < 1")
+        return 1.0, (float(problem.W) if not isinstance(problem.W, str) else float("nan")), reason
     if isinstance(problem.W, str):
-        raise DesignError("cost.W = 'auto' requires the Corollary 3 design")
-    W_c = float(problem.W)
-    empty = np.zeros((0, problem.nx))
-    return Terminal(K_f=K, F_f=feedforward(problem, K), P_c=P_c, W_c=W_c, Hx=empty,
-                    Hr=np.zeros((0, problem.nx + problem.nu)), Heta=np.zeros((0, problem.nc)), h=np.zeros(0))
+        rho = theta / (1.0 - theta) if theta > 0 else 1e6
+        return rho, (1.0 + TAU) * S / (1.0 - theta), ""
+    W, t = float(problem.W), theta ** 2
+    for slack in (TAU, None):
+        target = S * (1.0 + slack) if slack is not None else 0.5 * (S + W * (1.0 - t))
+        inv = (1.0 - target / W) / t - 1.0 if t > 0 else np.inf
+        if inv > 0:
+            return (1.0 / inv if np.isfinite(inv) else 1e6), W, ""
+        if W * (1.0 - t) <= S:
+            break
+    rho = theta / (1.0 - theta) if theta > 0 else 1e6
+    reason = (f"cost.W = {W:g} is too small for (23b): it needs W_c > S_c / (1 - theta_Lambda^2) = "
+              f"{S / (1.0 - t):.6g} (S_c = {S:g}, theta_Lambda = {theta:.6g}); use cost.W = \"auto\"")
+    return rho, W, reason
+
+
+def lyapunov_P(A_K, K_f, Q, R, M):
+    """P_c of (23c): P = A_K^T P A_K + (1 + EPS_P)(Q_c + K_f^T R_c K_f + M_c) (strict by EPS_P)."""
+    Z = (1.0 + EPS_P) * (Q + K_f.T @ R @ K_f + M)
+    P = scipy.linalg.solve_discrete_lyapunov(A_K.T, Z)
+    return 0.5 * (P + P.T)
+
+
+def _synthesize(problem: Problem) -> Design:
+    p = problem
+    K, F = terminal_controller(p)
+    ref = reference_set(p)
+    res = steady_state_residual(p, K, F, ref)
+    if res > 1e-8 * max(1.0, np.max(np.abs(ref.r0))):
+        raise DesignError(f"F_f of (13) does not make the reference the closed-loop steady state "
+                          f"(residual {res:.3g})")
+    o = sets.maximal_output_admissible_set(p, K, F, ref)
+    A_K = p.A + p.B @ K
+    box = mu_box(p)
+    dom = Domain(p, o, box)
+    sym = _Sym(p, K, F)
+    notes = [NOTE_PROBABILITY]
+    if box is not None:
+        notes.append("C^e/D^e involve xe (evaluated at mu^e): Corollary 3 is certified for estimates in "
+                     f"mu0 +- {MU_SIGMAS:g} sqrt(diag Sigma0) = [{_fmt(box[0])}, {_fmt(box[1])}]")
+    sources = {"W": "auto" if isinstance(p.W, str) else "given", "P": "auto" if isinstance(p.P, str) else "given"}
+    if not sym.luenberger:
+        reason = ("Corollary 3 needs the estimator (20) with a gain L = L(x, u); with estimator.gain = 'kalman' "
+                  "L depends on Sigma, so (23a)-(23b) do not bound the perception cost (18b)")
+        if isinstance(p.W, str):
+            raise DesignError(f"cost.W = 'auto': {reason}; give cost.W or use a Luenberger gain")
+        theta, rho, W, m_unit, applicable, lam_const = float("nan"), float("nan"), float(p.W), \
+            np.zeros((p.nx, p.nx)), False, False
+        notes.append("P_c = 'auto' uses M_c = 0 (control part (18a) only): " + reason)
+    else:
+        applicable, lam_const = True, sym.lambda_constant
+        V_fit = np.vstack([dom.vertices(), dom.sample(4000, seed=11)])
+        theta = _theta_lambda(sym, dom, V_fit)
+        rho, W, reason = choose_rho_W(p, theta)
+        if reason and isinstance(p.W, str):
+            raise DesignError(f"no stabilizing design (Corollary 3): {reason}")
+        m_unit, _ = _quadratic_bound(p, sym, dom, V_fit)
+    M_c = W * (1.0 + rho) * m_unit if np.isfinite(rho) else np.zeros((p.nx, p.nx))
+    P_c = lyapunov_P(A_K, K, p.Q, p.R, M_c) if isinstance(p.P, str) else np.array(p.P, float)
+    Hx, Hr, He, h = o.terminal_rows() if p.options["terminal_set"] else \
+        (np.zeros((0, p.nx)), np.zeros((0, p.nx + p.nu)), np.zeros((0, p.nc)), np.zeros(0))
+    term = Terminal(K_f=K, F_f=F, P_c=P_c, W_c=float(W), Hx=Hx, Hr=Hr, Heta=He, h=h)
+    return Design(K_f=K, F_f=F, o_inf=o, theta_Lambda=theta, lambda_constant=lam_const, rho=rho, W_c=float(W),
+                  S_c=float(p.S), M_c=M_c, P_c=P_c, mu_box=box, applicable=applicable,
+                  reason=reason,
+                  sources=sources, m_unit=m_unit, terminal=term, notes=tuple(notes))
+
+
+def _fmt(v):
+    return ", ".join(f"{float(a):.4g}" for a in np.atleast_1d(v))
+
+
+# ----------------------------------------------------------------------------- Assumptions 2-3
+
+def _random_psd(rng, n, count, scale):
+    """count random PSD matrices with eigenvalues uniform in [0, scale]."""
+    out = np.empty((count, n, n))
+    for k in range(count):
+        Qm, _ = np.linalg.qr(rng.standard_normal((n, n)))
+        out[k] = (Qm * rng.uniform(0.0, scale, n)) @ Qm.T
+    return out
+
+
+def _assumption_samples(problem: Problem, seed: int):
+    p = problem
+    rng = np.random.default_rng(seed)
+    box = mu_box(p)
+    xlo = np.where(np.isfinite(p.x_min), p.x_min, -10.0)
+    xhi = np.where(np.isfinite(p.x_max), p.x_max, 10.0)
+    ulo = np.where(np.isfinite(p.u_min), p.u_min, -10.0)
+    uhi = np.where(np.isfinite(p.u_max), p.u_max, 10.0)
+    n = N_ASSUME
+    x = rng.uniform(xlo, xhi, (n, p.nx))
+    u = rng.uniform(ulo, uhi, (n, p.nu))
+    if box is None:
+        mu = np.tile(p.mu0, (n, 1)) + rng.standard_normal((n, p.ne)) * np.sqrt(np.diag(p.Sigma0))
+    else:
+        mu = rng.uniform(box[0], box[1], (n, p.ne))
+    scale = 2.0 * max(float(np.max(np.linalg.eigvalsh(p.Sigma0))), 1e-6)
+    Sig = _random_psd(rng, p.ne, n, scale)
+    return rng, x, u, mu, Sig
+
+
+def _gamma_rows(m: Model, mu, S):
+    """gamma(M) of (9) at n points: S are n x ne x ne."""
+    s = np.array([vech_np(Si) for Si in S])
+    return np.asarray(_eval_map(m.gamma, mu, s)).T
+
+
+def _step(m: Model, f, x, u, mu, S):
+    from pacgen.model import unvech_np
+
+    s = np.array([vech_np(Si) for Si in S])
+    out = np.asarray(_eval_map(f, x, u, mu, s)).T
+    return np.array([unvech_np(o, m.problem.ne) for o in out])
+
+
+def assumption2_margin(problem: Problem, seed: int = 5) -> float:
+    """Assumption 2, covariance part: gamma(g-hat(M, x, u)) - gamma(g(M, y, x, u)) >= 0 over sampled
+    (x, u) in X x U, Sigma >= 0 and mu, with both means at the prediction (6a) (Assumption 1: the
+    estimator is unbiased; the innovation is what the probability prod(1 - eps_i) covers).
+    Returns the smallest difference over samples and constraints."""
+    p, m = problem, Model(problem)
+    _, x, u, mu, S = _assumption_samples(p, seed)
+    S_est = _step(m, m.covariance_step, x, u, mu, S)        # (20b)
+    S_hat = _step(m, m.predictor_step, x, u, mu, S)         # (6b) with Sigma^y
+    mu_n = mu @ p.Ae.T + p.Be @ p.mu_psi
+    return float(np.min(_gamma_rows(m, mu_n, S_hat) - _gamma_rows(m, mu_n, S_est)))
+
+
+def assumption3_margin(problem: Problem, seed: int = 6) -> float:
+    """Assumption 3 (monotonicity), in the form the proof of Theorem 1 uses it: for pairs
+    M1 = (mu, Sigma + Delta), M2 = (mu, Sigma) with Delta >= 0 (so gamma(M1) >= gamma(M2)),
+    gamma(g-hat(M1, x, u)) - gamma(g-hat(M2, x, u)) >= 0 over sampled (x, u, mu, Sigma, Delta).
+
+    The literal statement (any pair ordered by gamma) fails for every covariance-contracting
+    predictor (a pair with the larger mean offset and zero covariance against one with large
+    covariance), and the pairs the proof compares, (M_{k+1}, M-hat_{1|k}), have the same predicted
+    mean and Loewner-ordered covariances (Sigma_{k+1} <= Sigma-hat_{1|k} since L Sigma^y L^T >= 0).
+    Returns the smallest difference."""
+    p, m = problem, Model(problem)
+    rng, x, u, mu, S = _assumption_samples(p, seed)
+    scale = 2.0 * max(float(np.max(np.linalg.eigvalsh(p.Sigma0))), 1e-6)
+    Delta = _random_psd(rng, p.ne, len(S), scale)
+    g1 = _gamma_rows(m, mu, _step(m, m.predictor_step, x, u, mu, S + Delta))
+    g2 = _gamma_rows(m, mu, _step(m, m.predictor_step, x, u, mu, S))
+    return float(np.min(g1 - g2))
+
+
+def corollary2_margins(problem: Problem, d: Design, seed: int = 7):
+    """Informational: gamma(M) - gamma(g-hat(M, x, kappa_f(x, r))) on Z_f (Corollary 2's predictor
+    condition), (a) for Sigma >= Sigma-hat^r (the predictor's steady state at the reference) and
+    (b) for all sampled Sigma. (a) >= 0 means the tightening never grows under kappa_f from above
+    its steady state; (b) < 0 means that from below it grows back toward gamma(mu, Sigma-hat^r)."""
+    p, m = problem, Model(problem)
+    dom = Domain(p, d.o_inf, d.mu_box)
+    V = dom.sample(N_ASSUME, seed)
+    x, r, mu = dom.split(V)
+    u = x @ d.K_f.T + r @ d.F_f.T
+    rng = np.random.default_rng(seed)
+    scale = 2.0 * max(float(np.max(np.linalg.eigvalsh(p.Sigma0))), 1e-6)
+    Shr = _predictor_steady_state(p, m)
+    out = []
+    for base in (Shr, np.zeros((p.ne, p.ne))):
+        S = base + _random_psd(rng, p.ne, len(V), scale)
+        g0 = _gamma_rows(m, mu, S)
+        g1 = _gamma_rows(m, mu @ p.Ae.T + p.Be @ p.mu_psi, _step(m, m.predictor_step, x, u, mu, S))
+        out.append(float(np.min(g0 - g1)))
+    return out
+
+
+def _predictor_steady_state(p: Problem, m: Model):
+    """Sigma-hat^r: fixed point of the predictor (6b) at the reference (iterated from Sigma^r)."""
+    S = m.sigma_ref(p.r_x, p.r_u, p.mu0)
+    for _ in range(2000):
+        S_next = np.asarray(m.predictor_step(p.r_x, p.r_u, p.mu0, vech_np(S))).ravel()
+        from pacgen.model import unvech_np
+
+        S_next = unvech_np(S_next, p.ne)
+        if np.max(np.abs(S_next - S)) < 1e-14:
+            break
+        S = S_next
+    return S
+
+
+# ----------------------------------------------------------------------------- certificate
+
+@dataclasses.dataclass
+class Condition:
+    name: str
+    margin: float
+    passed: bool
+    detail: str = ""
+
+    def to_dict(self):
+        return {"name": self.name, "margin": self.margin, "passed": self.passed}
+
+
+def certificate(problem: Problem) -> tuple[Design, list[Condition], list[str]]:
+    """Every condition of the stabilizing design with its numerical margin (>= 0 passes)."""
+    p = problem
+    d = synthesize(p)
+    o, K = d.o_inf, d.K_f
+    A_K = p.A + p.B @ K
+    conds = []
+
+    def add(name, margin, detail="", passed=None):
+        margin = float(margin)
+        ok = (margin >= -CHECK_TOL) if passed is None else passed
+        conds.append(Condition(name, margin, bool(ok and np.isfinite(margin)), detail))
+
+    radius = max(abs(np.linalg.eigvals(A_K)))
+    add("(13) terminal controller: A + B K_f Schur stable (1 - spectral radius)", 1.0 - radius,
+        f"K_f {'given' if p.K_f is not None else 'LQR of (A, B, Q_c, R_c)'}")
+    res = steady_state_residual(p, K, d.F_f, o.ref)
+    add("(13) F_f: every admissible reference is the closed-loop steady state (-residual)", -res,
+        passed=res <= 1e-9)
+    adm = sets.admissibility_margins(p, K, o)
+    add("(14) O_inf admissible: X, U and chance rows (9) hold on O_inf (one LP per row)", adm.min(),
+        f"{len(adm)} rows")
+    inv = sets.invariance_margins(o)
+    add("(14) O_inf positively invariant under (11a), (13) (one LP per row)", inv.min(),
+        f"{o.n_rows} rows, determination index {o.index}")
+    cheb = sets.chebyshev_center(*d.o_inf.slice(o.eta_lo, np.concatenate([p.r_x, p.r_u])))[1]
+    add("(14) O_inf(eta) has an interior at the reference (Chebyshev radius, eta <= eta_lo)", cheb)
+    if d.applicable:
+        dom = Domain(p, o, d.mu_box)
+        V = np.vstack([dom.vertices(), dom.sample(N_VERIFY, seed=2024)])
+        rel, worst = _verify_23a(p, _Sym(p, K, d.F_f), dom, d.m_unit, V)
+        factor = d.W_c * (1.0 + d.rho)
+        lam_min = float(np.min(np.linalg.eigvalsh(d.M_c)))
+        add("(23a) x~' M_c x~ >= W_c (1 + rho) ||R-bar||_F^2 on Z_f (min slack / ||x~||^2, "
+            f"{len(V)} points) and M_c >= 0", min(factor * rel, lam_min + 0.0) if lam_min < 0 else factor * rel,
+            f"largest sampled ratio ||R-bar||^2 / bound = {worst:.4g}")
+        t = d.theta_Lambda ** 2
+        add("(23b) S_c <= W_c [1 - (1 + 1/rho) theta_Lambda^2]", d.W_c * (1.0 - (1.0 + 1.0 / d.rho) * t) - d.S_c,
+            d.reason)
+    else:
+        add("(23a) quadratic bound of the perception-cost increase", float("nan"), d.reason, passed=False)
+        add("(23b) S_c <= W_c [1 - (1 + 1/rho) theta_Lambda^2]", float("nan"), d.reason, passed=False)
+    Z = K.T @ p.R @ K + p.Q + d.M_c + A_K.T @ d.P_c @ A_K
+    add("(23c) P_c >= K_f' R_c K_f + Q_c + M_c + A_K' P_c A_K (min eigenvalue of the difference)",
+        float(np.min(np.linalg.eigvalsh(0.5 * ((d.P_c - Z) + (d.P_c - Z).T)))))
+    add("(23c) P_c > 0 (min eigenvalue)", float(np.min(np.linalg.eigvalsh(d.P_c))) - 0.0,
+        passed=bool(np.min(np.linalg.eigvalsh(d.P_c)) > 0))
+    add(f"Assumption 2 (sampled, {N_ASSUME}): gamma(g-hat) >= gamma(g), covariance part", assumption2_margin(p))
+    add(f"Assumption 3 (sampled, {N_ASSUME}): gamma(g-hat) monotone in Sigma (Loewner)", assumption3_margin(p))
+    notes = list(d.notes)
+    try:
+        a, b = corollary2_margins(p, d)
+        notes.append(f"Corollary 2 predictor condition gamma(g-hat(M, x, kappa_f)) <= gamma(M) on Z_f (info): "
+                     f"margin {a:.3g} for Sigma >= Sigma-hat^r, {b:.3g} over all sampled Sigma"
+                     + (" (below its steady state the tightening grows back toward gamma(mu, Sigma-hat^r) "
+                        "under kappa_f; Lemma 1 still applies wherever the shifted candidate is feasible)"
+                        if b < 0 else ""))
+    except (DesignError, SpecError) as exc:  # pragma: no cover - informational only
+        notes.append(f"Corollary 2 predictor condition: not evaluated ({exc})")
+    return d, conds, notes
+
+
+def to_json(d: Design, conds: list[Condition], notes: list[str]) -> dict:
+    def arr(a):
+        return np.asarray(a, float).tolist()
+
+    Hx, Hr, He, h = d.o_inf.terminal_rows()
+    return {
+        "conditions": [{**c.to_dict(), "margin": _num(c.margin)} for c in conds],
+        "K_f": arr(d.K_f), "F_f": arr(d.F_f), "P_c": arr(d.P_c), "M_c": arr(d.M_c),
+        "W_c": _num(d.W_c), "S_c": d.S_c, "rho": _num(d.rho), "theta_Lambda": _num(d.theta_Lambda),
+        "o_inf_rows": d.o_inf.n_rows, "o_inf_index": d.o_inf.index,
+        "terminal_rows": len(h), "eta_lo": arr(d.o_inf.eta_lo), "eta_hi": arr(d.o_inf.eta_hi),
+        "sources": d.sources, "notes": notes, "passed": all(c.passed for c in conds),
+    }
+
+
+def _num(v):
+    """JSON-safe float (NaN -> None)."""
+    v = float(v)
+    return v if np.isfinite(v) else None

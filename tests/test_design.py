@@ -1,0 +1,362 @@
+"""Stabilizing design (pacgen.design): controller (13), Corollary 3 (23a)-(23c), certificate,
+terminal constraint (8h) in the OCP, Lemma 1 along closed loops, feasibility region (Fig. 2).
+
+Every margin of the certificate is re-checked here independently of pacgen.design's own code.
+Equation numbers refer to shared/paper/pac-mpc-stability.md.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import tomllib
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from pacgen import cli, design, spec
+from pacgen.errors import DesignError
+from pacgen.model import Model, vech_np
+from pacgen.ocp import OCP, ReferenceController
+from pacgen.simulate import simulate
+
+EXAMPLES = ("paper_input", "paper_state")
+
+
+@pytest.fixture(scope="module", params=EXAMPLES)
+def cert(request):
+    p = spec.load(request.param)
+    d, conds, notes = design.certificate(p)
+    return p, d, conds, notes
+
+
+@pytest.fixture(scope="module")
+def p_input():
+    return spec.load("paper_input")
+
+
+@pytest.fixture(scope="module")
+def ctrl(p_input):
+    return ReferenceController(p_input)
+
+
+@pytest.fixture(scope="module")
+def p_kalman():
+    """paper_input with process noise B^e = 0.1 I and the Kalman gain of (20)."""
+    data = _toml("paper_input")
+    data["environment"]["B"] = [[0.1, 0.0], [0.0, 0.1]]
+    data["estimator"]["gain"] = "kalman"
+    del data["estimator"]["L"]
+    return spec.from_dict(data)
+
+
+def _toml(name="paper_input"):
+    return tomllib.loads(spec.builtin_text(name))
+
+
+def _write(tmp_path, data, fname="spec.toml"):
+    lines = []
+
+    def val(v):
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, list):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        return repr(float(v)) if isinstance(v, float) else str(v)
+
+    for k, v in data.items():
+        if not isinstance(v, (dict, list)) or (isinstance(v, list) and v and not isinstance(v[0], dict)):
+            lines.append(f"{k} = {val(v)}")
+    for k, v in data.items():
+        if isinstance(v, dict):
+            lines.append(f"[{k}]")
+            lines += [f"{a} = {val(b)}" for a, b in v.items()]
+        elif isinstance(v, list) and v and isinstance(v[0], dict):
+            for item in v:
+                lines.append(f"[[{k}]]")
+                lines += [f"{a} = {val(b)}" for a, b in item.items()]
+    path = tmp_path / fname
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+# ----------------------------------------------------------------------------- certificate
+
+def test_every_condition_passes(cert):
+    p, d, conds, notes = cert
+    for c in conds:
+        print(f"{p.name}: {'PASS' if c.passed else 'FAIL'} {c.margin:+.3e} {c.name}")
+    assert all(c.passed for c in conds), [c.name for c in conds if not c.passed]
+    names = " ".join(c.name for c in conds)
+    for key in ("(23a)", "(23b)", "(23c)", "Assumption 2", "Assumption 3", "invariant"):
+        assert key in names
+    assert any("prod_i (1 - eps_i)" in n for n in notes)
+
+
+def test_terminal_controller_13(cert):
+    p, d, *_ = cert
+    K, P = design.lqr_gain(p)
+    assert np.allclose(d.K_f, K)
+    assert max(abs(np.linalg.eigvals(p.A + p.B @ d.K_f))) < 1
+    # the reference is the closed-loop steady state of (11a), (13)
+    r = np.concatenate([p.r_x, p.r_u])
+    x_ss = np.linalg.solve(np.eye(p.nx) - p.A - p.B @ d.K_f, p.B @ d.F_f @ r)
+    assert np.allclose(x_ss, p.r_x, atol=1e-12)
+    assert np.allclose(d.K_f @ x_ss + d.F_f @ r, p.r_u, atol=1e-12)
+
+
+def test_user_K_f_accepted():
+    data = _toml("paper_input")
+    data["terminal"] = {"K_f": [[-0.3, -0.9], [0.0, 0.0]]}
+    p = spec.from_dict(data)
+    d = design.synthesize(p)
+    assert np.array_equal(d.K_f, np.array([[-0.3, -0.9], [0.0, 0.0]]))
+    assert design.terminal(p).h.shape[0] > 0
+    data["terminal"] = {"K_f": [[0.3, 0.0], [0.0, 0.0]]}
+    with pytest.raises(DesignError, match="does not stabilize"):
+        design.synthesize(spec.from_dict(data))
+
+
+def test_23c_by_numpy_eigenvalues(cert):
+    p, d, *_ = cert
+    A_K = p.A + p.B @ d.K_f
+    D = d.P_c - (d.K_f.T @ p.R @ d.K_f + p.Q + d.M_c + A_K.T @ d.P_c @ A_K)
+    lam = np.linalg.eigvals(0.5 * (D + D.T)).real
+    assert lam.min() > 0, lam
+    assert np.linalg.eigvals(d.P_c).real.min() > 0
+    assert np.array_equal(design.terminal(p).P_c, d.P_c)   # P = "auto" uses the (23c) design
+    print(f"{p.name}: (23c) min eigenvalue {lam.min():.4g}")
+
+
+def test_23b_and_theta(cert):
+    p, d, *_ = cert
+    Lam = p.Ae + p.L @ np.eye(p.ne)   # C^e = I in both examples: Lambda constant
+    theta = float(np.sum(Lam ** 2))
+    assert d.lambda_constant
+    assert theta == pytest.approx(d.theta_Lambda, rel=1e-12)
+    margin = d.W_c * (1 - (1 + 1 / d.rho) * theta ** 2) - p.S
+    assert d.rho > 0 and margin > 0
+    print(f"{p.name}: theta_Lambda {theta:.4g}, rho {d.rho:.4g}, (23b) margin {margin:.4g}")
+
+
+def _sample_Zf(p, d, n, rng):
+    """Points (x, mu) of the union of Z_f = O_inf(gamma(M)) (rejection sampling, own code)."""
+    Hx, Hr, He, h = d.o_inf.terminal_rows()
+    r = np.concatenate([p.r_x, p.r_u])
+    lo, hi = p.x_min, p.x_max
+    out_x, out_mu = [], []
+    while sum(len(a) for a in out_x) < n:
+        x = rng.uniform(lo, hi, (20000, p.nx))
+        if d.mu_box is None:
+            mu = np.tile(p.mu0, (len(x), 1))
+            eta = np.tile(d.o_inf.eta_lo, (len(x), 1))
+        else:
+            mu = rng.uniform(d.mu_box[0], d.mu_box[1], (len(x), p.ne))
+            eta = mu @ p.h_e.T          # gamma(M) >= h_e mu: the largest Z_f for this mean
+        ok = np.all(x @ Hx.T + (Hr @ r) + eta @ He.T <= h, axis=1)
+        out_x.append(x[ok])
+        out_mu.append(mu[ok])
+    return np.vstack(out_x)[:n], np.vstack(out_mu)[:n]
+
+
+def test_23a_on_sampled_Zf(cert):
+    """(23a) x~' M_c x~ >= W_c (1 + rho) ||R(x, kappa_f) - R(r)||_F^2 on 10^4 points of Z_f."""
+    p, d, *_ = cert
+    m = Model(p)
+    rng = np.random.default_rng(123)
+    X, MU = _sample_Zf(p, d, 10_000, rng)
+    r = np.concatenate([p.r_x, p.r_u])
+
+    def R(x, u, mu):
+        _, D = m.sensing_np(x, u, mu)
+        return p.L @ D @ p.Sigma_zeta @ D.T @ p.L.T
+
+    worst = np.inf
+    for x, mu in zip(X, MU):
+        u = d.K_f @ x + d.F_f @ r
+        Rbar = R(x, u, mu) - R(p.r_x, p.r_u, mu)
+        dx = x - p.r_x
+        slack = dx @ d.M_c @ dx - d.W_c * (1 + d.rho) * np.sum(Rbar ** 2)
+        worst = min(worst, slack)
+    assert worst >= -1e-12, worst
+    assert np.linalg.eigvalsh(d.M_c).min() >= -1e-12
+    print(f"{p.name}: (23a) min slack over 10^4 points of Z_f {worst:.4g}, M_c = {d.M_c.tolist()}")
+
+
+def test_json_output(capsys):
+    rc = cli.main(["design", "paper_input", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    for key in ("conditions", "K_f", "F_f", "P_c", "M_c", "W_c", "S_c", "rho", "theta_Lambda",
+                "o_inf_rows", "o_inf_index"):
+        assert key in out
+    assert all(set(c) >= {"name", "margin", "passed"} and c["passed"] for c in out["conditions"])
+    assert out["o_inf_rows"] > 0 and out["o_inf_index"] >= 1
+
+
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_design_command_fast(name, capsys):
+    design._CACHE.clear()
+    design._CONTENT_CACHE.clear()
+    t0 = time.perf_counter()
+    rc = cli.main(["design", name])
+    elapsed = time.perf_counter() - t0
+    out = capsys.readouterr().out
+    assert rc == 0 and "FAIL" not in out and "prod_i (1 - eps_i)" in out
+    assert elapsed < 30, elapsed
+    print(f"pacgen design {name}: {elapsed:.2f} s")
+
+
+def test_W_auto():
+    p = spec.load("paper_input").replace(W="auto")
+    d, conds, _ = design.certificate(p)
+    assert all(c.passed for c in conds)
+    th = d.theta_Lambda
+    assert d.W_c == pytest.approx((1 + design.TAU) * p.S / (1 - th))
+    assert d.rho == pytest.approx(th / (1 - th))
+    assert design.terminal(p).W_c == d.W_c
+
+
+def test_no_design_explained(tmp_path, capsys):
+    """Lambda = 0.9 I: ||Lambda||_F^2 = 1.62 >= 1, so (1 + 1/rho) theta^2 >= 1 for every rho."""
+    data = _toml("paper_input")
+    data["estimator"]["L"] = [[-0.1, 0.0], [0.0, -0.1]]
+    data["cost"]["W"] = "auto"
+    path = _write(tmp_path, data)
+    rc = cli.main(["design", str(path)])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "theta_Lambda" in err and ">= 1" in err and "estimator.L" in err
+    with pytest.raises(DesignError):
+        design.synthesize(spec.load(str(path)))
+    # with a given W the controller still runs, but the certificate fails (exit 2)
+    data["cost"]["W"] = 12.5
+    path = _write(tmp_path, data, "given.toml")
+    assert cli.main(["design", str(path)]) == 2
+    assert "(23b)" in capsys.readouterr().err
+
+
+def test_kalman_not_applicable(p_kalman):
+    d, conds, notes = design.certificate(p_kalman)
+    ReferenceController(p_kalman)  # P = 'auto' still gives a controller
+    assert not d.applicable
+    failed = [c.name for c in conds if not c.passed]
+    assert any("(23a)" in n for n in failed) and any("(23b)" in n for n in failed)
+    assert np.all(np.isfinite(d.P_c)) and d.terminal.h.shape[0] > 0
+    with pytest.raises(DesignError, match="kalman"):
+        design.synthesize(p_kalman.replace(W="auto"))
+
+
+def test_cached_per_problem(p_input):
+    a = design.terminal(p_input)
+    t0 = time.perf_counter()
+    b = design.terminal(p_input)
+    assert a is b and time.perf_counter() - t0 < 0.01
+    c = design.terminal(spec.load("paper_input"))   # same content -> same design
+    assert np.array_equal(a.h, c.h) and np.array_equal(a.P_c, c.P_c)
+
+
+# ----------------------------------------------------------------------------- terminal constraint (8h)
+
+def test_terminal_constraint_in_ocp(p_input, ctrl):
+    paper_input, ctrl_input = p_input, ctrl
+    T = ctrl_input.terminal
+    d = design.synthesize(paper_input)
+    Hx, Hr, He, h = d.o_inf.terminal_rows()
+    assert T.h.shape[0] == len(h) > 0 and np.array_equal(T.Hx, Hx)
+    off = paper_input.replace(options={**paper_input.options, "terminal_set": False})
+    assert design.terminal(off).h.shape[0] == 0
+    n_on = OCP(paper_input, T).g_sym.shape[0]
+    n_off = OCP(off, design.terminal(off)).g_sym.shape[0]
+    assert n_on - n_off == len(h)
+    # a solved plan ends in O_inf(gamma(M-hat_N))
+    ctrl_input.reset()
+    res = ctrl_input.solve(paper_input.x0, paper_input.mu0, paper_input.Sigma0)
+    assert res.status == 0
+    r = np.concatenate([paper_input.r_x, paper_input.r_u])
+    lhs = T.Hx @ res.plan_x[-1] + T.Hr @ r + T.Heta @ res.plan_gamma[-1]
+    assert np.all(lhs <= T.h + 1e-7)
+
+
+def test_paper_input_behaviour_kept(p_input, ctrl):
+    paper_input = p_input
+    tr = simulate(p_input, ctrl)
+    assert np.all(tr.status >= 0)
+    u2 = tr.u[:, 1]
+    assert u2[0] >= 0.5 and u2[1] >= 0.5
+    assert u2[-10:].max() < 0.05
+    assert np.allclose(tr.x[-1], paper_input.r_x, atol=1e-3)
+
+
+# ----------------------------------------------------------------------------- Lemma 1
+
+def test_lemma1_value_decrease(p_input, ctrl):
+    """V*(k+1) - V*(k) <= -l(xi_k, u_k) + 1e-6 wherever the shifted candidate is feasible (17b)."""
+    p, c = p_input, ctrl
+    ocp = c.ocp
+    checked, skipped, worst = 0, 0, -np.inf
+    for x0 in ([0.0, 0.0], [-3.0, 1.0], [1.0, -1.5]):
+        tr = simulate(p, c, x0=np.array(x0), steps=25)
+        for k in range(len(tr.plans) - 1):
+            a, b = tr.plans[k], tr.plans[k + 1]
+            if a.status != 0 or b.status != 0:
+                skipped += 1
+                continue
+            w = ocp.pack(a.plan_u, a.plan_x, np.array([vech_np(S) for S in a.plan_Sigma]),
+                         np.array([vech_np(S) for S in a.plan_Sigma_hat]))
+            prm_a = c.params(tr.x[k], tr.mu[k], tr.Sigma[k])
+            prm_b = c.params(tr.x[k + 1], tr.mu[k + 1], tr.Sigma[k + 1])
+            cand = ocp.shifted_guess(w, prm_a, prm_b)
+            if ocp.max_violation(cand, prm_b) > 1e-7:
+                skipped += 1
+                continue
+            delta = tr.cost[k + 1] - tr.cost[k] + tr.stage_cost[k]
+            worst = max(worst, delta)
+            assert delta <= 1e-6, (x0, k, delta)
+            checked += 1
+    print(f"Lemma 1: checked {checked} steps (skipped {skipped}), worst V(k+1) - V(k) + l = {worst:.3g}")
+    assert checked >= 30
+
+
+# ----------------------------------------------------------------------------- Fig. 2 region
+
+def test_region_matches_ocp(p_input, ctrl):
+    paper_input, ctrl_input = p_input, ctrl
+    from pacgen.feasibility import region_grid
+
+    g1, g2, mask, viol = region_grid(paper_input, ctrl_input, n=9, return_violation=True, refine=False)
+    assert mask.any() and not mask.all()
+    for idx in np.ndindex(g1.shape):
+        ctrl_input.reset()
+        res = ctrl_input.solve(np.array([g1[idx], g2[idx]]), paper_input.mu0, paper_input.Sigma0)
+        assert (res.status >= 0) == bool(mask[idx]), (g1[idx], g2[idx], viol[idx])
+    ctrl_input.reset()
+    # the refined grid agrees with the exhaustive one
+    full = region_grid(paper_input, ctrl_input, n=13, refine=False)[2]
+    fast = region_grid(paper_input, ctrl_input, n=13)[2]
+    assert np.array_equal(full, fast)
+
+
+def test_simulate_plot_under_10s(tmp_path):
+    out = tmp_path / "fig.png"
+    t0 = time.perf_counter()
+    rc = cli.main(["simulate", "paper_input", "--plot", str(out), "--x0", "0", "0", "--x0", "-3", "1",
+                   "--x0", "1", "-1.5"])
+    elapsed = time.perf_counter() - t0
+    assert rc == 0 and out.stat().st_size > 0
+    assert elapsed < 10, elapsed
+    print(f"simulate --plot with 3 trajectories and the region: {elapsed:.2f} s")
+
+
+def test_sigma_ref_consistent(p_input):
+    paper_input = p_input
+    """R-bar = 0 at the reference: Sigma^r solves the Lyapunov equation of (22)."""
+    m = Model(paper_input)
+    S = m.sigma_ref(paper_input.r_x, paper_input.r_u, paper_input.mu0)
+    Lam = paper_input.Ae + paper_input.L
+    _, D = m.sensing_np(paper_input.r_x, paper_input.r_u, paper_input.mu0)
+    R = paper_input.L @ D @ D.T @ paper_input.L.T
+    assert np.allclose(S, scipy.linalg.solve_discrete_lyapunov(Lam, R))
