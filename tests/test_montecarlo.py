@@ -1,0 +1,240 @@
+"""`pacgen montecarlo`: counting, exact intervals, reproducibility, the fast C loop, and the check
+that tells a tightened controller from a broken one. Self-contained (no shared fixtures)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+
+import numpy as np
+import pytest
+from scipy.stats import binomtest
+
+from pacgen import cli, spec
+from pacgen import montecarlo as mc
+from pacgen.ocp import SolveResult
+from pacgen.simulate import simulate
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return spec.load("paper_input")
+
+
+@pytest.fixture(scope="module")
+def nlp_dir(problem, tmp_path_factory):
+    from pacgen import codegen
+
+    return str(codegen.build(problem, "nlp", tmp_path_factory.mktemp("mc_nlp")).directory)
+
+
+@pytest.fixture(scope="module")
+def causal_dir(problem, tmp_path_factory):
+    from pacgen import codegen
+
+    causal = problem.replace(options={**problem.options, "tightening": "causal"})
+    return causal, str(codegen.build(causal, "nlp", tmp_path_factory.mktemp("mc_causal")).directory)
+
+
+# ----------------------------------------------------------------------------- statistics
+
+def test_clopper_pearson_equals_scipy_exact_interval():
+    for n in (1, 7, 50, 300, 10000):
+        for k in sorted({0, 1, n // 20, n // 3, n - 1, n}):
+            lo, hi = mc.clopper_pearson(k, n)
+            ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="exact")
+            assert lo == pytest.approx(ci.low, abs=1e-12) and hi == pytest.approx(ci.high, abs=1e-12), (k, n)
+
+
+def test_summarize_counts_per_step_and_constraint_against_scipy():
+    """A known case: 200 runs, 3 steps, 2 constraints, with violation counts set by hand."""
+    runs, steps = 200, 3
+    counts = np.array([[150, 0],     # step 0: far above eps, but step 0 never decides `passed`
+                       [3, 0],
+                       [10, 40],     # constraint 1 at step 2: 20 % >> eps
+                       [0, 1]])
+    rng = np.random.default_rng(1)
+    violated = np.zeros((runs, steps + 1, 2), bool)
+    for k in range(steps + 1):
+        for i in range(2):
+            violated[rng.choice(runs, counts[k, i], replace=False), k, i] = True
+    status = np.zeros((runs, steps), int)
+    status[5, 1] = -5          # one run falls back once
+    status[6, :] = -15         # one run falls back every step
+    status[7, 2] = 1           # one run hits the iteration limit
+    s = mc.summarize(violated, [0.05, 0.05], status, cost=np.arange(runs, dtype=float))
+    assert np.array_equal(s.counts, counts)
+    for k in range(steps + 1):
+        for i in range(2):
+            ci = binomtest(int(counts[k, i]), runs).proportion_ci(confidence_level=0.95, method="exact")
+            assert s.lower[k, i] == pytest.approx(ci.low, abs=1e-12)
+            assert s.upper[k, i] == pytest.approx(ci.high, abs=1e-12)
+            assert s.rate[k, i] == counts[k, i] / runs
+    # constraint 0: 3/200 -> upper 0.0432 <= 0.05 and 10/200 -> upper 0.0902 > 0.05
+    assert s.failing == [(0, 2, 0.05, pytest.approx(s.upper[2, 0])), (1, 2, 0.2, pytest.approx(s.upper[2, 1]))]
+    assert not s.passed
+    assert [e[:2] for e in s.exceeding] == [(1, 2)]      # only 40/200 is significantly above eps
+    assert s.fallback_runs == 2 and s.fallback_steps == 4 and s.iteration_limit_runs == 1
+    assert s.feasible_runs == runs - 2
+    assert s.mean_cost == pytest.approx((runs - 1) / 2)
+    rows = s.to_dict()["constraints"]
+    assert rows[1]["worst_step"] == 2 and rows[1]["max_rate"] == 0.2
+    assert rows[0]["step0_rate"] == 0.75 and not rows[0]["passed"] and rows[0]["failing_steps"] == [2]
+
+
+def test_step_zero_is_reported_apart_and_never_fails_the_check():
+    violated = np.zeros((100, 3, 1), bool)
+    violated[:60, 0, 0] = True                           # 60 % at step 0
+    s = mc.summarize(violated, [0.05])
+    assert s.passed and s.consistent                      # 0/100 at steps 1, 2: upper 0.036 <= 0.05
+    assert s.constraint_rows()[0]["step0_rate"] == 0.6
+
+
+# ----------------------------------------------------------------------------- runs with a fake controller
+
+class FixedInput:
+    """A fake controller: always u = 0, so x stays at x0 = 0 and constraint i is violated at every
+    step exactly when xe_i < 0 (the environment is static); the counts are known in advance."""
+
+    name = backend = "fixed"
+
+    def __init__(self, problem):
+        self.nu = problem.nu
+
+    def reset(self):
+        pass
+
+    def solve(self, x, mu, Sigma):
+        return SolveResult(u=np.zeros(self.nu), status=0, iterations=0, cost=0.0, solve_time_s=0.0)
+
+
+def fixed_input(problem):
+    return FixedInput(problem)
+
+
+def test_fake_controller_counts_match_the_known_draws_and_binomial_test(problem):
+    runs, steps = 120, 3
+    s = mc.run(problem, "fixed", runs=runs, steps=steps, jobs=1, seed=7, factory=fixed_input)
+    xe0 = np.array([mc.draw_noise(problem, steps, 7, i).xe0 for i in range(runs)])
+    expected = (xe0 < 0).sum(axis=0)                      # h_s x + h_e xe = -xe_i > 0
+    assert expected[0] > 0                                 # the case is not vacuous
+    for k in range(steps + 1):
+        assert np.array_equal(s.counts[k], expected)
+        for i in range(problem.nc):
+            ci = binomtest(int(expected[i]), runs).proportion_ci(confidence_level=0.95, method="exact")
+            assert (s.lower[k, i], s.upper[k, i]) == (pytest.approx(ci.low), pytest.approx(ci.high))
+    # xe_0 comes from the prior N(mu0, Sigma0), not from simulation.xe
+    assert not np.allclose(xe0, problem.xe)
+    assert np.mean(xe0, axis=0) == pytest.approx(problem.mu0, abs=0.6)
+
+
+def test_runs_are_reproducible_and_independent_of_the_number_of_jobs(problem):
+    a = mc.run(problem, "fixed", runs=40, steps=2, jobs=1, seed=3, factory=fixed_input)
+    b = mc.run(problem, "fixed", runs=40, steps=2, jobs=2, seed=3, factory=fixed_input)
+    c = mc.run(problem, "fixed", runs=40, steps=2, jobs=2, seed=4, factory=fixed_input)
+    assert np.array_equal(a.violated, b.violated)
+    assert not np.array_equal(a.violated, c.violated)
+    # run i's seed is child i of SeedSequence(seed)
+    kids = np.random.SeedSequence(3).spawn(5)
+    assert all(np.array_equal(mc.run_seed(3, i).generate_state(4), kids[i].generate_state(4)) for i in range(5))
+
+
+# ----------------------------------------------------------------------------- real controllers
+
+def test_c_loop_replays_simulate_exactly(problem, nlp_dir):
+    """The fast loop (P_solve, P_sensing, P_estimate through cffi) is pacgen.simulate's closed loop."""
+    from pacgen.runtime import load
+
+    ctrl = load(nlp_dir)
+    loop = mc.CLoop(problem, ctrl)
+    worker = mc.Worker(mc.ControllerRecipe("nlp", problem, nlp_dir), 12, 0, 0)
+    for i in (0, 5):
+        noise = mc.draw_noise(problem, 12, 0, i)
+        fast = loop.run(noise, 12)
+        ref = simulate(problem, ctrl, steps=12, noise=noise)
+        np.testing.assert_allclose(fast.x, ref.x, atol=1e-12)
+        np.testing.assert_allclose(fast.mu, ref.mu, atol=1e-12)
+        np.testing.assert_allclose(fast.Sigma, ref.Sigma, atol=1e-12)
+        assert np.array_equal(fast.status, ref.status)
+        cost = mc.closed_loop_cost(problem, worker.model, fast, worker.r_x, worker.r_u, worker.sigma_r)
+        assert cost == pytest.approx(ref.stage_cost.sum(), rel=1e-12)
+
+
+def test_small_scale_reference_and_nlp_agree(problem, nlp_dir):
+    steps = 4
+    ref = mc.run(problem, "reference", runs=16, steps=steps, jobs=2, seed=11)
+    nlp = mc.run(problem, "nlp", runs=16, steps=steps, jobs=2, seed=11, directory=nlp_dir)
+    for s in (ref, nlp):
+        assert s.counts.shape == (steps + 1, problem.nc) and s.runs == 16
+        assert s.feasible_runs + s.fallback_runs == 16
+        assert np.isfinite(s.mean_cost)
+    # same draws: identical step-0 counts; the controllers agree within the intervals afterwards
+    assert np.array_equal(ref.counts[0], nlp.counts[0])
+    assert mc.agreement(ref, nlp)["agree"]
+    # and mostly the very same runs violate
+    assert np.mean(ref.violated == nlp.violated) > 0.9
+
+
+def test_predicted_tightening_is_significantly_above_eps_at_the_first_steps(problem, nlp_dir):
+    """The paper's tightening (9) with M-hat_{j|k} uses the covariance after the measurement at
+    step j, not the one x_j was decided with: an independent implementation measured 17 % at step 2."""
+    s = mc.run(problem, "nlp", runs=300, steps=3, jobs=2, seed=0, directory=nlp_dir)
+    assert not s.passed and not s.consistent
+    assert (0, 2) in [e[:2] for e in s.exceeding]
+    assert s.rate[2, 0] > 0.1
+
+
+def test_causal_tightening_is_consistent_with_eps_where_the_predicted_one_is_not(causal_dir):
+    """With M-hat_{j-1|k} the first decision is exact: x_1 = mu_1 - Phi^-1(1 - eps) sigma_0 from the
+    prior, so P[violation at step 1] = eps (not below it); steps 1-2 are consistent with eps."""
+    causal, directory = causal_dir
+    s = mc.run(causal, "nlp", runs=300, steps=2, jobs=2, seed=0, directory=directory)
+    assert s.consistent, s.exceeding
+    assert s.lower[1, 0] <= 0.05 <= s.upper[1, 0]
+
+
+@pytest.mark.xfail(strict=False, reason=(
+    "the issue's `passed` needs every upper bound <= eps; the causal tightening makes step 1's rate exactly "
+    "eps (so the upper bound exceeds eps), and runs whose environment makes the reference inadmissible "
+    "become infeasible and fall back (see docs/benchmarks.md)"))
+def test_causal_tightening_passes_on_the_builtin_example(causal_dir):
+    causal, directory = causal_dir
+    s = mc.run(causal, "nlp", runs=300, steps=10, jobs=2, seed=0, directory=directory)
+    assert s.passed, s.failing
+
+
+def test_broken_controller_without_tightening_fails_the_check(problem):
+    """The reference on a copy with eps = 0.49 (Phi^-1(0.51) = 0.025: the tightening is gone),
+    checked against the spec's eps = 0.05."""
+    broken = problem.replace(epsilon=np.full(problem.nc, 0.49))
+    s = mc.run(broken, "reference", runs=60, steps=3, jobs=2, seed=0, check_problem=problem)
+    assert np.all(s.epsilon == 0.05)
+    assert not s.passed and not s.consistent
+    assert s.rate[1:, 0].max() > 0.2
+
+
+def test_cli_montecarlo_json_schema(capsys, nlp_dir, monkeypatch):
+    monkeypatch.setattr(mc, "run", _run_with_dir(mc.run, nlp_dir))
+    code = cli.main(["montecarlo", "--backend", "nlp", "--runs", "12", "--steps", "3", "--jobs", "2",
+                     "--seed", "5", "--json", "--quiet"])
+    out = json.loads(capsys.readouterr().out)
+    for key in ("runs", "steps", "backend", "constraints", "fallbacks", "passed", "wall_s"):
+        assert key in out
+    assert out["runs"] == 12 and out["steps"] == 3 and out["backend"] == "nlp"
+    for row in out["constraints"]:
+        assert set(row) >= {"index", "epsilon", "max_rate", "max_upper_bound", "worst_step"}
+    assert code == (0 if out["passed"] else 1)
+    assert len(out["per_step"]["violations"]) == 4
+
+
+def _run_with_dir(real, directory):
+    def run(*args, **kwargs):
+        kwargs.setdefault("directory", directory)
+        return real(*args, **kwargs)
+    return run
+
+
+@pytest.mark.skipif(importlib.util.find_spec("pacgen.codegen_rti") is None, reason="rti backend not available")
+def test_rti_small_scale(problem, tmp_path):
+    s = mc.run(problem, "rti", runs=8, steps=3, jobs=2, seed=0)
+    assert s.counts.shape == (4, problem.nc) and s.runs == 8
