@@ -69,9 +69,9 @@ def _print_certificate(problem):
         from pacgen.design import certificate
     except ImportError:
         return
-    cert = certificate(problem)
-    failed = [c for c in cert.conditions if not c.passed]
-    print(f"design certificate: {len(cert.conditions) - len(failed)}/{len(cert.conditions)} conditions pass"
+    _, conditions, _ = certificate(problem)  # (design, conditions, notes)
+    failed = [c for c in conditions if not c.passed]
+    print(f"design certificate: {len(conditions) - len(failed)}/{len(conditions)} conditions pass"
           + ("" if not failed else " (failing: " + ", ".join(c.name for c in failed) + ")"))
 
 

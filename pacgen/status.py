@@ -42,7 +42,7 @@ def message(code: int) -> str:
         return REASONS.get(code, "unknown status")
     if code in REASONS:
         return REASONS[code] + "; applied the shifted previous plan"
-    if code - TERMINAL_OFFSET in REASONS:
+    if code - TERMINAL_OFFSET in REASONS and code - TERMINAL_OFFSET < 0:  # -11..-15 (not -10, -9)
         return REASONS[code - TERMINAL_OFFSET] + "; applied the terminal controller, clipped to the input bounds"
     return "unknown status"
 

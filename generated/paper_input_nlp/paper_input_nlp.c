@@ -24,14 +24,14 @@ int paper_input_nlp_cs_sensing(const casadi_real **arg, casadi_real **res, casad
 extern casadi_int paper_input_nlp_casadi_sqp_iterations;
 
 enum { NX = paper_input_nlp_NX, NU = paper_input_nlp_NU, NE = paper_input_nlp_NE, NYE = paper_input_nlp_NYE, N = paper_input_nlp_N, NZ = 2,
-       NS = 3, NW = 70, NG = 70, NP = 14 };
+       NS = 3, NW = 70, NG = 91, NP = 14 };
 
 /* Problem data, printed with %.17g. */
 static const double lbw[NW] = {-5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07};
 static const double ubw[NW] = {5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY};
-static const double lbg[NG] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY};
-static const double ubg[NG] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0};
-static const double K_f[NU * NX] = {-0.4918961217253161, -1.0039862662942522, -0, -0};          /* terminal gain (13) */
+static const double lbg[NG] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY};
+static const double ubg[NG] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, -2.0014142135623731, -0.0014142135623730952, 10, 10, 10, 3.5922769559204397, 5.352173066771714, 0, 0, -0.36495819999812135, -0.8827678291804999, -1.2127186689966942, -0.67470468718633714, -1.8526290481142484, -0.30663138748673158, -2.0641483679589259, -0.057855714359316385, -2.076908799863773, 0.032771727488583084, -2.0422350081131535, 0.038625270316272609};
+static const double K_f[NU * NX] = {-0.4918961217253161, -1.0039862662942522, 0, 0};          /* terminal gain (13) */
 static const double F_f[NU * (NX + NU)] = {0.4918961217253161, 1.0039862662942522, 1, 0, 0, 0, 0, 1};   /* terminal feedforward (13) */
 static const double A_sys[NX * NX] = {1, 1, 0, 1};           /* (11a) */
 static const double B_sys[NX * NU] = {0.5, 0, 1, 0};
@@ -103,21 +103,21 @@ static int fallback(paper_input_nlp_workspace *ws, const double *x, int reason, 
  * terminal controller from x; both re-simulated through (8b)-(8d) by the generated `guess`. */
 static void initial_guess(paper_input_nlp_workspace *ws, const double *x) {
     int k;
+    double ug[N * NU]; /* the guess's inputs: ws->useq keeps the last plan for the fallback */
     if (ws->has_plan) {
-        double xN[NX];
-        pgrt_copy(ws->z + (N - 1) * (NW / N) + NU, xN, NX);
-        pgrt_shift_inputs(ws->useq, N, NU);
-        pgrt_terminal_control(K_f, F_f, xN, ws->r_x, ws->r_u, NX, NU, u_min, u_max, ws->useq + (N - 1) * NU);
+        pgrt_copy(ws->useq, ug, N * NU);
+        pgrt_shift_inputs(ug, N, NU);
+        pgrt_terminal_control(K_f, F_f, ws->x_end, ws->r_x, ws->r_u, NX, NU, u_min, u_max, ug + (N - 1) * NU);
     } else {
         double xk[NX], xn[NX];
         pgrt_copy(x, xk, NX);
         for (k = 0; k < N; ++k) {
-            pgrt_terminal_control(K_f, F_f, xk, ws->r_x, ws->r_u, NX, NU, u_min, u_max, ws->useq + k * NU);
-            pgrt_linear_step(A_sys, B_sys, xk, ws->useq + k * NU, NX, NU, xn);
+            pgrt_terminal_control(K_f, F_f, xk, ws->r_x, ws->r_u, NX, NU, u_min, u_max, ug + k * NU);
+            pgrt_linear_step(A_sys, B_sys, xk, ug + k * NU, NX, NU, xn);
             pgrt_copy(xn, xk, NX);
         }
     }
-    ws->arg[0] = ws->useq;
+    ws->arg[0] = ug;
     ws->arg[1] = ws->p;
     ws->res[0] = ws->z;
     call(paper_input_nlp_cs_guess, ws);
@@ -150,7 +150,7 @@ API int paper_input_nlp_solve(paper_input_nlp_workspace *ws, const double x[pape
     int reason, status, k;
     if (!ws || !u) return paper_input_nlp_NULL_POINTER;
     ws->info.iterations = 0;
-    if (!x || !mu_e || !Sigma_e) return finish(ws, t0, fallback(ws, NULL, paper_input_nlp_NULL_POINTER, u), u);
+    if (!x || !mu_e || !Sigma_e) return finish(ws, t0, fallback(ws, x, paper_input_nlp_NULL_POINTER, u), u);
     reason = pgrt_check_inputs(x, NX, mu_e, NE, Sigma_e);
     if (reason) return finish(ws, t0, fallback(ws, x, reason, u), u);
     if (sigma_r_uses_mu) compute_sigma_ref(ws, mu_e);
@@ -187,6 +187,7 @@ API int paper_input_nlp_solve(paper_input_nlp_workspace *ws, const double x[pape
     kkt = kkt_residual(ws);
     status = (kkt <= KKT_TOL) ? paper_input_nlp_OK : paper_input_nlp_ITERATION_LIMIT;
     for (k = 0; k < N; ++k) pgrt_copy(ws->z + k * (NW / N), ws->useq + k * NU, NU);
+    pgrt_copy(ws->z + (N - 1) * (NW / N) + NU, ws->x_end, NX);
     ws->has_plan = 1;
     ws->steps_since = 0;
     ws->info.cost = ws->f;

@@ -5,7 +5,7 @@
  * horizon paper_input_nlp_N = 10. Generated from the problem in problem.json; do not edit.
  *
  * Usage: allocate a paper_input_nlp_workspace (static storage or the stack: the type is complete here, about
- * 51.9 KiB), call paper_input_nlp_init once, then per sampling time paper_input_nlp_solve and paper_input_nlp_estimate.
+ * 63.1 KiB), call paper_input_nlp_init once, then per sampling time paper_input_nlp_solve and paper_input_nlp_estimate.
  * No function allocates heap memory. All arrays are double, matrices row-major.
  * Thread safety: one workspace per thread is not enough: the CasADi-generated SQP keeps per-library solver memory, so call the functions of one library from one thread at a time.
  * Units are those of the problem specification (the library does not rescale).
@@ -24,7 +24,7 @@ extern "C" {
 #define paper_input_nlp_N 10    /* prediction horizon N */
 #define paper_input_nlp_NC 2    /* chance constraints (4) */
 #define paper_input_nlp_NW 70   /* NLP decision variables */
-#define paper_input_nlp_NG 70   /* NLP constraints */
+#define paper_input_nlp_NG 91   /* NLP constraints */
 
 /* Status codes returned by paper_input_nlp_solve / paper_input_nlp_estimate (text: paper_input_nlp_status_message).
  * 0 success; > 0 usable result with a warning; < 0 error. On every error paper_input_nlp_solve still writes
@@ -32,7 +32,7 @@ extern "C" {
  * codes -11..-19 (same reason - 10) the terminal controller (13) clipped to the bounds. */
 #define paper_input_nlp_OK 0
 #define paper_input_nlp_ITERATION_LIMIT 1        /* solver stopped early; constraints hold, plan used */
-#define paper_input_nlp_NULL_POINTER (-1)        /* a required pointer was NULL (nothing written) */
+#define paper_input_nlp_NULL_POINTER (-1)        /* a required pointer was NULL (see paper_input_nlp_solve) */
 #define paper_input_nlp_NONFINITE_INPUT (-2)     /* x, mu_e or Sigma_e has NaN/Inf */
 #define paper_input_nlp_SIGMA_NOT_SYMMETRIC (-3) /* Sigma_e not symmetric (tolerance 1e-9 relative) */
 #define paper_input_nlp_SIGMA_INDEFINITE (-4)    /* Sigma_e not positive semidefinite */
@@ -50,12 +50,13 @@ typedef struct {
 typedef struct paper_input_nlp_workspace {
     const double *arg[20];  /* CasADi work arrays */
     double *res[10];
-    long long iw[700];
-    double w[5525];
+    long long iw[805];
+    double w[6851];
     double z[70], z0[70], lam_x[70], grad[70], grad_f[70];  /* decision vector, multipliers */
-    double g[70], lam_g[70];
+    double g[91], lam_g[91];
     double p[14];  /* OCP parameters (8i) */
-    double useq[20];  /* current plan u_0..u_(N-1) */
+    double useq[20];  /* last successful plan u_0..u_(N-1) */
+    double x_end[2];  /* its predicted terminal state x_N */
     double f;
     double r_x[2], r_u[2], sigma_r[4];
     int has_plan, steps_since;
@@ -76,7 +77,9 @@ int paper_input_nlp_set_reference(paper_input_nlp_workspace *ws, const double r_
 
 /* Solve the OCP (8) for the measured state x (paper_input_nlp_NX), the environment estimate mu_e (paper_input_nlp_NE)
  * and its covariance Sigma_e (paper_input_nlp_NE x paper_input_nlp_NE, row-major, symmetric PSD), and write the input
- * u_0 (10) to u (paper_input_nlp_NU). u is written on every status except paper_input_nlp_NULL_POINTER. */
+ * u_0 (10) to u (paper_input_nlp_NU). u is written on every status, except when ws or u itself is NULL
+ * (then paper_input_nlp_NULL_POINTER is returned and nothing is written); a NULL x, mu_e or Sigma_e gives
+ * paper_input_nlp_NULL_POINTER + paper_input_nlp_TERMINAL_OFFSET or paper_input_nlp_NULL_POINTER with a safe u as for any error. */
 int paper_input_nlp_solve(paper_input_nlp_workspace *ws, const double x[paper_input_nlp_NX], const double mu_e[paper_input_nlp_NE],
                const double Sigma_e[paper_input_nlp_NE * paper_input_nlp_NE], double u[paper_input_nlp_NU]);
 

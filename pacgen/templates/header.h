@@ -30,7 +30,7 @@ ${backend_defines}
  * codes -11..-19 (same reason - 10) the terminal controller (13) clipped to the bounds. */
 #define ${P}_OK 0
 #define ${P}_ITERATION_LIMIT 1        /* solver stopped early; constraints hold, plan used */
-#define ${P}_NULL_POINTER (-1)        /* a required pointer was NULL (nothing written) */
+#define ${P}_NULL_POINTER (-1)        /* a required pointer was NULL (see ${P}_solve) */
 #define ${P}_NONFINITE_INPUT (-2)     /* x, mu_e or Sigma_e has NaN/Inf */
 #define ${P}_SIGMA_NOT_SYMMETRIC (-3) /* Sigma_e not symmetric (tolerance 1e-9 relative) */
 #define ${P}_SIGMA_INDEFINITE (-4)    /* Sigma_e not positive semidefinite */
@@ -63,7 +63,9 @@ int ${P}_set_reference(${P}_workspace *ws, const double r_x[${P}_NX], const doub
 
 /* Solve the OCP (8) for the measured state x (${P}_NX), the environment estimate mu_e (${P}_NE)
  * and its covariance Sigma_e (${P}_NE x ${P}_NE, row-major, symmetric PSD), and write the input
- * u_0 (10) to u (${P}_NU). u is written on every status except ${P}_NULL_POINTER. */
+ * u_0 (10) to u (${P}_NU). u is written on every status, except when ws or u itself is NULL
+ * (then ${P}_NULL_POINTER is returned and nothing is written); a NULL x, mu_e or Sigma_e gives
+ * ${P}_NULL_POINTER + ${P}_TERMINAL_OFFSET or ${P}_NULL_POINTER with a safe u as for any error. */
 int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_e[${P}_NE],
                const double Sigma_e[${P}_NE * ${P}_NE], double u[${P}_NU]);
 

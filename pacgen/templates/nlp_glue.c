@@ -103,21 +103,21 @@ static int fallback(${P}_workspace *ws, const double *x, int reason, double *u) 
  * terminal controller from x; both re-simulated through (8b)-(8d) by the generated `guess`. */
 static void initial_guess(${P}_workspace *ws, const double *x) {
     int k;
+    double ug[N * NU]; /* the guess's inputs: ws->useq keeps the last plan for the fallback */
     if (ws->has_plan) {
-        double xN[NX];
-        pgrt_copy(ws->z + (N - 1) * (NW / N) + NU, xN, NX);
-        pgrt_shift_inputs(ws->useq, N, NU);
-        pgrt_terminal_control(K_f, F_f, xN, ws->r_x, ws->r_u, NX, NU, u_min, u_max, ws->useq + (N - 1) * NU);
+        pgrt_copy(ws->useq, ug, N * NU);
+        pgrt_shift_inputs(ug, N, NU);
+        pgrt_terminal_control(K_f, F_f, ws->x_end, ws->r_x, ws->r_u, NX, NU, u_min, u_max, ug + (N - 1) * NU);
     } else {
         double xk[NX], xn[NX];
         pgrt_copy(x, xk, NX);
         for (k = 0; k < N; ++k) {
-            pgrt_terminal_control(K_f, F_f, xk, ws->r_x, ws->r_u, NX, NU, u_min, u_max, ws->useq + k * NU);
-            pgrt_linear_step(A_sys, B_sys, xk, ws->useq + k * NU, NX, NU, xn);
+            pgrt_terminal_control(K_f, F_f, xk, ws->r_x, ws->r_u, NX, NU, u_min, u_max, ug + k * NU);
+            pgrt_linear_step(A_sys, B_sys, xk, ug + k * NU, NX, NU, xn);
             pgrt_copy(xn, xk, NX);
         }
     }
-    ws->arg[0] = ws->useq;
+    ws->arg[0] = ug;
     ws->arg[1] = ws->p;
     ws->res[0] = ws->z;
     call(${prefix}_cs_guess, ws);
@@ -150,7 +150,7 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
     int reason, status, k;
     if (!ws || !u) return ${P}_NULL_POINTER;
     ws->info.iterations = 0;
-    if (!x || !mu_e || !Sigma_e) return finish(ws, t0, fallback(ws, NULL, ${P}_NULL_POINTER, u), u);
+    if (!x || !mu_e || !Sigma_e) return finish(ws, t0, fallback(ws, x, ${P}_NULL_POINTER, u), u);
     reason = pgrt_check_inputs(x, NX, mu_e, NE, Sigma_e);
     if (reason) return finish(ws, t0, fallback(ws, x, reason, u), u);
     if (sigma_r_uses_mu) compute_sigma_ref(ws, mu_e);
@@ -187,6 +187,7 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
     kkt = kkt_residual(ws);
     status = (kkt <= KKT_TOL) ? ${P}_OK : ${P}_ITERATION_LIMIT;
     for (k = 0; k < N; ++k) pgrt_copy(ws->z + k * (NW / N), ws->useq + k * NU, NU);
+    pgrt_copy(ws->z + (N - 1) * (NW / N) + NU, ws->x_end, NX);
     ws->has_plan = 1;
     ws->steps_since = 0;
     ws->info.cost = ws->f;
