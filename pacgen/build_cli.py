@@ -27,6 +27,21 @@ def _available(backend: str) -> bool:
     return True
 
 
+def _rti_options(args):
+    """The --rti-* options as a context for codegen.build (no-op for the nlp backend)."""
+    import contextlib
+
+    its, startup = getattr(args, "rti_iterations", None), getattr(args, "rti_startup_iterations", None)
+    for flag, v in (("--rti-iterations", its), ("--rti-startup-iterations", startup)):
+        if v is not None and v < 1:
+            raise SpecError(flag, "must be a positive integer")
+    if its is None and startup is None:
+        return contextlib.nullcontext()
+    from pacgen import codegen_rti
+
+    return codegen_rti.options(iterations=its, startup_iterations=startup)
+
+
 def _check_backends(names):
     for b in names:
         if not _available(b):
@@ -48,7 +63,8 @@ def cmd_build(args):
     results = []
     for backend in names:
         print(f"building {backend} backend of {problem.name} ...", file=sys.stderr, flush=True)
-        results.append(codegen.build(problem, backend, out, args.name))
+        with _rti_options(args):
+            results.append(codegen.build(problem, backend, out, args.name))
     for r in results:
         print(f"{r.prefix}: {r.directory}/  ({len(r.files)} source files, lib{r.prefix}.a "
               f"{r.library_bytes / 1024:.0f} KiB, workspace {r.workspace_bytes} B, "
@@ -89,7 +105,8 @@ def cmd_validate(args):
     with tempfile.TemporaryDirectory(prefix="pacgen-validate-") as tmp:
         for backend in names:
             print(f"building and validating {backend} ...", file=sys.stderr, flush=True)
-            built = codegen.build(problem, backend, Path(tmp), None)
+            with _rti_options(args):
+                built = codegen.build(problem, backend, Path(tmp), None)
             reports.append(validate_backend(problem, runtime.load(built.directory), runs))
     if args.json:
         print(json.dumps({"backends": [r.to_dict() for r in reports]}))
@@ -98,7 +115,22 @@ def cmd_validate(args):
             print(f"{r.backend}: max |du| = {r.max_abs_du:.3e} (tolerance {r.extra['tolerance_du']:.0e}), "
                   f"closed-loop max |dx| = {r.max_abs_dx_closed_loop:.3e}, {r.steps} steps, "
                   f"statuses {r.statuses}: {'PASS' if r.passed else 'FAIL'}")
+            if r.backend == "rti":
+                e = r.extra
+                print(f"  rti ({e['rti_iterations']} QP/step): chance constraints "
+                      f"{'satisfied' if e['chance_constraints_satisfied'] else 'VIOLATED'} "
+                      f"({e['violations']} violations, reference {e['violations_reference']}), final |dx| = "
+                      f"{e['final_state_error']:.2e}, final |dSigma| = {e['final_sigma_error']:.2e}, cost "
+                      f"{100 * e['cost_increase']:+.3f}% vs reference"
+                      + ("" if e["du_checked"] else " (per-step |du| checked only with --rti-iterations >= 20)"))
     return 0 if all(r.passed for r in reports) else 1
+
+
+def _add_rti_arguments(p):
+    p.add_argument("--rti-iterations", type=int, metavar="K",
+                   help="rti backend: QP iterations per sampling time (default 1)")
+    p.add_argument("--rti-startup-iterations", type=int, metavar="K",
+                   help="rti backend: QP iterations at the first step (default 30)")
 
 
 def register(sub):
@@ -109,6 +141,7 @@ def register(sub):
     p.add_argument("--name", help="C symbol prefix (default <name>_<backend>)")
     p.add_argument("--float", action="store_true", help="single precision (not supported yet)")
     p.add_argument("--no-validate", action="store_true", help="skip the quick validation")
+    _add_rti_arguments(p)
     p.set_defaults(func=cmd_build)
 
     p = sub.add_parser("validate", help="prove the C controllers agree with the IPOPT reference")
@@ -117,4 +150,5 @@ def register(sub):
     p.add_argument("--steps", type=int)
     p.add_argument("--seeds", type=int, default=1)
     p.add_argument("--json", action="store_true")
+    _add_rti_arguments(p)
     p.set_defaults(func=cmd_validate)

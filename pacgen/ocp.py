@@ -245,7 +245,8 @@ class OCP:
 class ReferenceController:
     """The IPOPT reference: solves (8) at each sampling time and applies u_0 (10)."""
 
-    def __init__(self, problem: Problem, terminal: Terminal | None = None, ipopt_options: dict | None = None):
+    def __init__(self, problem: Problem, terminal: Terminal | None = None, ipopt_options: dict | None = None,
+                 retry_options: dict | None = None):
         from pacgen import design
 
         self.problem = problem
@@ -258,6 +259,9 @@ class ReferenceController:
                 "ipopt.bound_relax_factor": 0.0, "ipopt.honor_original_bounds": "yes"}
         opts.update(ipopt_options or {})
         self.solver = ca.nlpsol("pacmpc", "ipopt", self.ocp.nlp, opts)
+        # a second IPOPT, used only when the first fails at a step (e.g. acceptable-level settings)
+        self.retry = ca.nlpsol("pacmpc_retry", "ipopt", self.ocp.nlp, {**opts, **retry_options}) \
+            if retry_options else None
         self.set_reference(problem.r_x, problem.r_u)
 
     name = "reference"
@@ -292,22 +296,31 @@ class ReferenceController:
         guess = self.ocp.forward_guess(prm) if self.w_prev is None else \
             self.ocp.shifted_guess(self.w_prev, self.prm_prev, prm)
         t0 = time.perf_counter()
-        sol = self.solver(x0=guess, p=prm, lbx=self.ocp.lbw, ubx=self.ocp.ubw, lbg=self.ocp.lbg, ubg=self.ocp.ubg)
+        w, cost, code, iters, ret = self._ipopt(self.solver, guess, prm)
+        if code is None and self.retry is not None:
+            w, cost, code, more, ret = self._ipopt(self.retry, guess, prm)
+            iters += more
         elapsed = time.perf_counter() - t0
-        stats = self.solver.stats()
+        if code is None:
+            result = self._fallback(x, st.SOLVER_FAILED, elapsed, iters)
+            result.solver_status = ret
+            return result
+        self.w_prev, self.prm_prev, self.steps_since = w, prm, 0
+        return self._result(w, prm, code, iters, elapsed, cost, ret)
+
+    def _ipopt(self, solver, guess, prm):
+        """One IPOPT solve -> (w, cost, status code or None on failure, iterations, IPOPT status)."""
+        sol = solver(x0=guess, p=prm, lbx=self.ocp.lbw, ubx=self.ocp.ubw, lbg=self.ocp.lbg, ubg=self.ocp.ubg)
+        stats = solver.stats()
         w = np.asarray(sol["x"]).ravel()
-        iters = int(stats.get("iter_count", 0))
         ret = stats.get("return_status", "")
         if stats.get("success") or ret in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
             code = st.OK
         elif ret == "Maximum_Iterations_Exceeded" and self.ocp.max_violation(w, prm) < 1e-6:
             code = st.ITERATION_LIMIT
         else:
-            result = self._fallback(x, st.SOLVER_FAILED, elapsed, iters)
-            result.solver_status = ret
-            return result
-        self.w_prev, self.prm_prev, self.steps_since = w, prm, 0
-        return self._result(w, prm, code, iters, elapsed, float(sol["f"]), ret)
+            code = None
+        return w, float(sol["f"]), code, int(stats.get("iter_count", 0)), ret
 
     def _result(self, w, prm, code, iters, elapsed, cost, ret) -> SolveResult:
         tr = self.ocp.unpack(w, prm)

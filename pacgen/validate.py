@@ -50,6 +50,7 @@ def reference_runs(problem: Problem, steps: int, seeds: int, reference: Referenc
 def validate_backend(problem: Problem, controller, runs, tolerance: float | None = None) -> BackendReport:
     """Compare one C controller with the reference runs."""
     du, dx, statuses, steps = 0.0, 0.0, Counter(), 0
+    pairs = []
     for noise, ref in runs:
         controller.reset()
         for k in range(ref.u.shape[0]):
@@ -59,7 +60,61 @@ def validate_backend(problem: Problem, controller, runs, tolerance: float | None
             steps += 1
         own = simulate(problem, controller, steps=ref.u.shape[0], noise=noise)
         dx = max(dx, float(np.max(np.abs(own.x - ref.x))))
+        pairs.append((ref, own))
     tol = DU_TOLERANCE.get(controller.backend, 1e-5) if tolerance is None else tolerance
-    passed = du <= tol and all(code >= 0 for code in statuses)
+    extra = {"tolerance_du": tol}
+    if controller.backend == "rti":
+        passed, more = rti_criteria(problem, controller, pairs, du, tol)
+        extra.update(more)
+        passed = passed and all(code >= 0 for code in statuses)
+    else:
+        passed = du <= tol and all(code >= 0 for code in statuses)
     return BackendReport(controller.backend, du, dx, steps, {str(k): v for k, v in sorted(statuses.items())},
-                         bool(passed), {"tolerance_du": tol})
+                         bool(passed), extra)
+
+
+RTI_FINAL_TOLERANCE = 1e-3    # final state and Sigma of the RTI loop vs the reference loop
+RTI_COST_MARGIN = 0.05        # closed-loop cost at most 5% above the reference's
+RTI_DU_ITERATIONS = 20        # from this many RTI iterations per step, the input must match IPOPT (1e-3)
+
+
+def _tightening_excess(problem: Problem, traj) -> np.ndarray:
+    """Per constraint, the largest h_s x_k + gamma(M_k) - h_b over the loop (k >= 1): (9) holds where <= 0."""
+    g = traj.x @ problem.h_s.T + traj.gamma - problem.h_b
+    return np.max(g[1:], axis=0)
+
+
+def rti_criteria(problem: Problem, controller, pairs, du: float, tol: float):
+    """The rti backend's pass rule (issue 5): its own closed loop, from the same noise, satisfies the
+    chance constraints (4) like the reference loop (per constraint and seed, no more steps with
+    h_s x_k + h_e xe_k > h_b than the reference loop; the largest h_s x_k + gamma(M_k) - h_b of
+    both loops, (9) at the true estimate, is reported alongside), ends within 1e-3 of the
+    reference's final state and Sigma, and costs at most 5% more; with >= 20 RTI iterations per
+    step, the replayed per-step input also agrees with IPOPT to ``tol``."""
+    iterations = int(controller.meta.get("rti", {}).get("iterations", 1))
+    viol_rti = viol_ref = 0
+    chance_ok, final_x, final_S, ratio = True, 0.0, 0.0, 0.0
+    tight_rti, tight_ref = -np.inf, -np.inf
+    for ref, own in pairs:
+        vr, vo = ref.violated.sum(axis=0), own.violated.sum(axis=0)
+        viol_ref, viol_rti = viol_ref + int(vr.sum()), viol_rti + int(vo.sum())
+        er, eo = _tightening_excess(problem, ref), _tightening_excess(problem, own)
+        tight_ref, tight_rti = max(tight_ref, float(er.max())), max(tight_rti, float(eo.max()))
+        chance_ok = chance_ok and bool(np.all(vo <= vr))
+        final_x = max(final_x, float(np.max(np.abs(own.x[-1] - ref.x[-1]))))
+        final_S = max(final_S, float(np.max(np.abs(own.Sigma[-1] - ref.Sigma[-1]))))
+        c_ref, c_own = float(ref.stage_cost.sum()), float(own.stage_cost.sum())
+        ratio = max(ratio, c_own / c_ref - 1.0 if c_ref > 0 else c_own - c_ref)
+    du_checked = iterations >= RTI_DU_ITERATIONS
+    passed = (chance_ok and final_x <= RTI_FINAL_TOLERANCE and final_S <= RTI_FINAL_TOLERANCE
+              and ratio <= RTI_COST_MARGIN and (du <= tol or not du_checked))
+    return passed, {
+        "rti_iterations": iterations,
+        "du_checked": du_checked,
+        "chance_constraints_satisfied": chance_ok,
+        "violations": viol_rti, "violations_reference": viol_ref,
+        "max_tightened_constraint": tight_rti, "max_tightened_constraint_reference": tight_ref,
+        "final_state_error": final_x, "final_sigma_error": final_S,
+        "cost_increase": ratio,
+        "tolerance_final": RTI_FINAL_TOLERANCE, "tolerance_cost_increase": RTI_COST_MARGIN,
+    }
