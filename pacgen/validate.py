@@ -93,7 +93,7 @@ def rti_criteria(problem: Problem, controller, pairs, du: float, tol: float):
     step, the replayed per-step input also agrees with IPOPT to ``tol``."""
     iterations = int(controller.meta.get("rti", {}).get("iterations", 1))
     viol_rti = viol_ref = 0
-    chance_ok, final_x, final_S, ratio = True, 0.0, 0.0, 0.0
+    chance_ok, final_x, final_S, ratio = True, 0.0, 0.0, -np.inf
     tight_rti, tight_ref = -np.inf, -np.inf
     for ref, own in pairs:
         vr, vo = ref.violated.sum(axis=0), own.violated.sum(axis=0)

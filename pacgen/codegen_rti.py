@@ -1,0 +1,389 @@
+"""C code generation for the rti backend: one sparse QP per sampling time, solved by OSQP's generated C.
+
+The QP (real-time iteration of the OCP (8), multiple shooting, decision vector z = w of pacgen.ocp):
+
+    min_z  1/2 z^T (H + rho_prox I) z + (c(p) - rho_prox z_bar)^T z
+    s.t.   lbg - g(z_bar, p) + J z_bar <= J(z_bar, p) z <= ubg - g(z_bar, p) + J z_bar   (8b)-(8d), (9), (12), (8h)
+           lbw <= z <= ubw
+
+H is the (constant) Hessian of the cost (21)-(22), which is exactly quadratic in w; c(p) its linear
+part. J is CasADi's structural Jacobian of all constraints g of the NLP (dynamics, covariance
+(8c)/(8d), tightening (9), polytopes (12) and the terminal-set rows (8h) of the design), so the CSC
+pattern is fixed at build time and entries that happen to be zero at a point stay in it. z_bar is
+the previous plan shifted by one stage (terminal controller appended) and re-simulated from the
+measured state, the same guess the IPOPT reference starts from. The proximal term rho_prox/2
+||z - z_bar||^2 keeps the full-step iteration from oscillating (feasibility study); at a fixed
+point z = z_bar it vanishes, so the fixed points are KKT points of (8) (Gauss-Newton Hessian).
+
+Generated: ``<prefix>_casadi.c`` (qpdata, guess, cost, estimator, Sigma^r, sensing), ``osqp/``
+(OSQP 1.1.3 embedded mode 2 sources and the solver workspace, timestamps stripped), the glue
+``<prefix>.c`` from templates/rti_glue.c, the public header (templates/header.h, the same API as
+every backend) and the build files.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import re
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+from pacgen import codegen as cg
+from pacgen.design import terminal as design_terminal
+from pacgen.errors import SolverError
+from pacgen.ocp import OCP, Terminal
+from pacgen.spec import Problem
+
+OSQP_INFTY = 1e30   # OSQP's infinity: bounds are clipped to +-1e30, never inf in C
+
+# Defaults, chosen by measurement (docs/rti.md); `options(...)` overrides them for one build.
+DEFAULTS = {
+    "iterations": 1,            # RTI iterations (QPs) per sampling time
+    "startup_iterations": 30,   # QPs at the first step / after the plan is lost
+    "rho_prox": 0.3,            # proximal (Levenberg) weight rho_prox of the QP Hessian
+    "rti_max_iter": 100,
+    "rti_accept_prim_res": 1e-4,  # a QP stopped by its cap is used when its primal residual is below this
+    "rti_first_pass": 5,        # ADMM iterations of the first pass (termination tested every iteration)
+    "slack_penalty": 0.0,       # exact L1 penalty on slacks of (9) and (8h); 0: hard rows (docs/rti.md)        # ADMM iteration cap of a QP at a warm-started RTI step (bounds the step time)
+}
+OSQP_SETTINGS = {
+    "rho": 1.0,                 # ADMM step; fixed (adaptive rho would refactorize inside solves)
+    "sigma": 1e-6,
+    "alpha": 1.6,
+    "eps_abs": 1e-6,
+    "eps_rel": 1e-6,
+    "eps_prim_inf": 1e-5,
+    "eps_dual_inf": 1e-5,
+    "max_iter": 400,            # ADMM iteration cap of a start-up QP
+    "check_termination": 5,
+    "check_dualgap": False,     # the duality-gap test costs an objective evaluation per check
+    "adaptive_rho": False,
+    "adaptive_rho_interval": 0,
+    "scaling": 0,               # scaling would redo the Ruiz equilibration at every matrix update
+    "warm_starting": True,
+    "polishing": False,         # not available in embedded mode
+    "verbose": False,
+}
+_override: dict = {}
+
+# OSQP's generated sources warn under -Wextra; silenced for those files only (documented in the Makefile).
+OSQP_SILENCE = cg.GEN_SILENCE + ["-Wno-unused-const-variable", "-Wno-missing-field-initializers",
+                                 "-Wno-old-style-declaration", "-Wno-strict-prototypes", "-Wno-parentheses",
+                                 "-Wno-empty-body"]
+
+
+@contextlib.contextmanager
+def options(**kw):
+    """Override DEFAULTS / OSQP_SETTINGS (keys of either) for the builds inside the block."""
+    unknown = set(kw) - set(DEFAULTS) - set(OSQP_SETTINGS)
+    if unknown:
+        raise KeyError(f"unknown rti options {sorted(unknown)}")
+    old = dict(_override)
+    _override.update({k: v for k, v in kw.items() if v is not None})
+    try:
+        yield
+    finally:
+        _override.clear()
+        _override.update(old)
+
+
+def _opt(key):
+    return _override.get(key, DEFAULTS.get(key, OSQP_SETTINGS.get(key)))
+
+
+# ----------------------------------------------------------------------------- the QP
+
+class RtiQP:
+    """Patterns and CasADi functions of the RTI QP of one OCP.
+
+    QP variables z = (w, s): the decision vector w of (8) and one slack s_i >= 0 per row of the
+    tightened chance constraints (9) and of the terminal set (8h), with the exact L1 penalty
+    ``slack_penalty`` * sum(s). The tangent of the concave sqrt in (9) over-estimates it, so the
+    linearization at a point with a larger Sigma than the solution's can be infeasible although
+    (8) is feasible (measured: a tight terminal row after an estimate jump); the slack keeps every
+    QP feasible, and it is zero at the solution of (8) whenever (8) is feasible with multipliers
+    below the penalty.
+    """
+
+    def __init__(self, ocp: OCP, prefix: str, rho_prox: float, slack_penalty: float):
+        self.ocp, self.prefix, self.rho_prox = ocp, prefix, float(rho_prox)
+        self.slack_penalty = float(slack_penalty)
+        p = ocp.problem
+        w, prm = ocp.w_sym, ocp.p_sym
+        nw, ng = ocp.nw, int(ocp.g_sym.shape[0])
+        self.per_stage = p.nx + ocp.ns * (2 if ocp.separate_hat else 1) + p.Hu.shape[0] + p.Hx.shape[0]
+        # (9) and (8h) rows; slack_penalty = 0 keeps them hard (no slacks)
+        self.soft_rows = np.arange(p.horizon * self.per_stage, ng) if self.slack_penalty > 0 else np.arange(0)
+        nsl = len(self.soft_rows)
+        self.nw, self.nsl, self.ng = nw, nsl, ng
+        self.nz = nw + nsl
+        self.m = ng + self.nz
+        sl = ca.SX.sym("s", nsl)
+        z = ca.vertcat(w, sl)
+        E = sp.csc_matrix((np.ones(nsl), (self.soft_rows, np.arange(nsl))), shape=(ng, nsl))
+        g = ocp.g_sym - ca.mtimes(ca.DM(E), sl) if nsl else ocp.g_sym
+        f = ocp.f_sym + self.slack_penalty * ca.sum1(sl) if nsl else ocp.f_sym
+        H = ca.hessian(f, z)[0]
+        if ca.depends_on(H, ca.vertcat(z, prm)):
+            raise SolverError("the cost is not quadratic with a constant Hessian: the rti backend needs (21)-(22)")
+        Hn = sp.csc_matrix(np.array(ca.evalf(H)))
+        Pm = sp.triu(Hn + self.rho_prox * sp.eye(self.nz), format="csc")
+        Pm.sort_indices()
+        self.P = Pm
+        c = ca.substitute(ca.gradient(f, z), z, ca.SX.zeros(self.nz))
+        J = ca.jacobian(g, z)
+        Aexpr = ca.vertcat(J, ca.SX.eye(self.nz))
+        self.A_sparsity = Aexpr.sparsity()
+        nz = Aexpr.nonzeros()
+        allsym = ca.vertcat(z, prm)
+        self.var_idx = [k for k, e in enumerate(nz) if ca.depends_on(e, allsym)]
+        var_set = set(self.var_idx)
+        const_idx = [k for k in range(len(nz)) if k not in var_set]
+        A_const_vals = np.array([float(ca.evalf(nz[k])) for k in const_idx]) if const_idx else np.zeros(0)
+        self.A_const_idx, self.A_const_vals = const_idx, A_const_vals
+        self.nnzA = len(nz)
+        # linearized bounds (clipped to OSQP's infinity), at the linearization point z_bar
+        zb = ca.SX.sym("z_bar", self.nz)
+        g_b = ca.substitute(g, z, zb)
+        Jz = ca.mtimes(ca.substitute(J, z, zb), zb)
+        lg, ug = [], []
+        for i in range(ng):
+            off = Jz[i] - g_b[i]
+            lg.append(ca.SX(-OSQP_INFTY) if not np.isfinite(ocp.lbg[i]) else max(ocp.lbg[i], -OSQP_INFTY) + off)
+            ug.append(ca.SX(OSQP_INFTY) if not np.isfinite(ocp.ubg[i]) else min(ocp.ubg[i], OSQP_INFTY) + off)
+        Avar = ca.vertcat(*[ca.substitute(nz[k], z, zb) for k in self.var_idx]) if self.var_idx else ca.SX.zeros(0)
+        q = c - self.rho_prox * zb
+        self.qpdata = ca.Function(f"{prefix}_cs_qpdata", [zb, prm], [Avar, ca.vertcat(*lg), ca.vertcat(*ug), q],
+                                  ["z_bar", "p"], ["A_var", "l_g", "u_g", "q"])
+        self.cost = ca.Function(f"{prefix}_cs_cost", [w, prm], [ocp.f_sym])
+        self.g_fun = ca.Function("g", [z, prm], [g])
+        self.lb_bounds = np.clip(np.r_[ocp.lbw, np.zeros(nsl)], -OSQP_INFTY, OSQP_INFTY)
+        self.ub_bounds = np.clip(np.r_[ocp.ubw, np.full(nsl, np.inf)], -OSQP_INFTY, OSQP_INFTY)
+        self.dual_shift = self._dual_shift()
+
+    def A_matrix(self, z_bar, prm) -> sp.csc_matrix:
+        """A at a point, on the fixed pattern."""
+        vals = np.zeros(self.nnzA)
+        vals[self.A_const_idx] = self.A_const_vals
+        vals[self.var_idx] = np.asarray(self.qpdata(z_bar, prm)[0]).ravel()
+        colind, row = self.A_sparsity.get_ccs()
+        return sp.csc_matrix((vals, np.array(row), np.array(colind)), shape=(self.m, self.nz))
+
+    def _dual_shift(self) -> np.ndarray:
+        """Row map for the dual warm start: row r of the new QP takes the old dual of row src[r]
+        (the same constraint one stage later); the last stage, the terminal rows and the slack
+        bounds keep theirs."""
+        ocp, p = self.ocp, self.ocp.problem
+        N = p.horizon
+        src = np.arange(self.m)
+        blocks = [(0, self.per_stage), (N * self.per_stage, p.nc), (self.ng, ocp.stage)]  # dynamics, chance, bounds
+        for off, b in blocks:
+            for j in range(N - 1):
+                for i in range(b):
+                    src[off + j * b + i] = off + (j + 1) * b + i
+        return src
+
+
+# ----------------------------------------------------------------------------- OSQP code generation
+
+def _osqp_codegen(qp: RtiQP, out_dir: Path, prefix: str, prm0: np.ndarray, z0: np.ndarray) -> None:
+    import osqp
+
+    A = qp.A_matrix(z0, prm0)
+    A.data[A.data == 0.0] = 1.0   # keep every structural entry in the pattern (values replaced at run time)
+    l = np.concatenate([np.full(qp.ng, -1.0), qp.lb_bounds])
+    u = np.concatenate([np.full(qp.ng, 1.0), qp.ub_bounds])
+    settings = {k: _opt(k) for k in OSQP_SETTINGS}
+    solver = osqp.OSQP()
+    solver.setup(P=qp.P, q=np.zeros(qp.nz), A=A, l=l, u=u, **settings)
+    with tempfile.TemporaryDirectory(prefix="pacgen-osqp-") as tmp:
+        tgt = Path(tmp) / "osqp"
+        solver.codegen(str(tgt), parameters="matrices", prefix=f"{prefix}_osqp_", force_rewrite=True,
+                       extension_name=None)
+        dst = out_dir / "osqp"
+        if dst.exists():
+            shutil.rmtree(dst)
+        dst.mkdir(parents=True)
+        for sub in ("src", "inc"):
+            shutil.copytree(tgt / sub, dst / sub)
+        for f in tgt.glob("*.[ch]"):
+            if f.name != "emosqp.c":
+                shutil.copyfile(f, dst / f.name)
+    # determinism: OSQP stamps the generation time into its files
+    for f in sorted(dst.glob("*.[ch]")):
+        text = f.read_text()
+        new = re.sub(r"autogenerated by OSQP on .*", "autogenerated by OSQP (pacgen: timestamp removed)", text)
+        if new != text:
+            f.write_text(new)
+    ws = (dst / f"{prefix}_osqp_workspace.c").read_text()
+    m = re.search(r"OSQPInt\s+\w+A_csc_p\[(\d+)\]", ws)
+    if ws.count("OSQPFloat") == 0:
+        raise SolverError("unexpected OSQP codegen output")
+    # the A pattern OSQP stored must be ours (no dropped entries): checked on the nonzero count
+    nz = re.search(r"OSQPFloat\s+\w+data_A_csc_x\[(\d+)\]", ws) or re.search(r"\w+A_x\[(\d+)\]", ws)
+    if nz and int(nz.group(1)) != qp.nnzA:
+        raise SolverError(f"OSQP dropped entries of the A pattern ({nz.group(1)} != {qp.nnzA})")
+    del m
+
+
+def _osqp_sources(out_dir: Path) -> list:
+    return sorted(str(p.relative_to(out_dir)) for p in (out_dir / "osqp").rglob("*.c"))
+
+
+# ----------------------------------------------------------------------------- files
+
+def generate_rti(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal | None = None) -> list:
+    """Write the rti backend's sources into ``out_dir``; returns the written file names."""
+    terminal = terminal or design_terminal(problem)
+    ocp = OCP(problem, terminal)
+    p = problem
+    iterations, startup = int(_opt("iterations")), int(_opt("startup_iterations"))
+    if iterations < 1 or startup < 1:
+        raise SolverError("rti iterations and startup iterations must be >= 1")
+    qp = RtiQP(ocp, prefix, _opt("rho_prox"), _opt("slack_penalty"))
+    model = ocp.model
+    useq = ca.SX.sym("useq", p.horizon * p.nu)
+    guess = ca.Function(f"{prefix}_cs_guess", [useq, ocp.p_sym], [cg._rollout_expr(ocp, useq, ocp.p_sym)])
+    x, u, y = ca.SX.sym("x", p.nx), ca.SX.sym("u", p.nu), ca.SX.sym("y", p.nye)
+    mu, Sigma = ca.SX.sym("mu", p.ne), ca.SX.sym("Sigma", p.ne, p.ne)
+    estimator = ca.Function(f"{prefix}_cs_estimator", [x, u, y, mu, Sigma], model.estimator(x, u, y, mu, Sigma))
+    xe = ca.SX.sym("xe", p.ne)
+    sensing = ca.Function(f"{prefix}_cs_sensing", [x, u, xe], model.sensing(x, u, xe))
+    sigma_ref = cg.sigma_ref_function(model, f"{prefix}_cs_sigma_ref")
+    cg._check_sigma_ref(model, sigma_ref)
+    funcs = {"qpdata": qp.qpdata, "guess": guess, "cost": qp.cost, "estimator": estimator,
+             "sigma_ref": sigma_ref, "sensing": sensing}
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cg_name = f"{prefix}_casadi"
+    gen = ca.CodeGenerator(f"{cg_name}.c", {"with_header": False})
+    for f in funcs.values():
+        gen.add(f)
+    gen.generate(str(out_dir) + "/")
+    # OSQP workspace generated at the problem's default scenario (values are replaced at run time)
+    prm0 = ocp.pack_params(p.x0, p.mu0, p.Sigma0, p.r_x, p.r_u, model.sigma_ref(p.r_x, p.r_u, p.mu0))
+    _osqp_codegen(qp, out_dir, prefix, prm0, np.r_[ocp.forward_guess(prm0), np.zeros(qp.nsl)])
+
+    sizes = {k: max(1, max(int(getattr(f, f"sz_{k}")()) for f in funcs.values())) for k in ("arg", "res", "iw", "w")}
+    nav = len(qp.var_idx)
+    values = cg.common_values(problem, prefix, "rti")
+    ws_doubles = sizes["w"] + sizes["iw"] + 3 * qp.nz + 4 * qp.m + nav + ocp.np_
+    values.update(
+        ws_kib="%.1f" % (8 * ws_doubles / 1024),
+        thread_note="the OSQP solver data generated with the library (its KKT factorization and iterates) "
+                    "is static storage of the library, shared by all workspaces; every solve reloads it "
+                    "completely, so several workspaces may be used in turn but never concurrently: call the "
+                    "functions of one library from one thread at a time.",
+        backend_defines=_backend_defines(prefix, qp, iterations, startup),
+        workspace_members=_workspace_members(sizes, qp, ocp, prefix))
+    files = {f"{prefix}.h": cg.render("header.h", **values)}
+    var_idx = np.array(qp.var_idx, dtype=int)
+    glue = dict(values, ns=ocp.ns, nw=qp.nw, nz=qp.nz, nsl=qp.nsl, ng=qp.ng, m=qp.m, np=ocp.np_, nav=max(1, nav), nav_real=nav,
+                stage=ocp.stage, nnz_a=qp.nnzA,
+                A_var_idx=_ifmt(var_idx), dual_src=_ifmt(qp.dual_shift),
+                lb_bounds=cg.fmt(qp.lb_bounds), ub_bounds=cg.fmt(qp.ub_bounds),
+                lbw=cg.fmt(ocp.lbw), ubw=cg.fmt(ocp.ubw),
+                K_f=cg.fmt(terminal.K_f), F_f=cg.fmt(terminal.F_f), A=cg.fmt(p.A), B=cg.fmt(p.B),
+                u_min=cg.fmt(p.u_min), u_max=cg.fmt(p.u_max), r_x=cg.fmt(p.r_x), r_u=cg.fmt(p.r_u),
+                sigma_r_uses_mu=int(model.sensing_uses_xe), status_cases=cg.status_cases(),
+                iterations=iterations, startup_iterations=startup,
+                max_iter_startup=int(_opt("max_iter")), max_iter_rti=int(_opt("rti_max_iter")),
+                first_pass=int(_opt("rti_first_pass")), accept_prim_res="%.17g" % float(_opt("rti_accept_prim_res")), check_termination=int(_opt("check_termination")),
+                sensing_sz_arg=max(1, sensing.sz_arg()), sensing_sz_res=max(1, sensing.sz_res()),
+                sensing_sz_iw=max(1, sensing.sz_iw()), sensing_sz_w=max(1, sensing.sz_w()))
+    files[f"{prefix}.c"] = cg.render("rti_glue.c", **glue)
+    gen_sources = [f"{cg_name}.c"] + _osqp_sources(out_dir)
+    include = "-Iosqp -Iosqp/inc/public -Iosqp/inc/private"
+    build_vals = dict(values, own_sources=f"{prefix}.c", gen_sources=" ".join(gen_sources),
+                      generated_list=f"{cg_name}.c, osqp/", gen_silence=" ".join(OSQP_SILENCE),
+                      gen_silence_cmake=";".join(OSQP_SILENCE), extra_include=include,
+                      cmake_include="osqp osqp/inc/public osqp/inc/private")
+    files["Makefile"] = cg.render("rti_Makefile", **build_vals)
+    files["CMakeLists.txt"] = cg.render("CMakeLists.txt", **build_vals)
+    files["main.c"] = cg.render("main.c", **values, **cg.main_values(problem))
+    files["problem.json"] = cg.problem_json(problem, terminal, "rti", {
+        "prefix": prefix, "nw": qp.nw, "qp_variables": qp.nz, "slacks": qp.nsl, "ng": qp.ng, "np": ocp.np_, "qp_rows": qp.m, "nnz_A": qp.nnzA,
+        "nnz_A_varying": nav, "nnz_P": int(qp.P.nnz), "rti": {"iterations": iterations,
+                                                               "startup_iterations": startup,
+                                                               "rho_prox": float(_opt("rho_prox")),
+                                                               "rti_max_iter": int(_opt("rti_max_iter")),
+                                                               "rti_first_pass": int(_opt("rti_first_pass"))},
+        "osqp_settings": {k: _opt(k) for k in OSQP_SETTINGS},
+        "sigma_r_uses_mu": bool(model.sensing_uses_xe)})
+    for name, text in files.items():
+        (out_dir / name).write_text(text)
+    shutil.copyfile(cg.runtime_header(), out_dir / "pacgen_rt.h")
+    return sorted(list(files) + [f"{cg_name}.c", "pacgen_rt.h"] + _osqp_sources(out_dir)
+                  + sorted(str(p.relative_to(out_dir)) for p in (out_dir / "osqp").rglob("*.h")))
+
+
+def _ifmt(a) -> str:
+    a = np.asarray(a, dtype=int).ravel()
+    return ", ".join(str(int(v)) for v in a) if a.size else "0"
+
+
+def _backend_defines(P: str, qp: RtiQP, iterations: int, startup: int) -> str:
+    s = {k: _opt(k) for k in OSQP_SETTINGS}
+    soft = (f" * The rows of (9) and (8h) are softened with slacks s >= 0 and the exact penalty {qp.slack_penalty:g} sum(s);\n"
+            f" * a step whose slacks exceed 1e-6 returns {P}_ITERATION_LIMIT.\n") if qp.nsl else ""
+    return f"""#define {P}_NW {qp.nw}   /* decision vector of (8) */
+#define {P}_NQP_VARS {qp.nz}   /* QP variables: the decision vector and {qp.nsl} slacks of (9)/(8h) */
+#define {P}_NQP_ROWS {qp.m}   /* QP constraint rows: {qp.ng} linearized constraints + {qp.nz} bounds */
+#define {P}_RTI_ITERATIONS {iterations}   /* default QPs per sampling time */
+#define {P}_RTI_STARTUP_ITERATIONS {startup}   /* default QPs at the first step or after the plan was lost */
+/* RTI QP (docs/rti.md): proximal weight rho_prox = {float(_opt('rho_prox')):g} on ||z - z_bar||^2.
+ * OSQP {_osqp_version()} settings, chosen by measurement (docs/rti.md): rho = {s['rho']:g} (fixed,
+ * adaptive_rho = {int(bool(s['adaptive_rho']))}: no refactorization inside a solve), sigma = {s['sigma']:g},
+ * alpha = {s['alpha']:g}, eps_abs = {s['eps_abs']:g}, eps_rel = {s['eps_rel']:g}, at most {s['max_iter']} ADMM
+ * iterations per start-up QP and {int(_opt('rti_max_iter'))} per QP of a warm-started RTI step (this caps the
+ * step time), termination tested after every iteration for the first {int(_opt('rti_first_pass'))} ADMM
+ * iterations of an RTI QP, then every {s['check_termination']}; check_dualgap = 0, scaling = {s['scaling']}
+ * (no re-equilibration at each matrix update), warm start from the shifted previous primal/dual.
+{soft} * Statuses of the rti backend: {P}_OK when every QP of the step was solved to these tolerances (the
+ * plan is then one real-time iteration of (8), which converges over the sampling times, not necessarily
+ * its exact solution); {P}_ITERATION_LIMIT when a QP stopped at its cap with a primal residual below
+ * {float(_opt('rti_accept_prim_res')):g} (plan used); {P}_SOLVER_FAILED when a QP was infeasible or did not
+ * converge (e.g. a linearization of the tightening (9) that is infeasible although (8) is feasible,
+ * docs/rti.md), with the fallback input of the table below. */
+struct {P}_workspace;
+/* Set the QPs per sampling time (>= 1) and at start-up (>= 1) for this workspace. Returns {P}_OK,
+ * {P}_NULL_POINTER or {P}_SOLVER_FAILED (invalid counts, nothing changed). */
+int {P}_rti_set_iterations(struct {P}_workspace *ws, int iterations, int startup_iterations);
+/* Timing of the last {P}_solve, seconds, measured inside C: t[0] linearization (shift, re-simulation,
+ * qpdata), t[1] matrix update (A values and KKT refactorization), t[2] vector update and warm start,
+ * t[3] OSQP iterations; t[4] ADMM iterations summed over the QPs of the step. */
+void {P}_rti_timing(const struct {P}_workspace *ws, double t[5]);
+"""
+
+
+def _osqp_version() -> str:
+    import osqp
+
+    return osqp.__version__
+
+
+def _workspace_members(sizes: dict, qp: RtiQP, ocp: OCP, P: str) -> str:
+    p = ocp.problem
+    nav = max(1, len(qp.var_idx))
+    return "\n".join([
+        f"    const double *arg[{sizes['arg']}];  /* CasADi work arrays */",
+        f"    double *res[{sizes['res']}];",
+        f"    long long iw[{sizes['iw']}];",
+        f"    double w[{sizes['w']}];",
+        f"    double z[{qp.nz}], z_bar[{qp.nz}];  /* plan and linearization point: decision vector of (8), slacks */",
+        f"    double y[{qp.m}], y_tmp[{qp.m}];  /* QP duals (warm start) */",
+        f"    double q[{qp.nz}], l[{qp.m}], u[{qp.m}];  /* QP vectors */",
+        f"    double A_var[{nav}];  /* the changing values of the QP matrix A */",
+        f"    double p[{ocp.np_}];  /* OCP parameters (8i) */",
+        f"    double useq[{p.horizon * p.nu}];  /* current plan u_0..u_(N-1) */",
+        f"    double r_x[{p.nx}], r_u[{p.nu}], sigma_r[{p.ne * p.ne}];",
+        "    double timing[5];  /* last solve: linearization, matrix update, vector update, OSQP, ADMM iterations */",
+        "    int has_plan, steps_since, iterations, startup_iterations;",
+        f"    {P}_info info;",
+    ])
