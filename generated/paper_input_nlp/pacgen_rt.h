@@ -168,4 +168,19 @@ static void pgrt_copy(const double *src, double *dst, size_t n) {
     for (i = 0; i < n; ++i) dst[i] = src[i];
 }
 
+/* out[i] = v[src[i]], i < n (a permutation or selection; used to shift duals by one stage). */
+static inline void pgrt_gather(const double *v, const int *src, int n, double *out) {
+    int i;
+    for (i = 0; i < n; ++i) out[i] = v[src[i]];
+}
+
+/* Clip every entry of v to [lo, hi] (e.g. +-1e30, OSQP's infinity: inf never reaches a solver). */
+static inline void pgrt_clip_scalar(double *v, int n, double lo, double hi) {
+    int i;
+    for (i = 0; i < n; ++i) {
+        if (v[i] < lo) v[i] = lo;
+        if (v[i] > hi) v[i] = hi;
+    }
+}
+
 #endif /* PACGEN_RT_H */
