@@ -32,14 +32,15 @@ def _rti_options(args):
     import contextlib
 
     its, startup = getattr(args, "rti_iterations", None), getattr(args, "rti_startup_iterations", None)
-    for flag, v in (("--rti-iterations", its), ("--rti-startup-iterations", startup)):
+    cap = getattr(args, "rti_admm_cap", None)
+    for flag, v in (("--rti-iterations", its), ("--rti-startup-iterations", startup), ("--rti-admm-cap", cap)):
         if v is not None and v < 1:
             raise SpecError(flag, "must be a positive integer")
-    if its is None and startup is None:
+    if its is None and startup is None and cap is None:
         return contextlib.nullcontext()
     from pacgen import codegen_rti
 
-    return codegen_rti.options(iterations=its, startup_iterations=startup)
+    return codegen_rti.options(iterations=its, startup_iterations=startup, rti_max_iter=cap)
 
 
 def _check_backends(names):
@@ -131,6 +132,8 @@ def _add_rti_arguments(p):
                    help="rti backend: QP iterations per sampling time (default 1)")
     p.add_argument("--rti-startup-iterations", type=int, metavar="K",
                    help="rti backend: QP iterations at the first step (default 30)")
+    p.add_argument("--rti-admm-cap", type=int, metavar="N",
+                   help="rti backend: ADMM iterations per QP of an RTI step (default 100; bounds the step time)")
 
 
 def register(sub):

@@ -50,6 +50,7 @@ DEFAULTS = {
     "rti_max_iter": 100,
     "rti_accept_prim_res": 1e-4,  # a QP stopped by its cap is used when its primal residual is below this
     "rti_first_pass": 5,        # ADMM iterations of the first pass (termination tested every iteration)
+    "tangent": "point",         # where the sqrt of (9) is linearized: "point" z_bar, "boundary" (RtiQP._tangent_rows)
     "slack_penalty": 0.0,       # exact L1 penalty on slacks of (9) and (8h); 0: hard rows (docs/rti.md)        # ADMM iteration cap of a QP at a warm-started RTI step (bounds the step time)
 }
 OSQP_SETTINGS = {
@@ -111,9 +112,12 @@ class RtiQP:
     below the penalty.
     """
 
-    def __init__(self, ocp: OCP, prefix: str, rho_prox: float, slack_penalty: float):
+    def __init__(self, ocp: OCP, prefix: str, rho_prox: float, slack_penalty: float, tangent: str = "point"):
         self.ocp, self.prefix, self.rho_prox = ocp, prefix, float(rho_prox)
         self.slack_penalty = float(slack_penalty)
+        if tangent not in ("boundary", "point"):
+            raise SolverError(f"unknown tangent rule {tangent!r} (boundary, point)")
+        self.tangent = tangent
         p = ocp.problem
         w, prm = ocp.w_sym, ocp.p_sym
         nw, ng = ocp.nw, int(ocp.g_sym.shape[0])
@@ -127,7 +131,15 @@ class RtiQP:
         sl = ca.SX.sym("s", nsl)
         z = ca.vertcat(w, sl)
         E = sp.csc_matrix((np.ones(nsl), (self.soft_rows, np.arange(nsl))), shape=(ng, nsl))
-        g = ocp.g_sym - ca.mtimes(ca.DM(E), sl) if nsl else ocp.g_sym
+        # the constraints whose linearization the QP uses: g itself ("point"), or g with every sqrt of
+        # the tightening (9) replaced by its tangent at a chosen variance V0 ("boundary", see _tangent_rows)
+        g_nlp = ocp.g_sym
+        if tangent == "boundary":
+            g_t, V0, v0_of = self._tangent_rows(w, prm)
+        else:
+            g_t, V0, v0_of = g_nlp, ca.SX.zeros(0), ca.SX.zeros(0)
+        g = g_nlp - ca.mtimes(ca.DM(E), sl) if nsl else g_nlp
+        g_t = g_t - ca.mtimes(ca.DM(E), sl) if nsl else g_t
         f = ocp.f_sym + self.slack_penalty * ca.sum1(sl) if nsl else ocp.f_sym
         H = ca.hessian(f, z)[0]
         if ca.depends_on(H, ca.vertcat(z, prm)):
@@ -137,11 +149,11 @@ class RtiQP:
         Pm.sort_indices()
         self.P = Pm
         c = ca.substitute(ca.gradient(f, z), z, ca.SX.zeros(self.nz))
-        J = ca.jacobian(g, z)
+        J = ca.jacobian(g_t, z)
         Aexpr = ca.vertcat(J, ca.SX.eye(self.nz))
         self.A_sparsity = Aexpr.sparsity()
         nz = Aexpr.nonzeros()
-        allsym = ca.vertcat(z, prm)
+        allsym = ca.vertcat(z, prm, V0)
         self.var_idx = [k for k, e in enumerate(nz) if ca.depends_on(e, allsym)]
         var_set = set(self.var_idx)
         const_idx = [k for k in range(len(nz)) if k not in var_set]
@@ -150,7 +162,12 @@ class RtiQP:
         self.nnzA = len(nz)
         # linearized bounds (clipped to OSQP's infinity), at the linearization point z_bar
         zb = ca.SX.sym("z_bar", self.nz)
-        g_b = ca.substitute(g, z, zb)
+        if V0.numel():   # tangent points chosen at z_bar, then held fixed (not differentiated)
+            v0b = ca.substitute(v0_of, w, zb[:nw])
+            J = ca.substitute(J, V0, v0b)
+            g_t = ca.substitute(g_t, V0, v0b)
+            nz = [ca.substitute(e, V0, v0b) for e in nz]
+        g_b = ca.substitute(g_t, z, zb)
         Jz = ca.mtimes(ca.substitute(J, z, zb), zb)
         lg, ug = [], []
         for i in range(ng):
@@ -166,6 +183,98 @@ class RtiQP:
         self.lb_bounds = np.clip(np.r_[ocp.lbw, np.zeros(nsl)], -OSQP_INFTY, OSQP_INFTY)
         self.ub_bounds = np.clip(np.r_[ocp.ubw, np.full(nsl, np.inf)], -OSQP_INFTY, OSQP_INFTY)
         self.dual_shift = self._dual_shift()
+
+    def _tangent_rows(self, w, prm):
+        """g with the tightening's sqrt in the rows of (9) and (8h) replaced by a tangent.
+
+        gamma_i = h_e,i mu + z_i sqrt(v), v = h_e,i Sigma-hat h_e,i^T (+ smoothing), is linearized in
+        the QP. The tangent of the concave sqrt at any V0 > 0 over-estimates it, so every choice of
+        V0 keeps the linearized rows conservative; at V0 = v(z_bar) (the plain Jacobian) a row can
+        demand a negative variance when the row is tight and v(z_bar) is much larger than the
+        variance it allows (measured: infeasible QPs after estimate jumps, docs/rti.md). Here V0 is
+        the variance at which the row would be active at z_bar, b^2 with b = (h_b - h_s x - h_e mu)/z
+        (for the terminal rows, per gamma and with the other gammas at z_bar), when that is smaller
+        than v(z_bar), clipped to [1e-2 v(z_bar), v(z_bar)]: then the linearized row is exact in v
+        at its boundary. A row that no variance can satisfy at z_bar (b <= 0) keeps V0 = v(z_bar). At a fixed point of the iteration every active row has V0 = v, so fixed
+        points are still KKT points of (8).
+
+        Returns (g_t(w, prm, V0), V0 symbols, V0 as a function of (w, prm))."""
+        from pacgen.model import SQRT_SMOOTHING, unvech
+
+        ocp, p, m, T = self.ocp, self.ocp.problem, self.ocp.model, self.ocp.terminal
+        N, ns, nc = p.horizon, ocp.ns, p.nc
+        x0, mu0, s0, r_x, r_u, _ = ocp._split_params(prm)
+        xs, shs, mus = [x0], [s0], [mu0]
+        mu = mu0
+        for j in range(N):
+            blk = w[j * ocp.stage:(j + 1) * ocp.stage]
+            xs.append(blk[p.nu:p.nu + p.nx])
+            s_n = blk[p.nu + p.nx:p.nu + p.nx + ns]
+            shs.append(blk[p.nu + p.nx + ns:] if ocp.separate_hat else s_n)
+            mu = m.mean_prediction(mu)
+            mus.append(mu)
+        zq = np.asarray(m.z_quantile, float)
+        V0 = ca.SX.sym("V0", (N + 1) * nc)
+        var, mean = {}, {}
+        for j in range(N + 1):
+            S = unvech(shs[j], p.ne)
+            for i in range(nc):
+                he = ca.DM(p.h_e[i]).T
+                var[j, i] = (he @ S @ he.T) + SQRT_SMOOTHING
+                mean[j, i] = he @ mus[j]
+
+        def tangent(j, i):
+            v0 = V0[j * nc + i]
+            return mean[j, i] + float(zq[i]) * (ca.sqrt(v0) + (var[j, i] - v0) / (2 * ca.sqrt(v0)))
+
+        def gamma_bar(j, i):
+            return mean[j, i] + float(zq[i]) * ca.sqrt(var[j, i])
+
+        lag = 1 if p.options["tightening"] == "causal" else 0
+        cand = {key: [] for key in var}
+        rows = []
+        for j in range(1, N + 1):
+            k = j - lag
+            gam = ca.vertcat(*[tangent(k, i) for i in range(nc)])
+            rows.append(ca.DM(p.h_s) @ xs[j] + gam)
+            for i in range(nc):
+                if zq[i] > 0:
+                    b = (float(p.h_b[i]) - ca.DM(p.h_s[i]).T @ xs[j] - mean[k, i]) / float(zq[i])
+                    cand[k, i].append(ca.if_else(b > 0, b * b, var[k, i]))
+        if T.h.shape[0]:
+            r = ca.vertcat(r_x, r_u)
+            gam = ca.vertcat(*[tangent(N, i) for i in range(nc)])
+            rows.append(ca.DM(T.Hx) @ xs[N] + ca.DM(T.Hr) @ r + ca.DM(T.Heta) @ gam)
+            gbar = [gamma_bar(N, i) for i in range(nc)]
+            for row in range(T.h.shape[0]):
+                base = float(T.h[row]) - ca.DM(T.Hx[row]).T @ xs[N] - ca.DM(T.Hr[row]).T @ r
+                for k in range(nc):
+                    h_k = float(T.Heta[row, k])
+                    if h_k > 0 and zq[k] > 0:
+                        rest = sum(float(T.Heta[row, l]) * gbar[l] for l in range(nc) if l != k)
+                        b = ((base - rest) / h_k - mean[N, k]) / float(zq[k])
+                        cand[N, k].append(ca.if_else(b > 0, b * b, var[N, k]))
+        v0 = []
+        for j in range(N + 1):
+            for i in range(nc):
+                vb = var[j, i]
+                c = vb
+                for e in cand[j, i]:
+                    c = ca.fmin(c, e)
+                v0.append(ca.fmax(c, 1e-2 * vb))
+        n_dyn = N * self.per_stage
+        g_t = ca.vertcat(ocp.g_sym[:n_dyn], *rows)
+        if g_t.shape[0] != ocp.g_sym.shape[0]:
+            raise SolverError("internal: the rebuilt rows of (9)/(8h) do not match the OCP's constraints")
+        # with V0 = v(w) the tangent rows are the OCP's rows: check at a point
+        check = ca.Function("check", [w, prm], [ca.substitute(g_t, V0, ca.vertcat(*[var[j, i] for j in range(N + 1)
+                                                                                        for i in range(nc)])) - ocp.g_sym])
+        rng = np.random.default_rng(0)
+        wp = np.abs(rng.standard_normal(ocp.nw)) + 0.5
+        pp = np.abs(rng.standard_normal(ocp.np_)) + 0.5
+        if np.max(np.abs(np.asarray(check(wp, pp)))) > 1e-9:
+            raise SolverError("internal: the rebuilt rows of (9)/(8h) differ from the OCP's constraints")
+        return g_t, V0, ca.vertcat(*v0)
 
     def A_matrix(self, z_bar, prm) -> sp.csc_matrix:
         """A at a point, on the fixed pattern."""
@@ -246,7 +355,7 @@ def generate_rti(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
     iterations, startup = int(_opt("iterations")), int(_opt("startup_iterations"))
     if iterations < 1 or startup < 1:
         raise SolverError("rti iterations and startup iterations must be >= 1")
-    qp = RtiQP(ocp, prefix, _opt("rho_prox"), _opt("slack_penalty"))
+    qp = RtiQP(ocp, prefix, _opt("rho_prox"), _opt("slack_penalty"), _opt("tangent"))
     model = ocp.model
     useq = ca.SX.sym("useq", p.horizon * p.nu)
     guess = ca.Function(f"{prefix}_cs_guess", [useq, ocp.p_sym], [cg._rollout_expr(ocp, useq, ocp.p_sym)])
@@ -313,7 +422,8 @@ def generate_rti(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
                                                                "startup_iterations": startup,
                                                                "rho_prox": float(_opt("rho_prox")),
                                                                "rti_max_iter": int(_opt("rti_max_iter")),
-                                                               "rti_first_pass": int(_opt("rti_first_pass"))},
+                                                               "rti_first_pass": int(_opt("rti_first_pass")),
+                                                               "tangent": str(_opt("tangent"))},
         "osqp_settings": {k: _opt(k) for k in OSQP_SETTINGS},
         "sigma_r_uses_mu": bool(model.sensing_uses_xe)})
     for name, text in files.items():

@@ -127,6 +127,12 @@ def test_qp_never_sees_infinity():
     Az = (A @ z)[:qp.ng]
     fin = np.isfinite(ocp.ubg)
     assert np.allclose((ug - Az)[fin], (ocp.ubg - g)[fin], atol=1e-9)
+    # the "boundary" tangent (option) is never less conservative than the plain linearization at z_bar:
+    # at z_bar its rows of (9)/(8h) are >= g (the tangent of the concave sqrt over-estimates it)
+    qb = codegen_rti.RtiQP(ocp, "t", 0.3, 0.0, tangent="boundary")
+    _, lb_, ub_, _ = (np.asarray(v).ravel() for v in qb.qpdata(z, prm))
+    Azb = (qb.A_matrix(z, prm) @ z)[:qb.ng]
+    assert np.all((ub_ - Azb)[fin] <= (ocp.ubg - g)[fin] + 1e-12)
 
 
 # ----------------------------------------------------------------------------- pacgen.load
