@@ -45,7 +45,7 @@ OSQP_INFTY = 1e30   # OSQP's infinity: bounds are clipped to +-1e30, never inf i
 # Defaults, chosen by measurement (docs/rti.md); `options(...)` overrides them for one build.
 DEFAULTS = {
     "iterations": 1,            # RTI iterations (QPs) per sampling time
-    "startup_iterations": 30,   # QPs at the first step / after the plan is lost
+    "startup_iterations": 30,   # QPs of the first solve after init / set_reference
     "rho_prox": 0.3,            # proximal (Levenberg) weight rho_prox of the QP Hessian
     "rti_max_iter": 100,
     "rti_accept_prim_res": 1e-4,  # a QP stopped by its cap is used when its primal residual is below this
@@ -446,7 +446,9 @@ def _backend_defines(P: str, qp: RtiQP, iterations: int, startup: int) -> str:
 #define {P}_NQP_VARS {qp.nz}   /* QP variables: the decision vector and {qp.nsl} slacks of (9)/(8h) */
 #define {P}_NQP_ROWS {qp.m}   /* QP constraint rows: {qp.ng} linearized constraints + {qp.nz} bounds */
 #define {P}_RTI_ITERATIONS {iterations}   /* default QPs per sampling time */
-#define {P}_RTI_STARTUP_ITERATIONS {startup}   /* default QPs at the first step or after the plan was lost */
+#define {P}_RTI_STARTUP_ITERATIONS {startup}   /* default QPs of the first solve after init/set_reference */
+/* After a lost plan (N failed steps in a row) a step runs {P}_RTI_ITERATIONS QPs from the terminal
+ * controller's rollout instead, so that its time stays bounded. */
 /* RTI QP (docs/rti.md): proximal weight rho_prox = {float(_opt('rho_prox')):g} on ||z - z_bar||^2.
  * OSQP {_osqp_version()} settings, chosen by measurement (docs/rti.md): rho = {s['rho']:g} (fixed,
  * adaptive_rho = {int(bool(s['adaptive_rho']))}: no refactorization inside a solve), sigma = {s['sigma']:g},
@@ -494,6 +496,6 @@ def _workspace_members(sizes: dict, qp: RtiQP, ocp: OCP, P: str) -> str:
         f"    double useq[{p.horizon * p.nu}];  /* current plan u_0..u_(N-1) */",
         f"    double r_x[{p.nx}], r_u[{p.nu}], sigma_r[{p.ne * p.ne}];",
         "    double timing[5];  /* last solve: linearization, matrix update, vector update, OSQP, ADMM iterations */",
-        "    int has_plan, steps_since, iterations, startup_iterations;",
+        "    int has_plan, steps_since, iterations, startup_iterations, fresh;",
         f"    {P}_info info;",
     ])

@@ -79,6 +79,7 @@ API int ${P}_init(${P}_workspace *ws) {
     int i;
     if (!ws) return ${P}_NULL_POINTER;
     ws->has_plan = 0;
+    ws->fresh = 1;
     ws->steps_since = 0;
     ws->iterations = ${P}_RTI_ITERATIONS;
     ws->startup_iterations = ${P}_RTI_STARTUP_ITERATIONS;
@@ -117,6 +118,7 @@ API int ${P}_set_reference(${P}_workspace *ws, const double r_x[${P}_NX], const 
     pgrt_copy(r_u, ws->r_u, NU);
     compute_sigma_ref(ws, mu0);
     ws->has_plan = 0;
+    ws->fresh = 1;
     return ${P}_OK;
 }
 
@@ -261,7 +263,9 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
     pgrt_copy(ws->r_x, ws->p + NX + NE + NS, NX);
     pgrt_copy(ws->r_u, ws->p + 2 * NX + NE + NS, NU);
     pgrt_vech(ws->sigma_r, NE, ws->p + 2 * NX + NE + NS + NU);
-    startup = !ws->has_plan;
+    /* start-up QPs only on the first solve after init/set_reference; after a lost plan (N
+     * failures in a row) the usual QP count from the terminal controller keeps the step bounded */
+    startup = !ws->has_plan && ws->fresh;
     iters = startup ? ws->startup_iterations : ws->iterations;
     linearization_point(ws, x);
     ws->timing[0] = pgrt_now() - t0;
@@ -275,6 +279,7 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
     pgrt_copy(ws->z_bar, ws->z, NZV);
     for (k = 0; k < N; ++k) pgrt_copy(ws->z + k * STAGE, ws->useq + k * NU, NU);
     ws->has_plan = 1;
+    ws->fresh = 0;
     ws->steps_since = 0;
     ws->arg[0] = ws->z;
     ws->arg[1] = ws->p;
