@@ -82,14 +82,19 @@ def cmd_build(args):
 
 
 def _print_certificate(problem):
+    """One line of the Corollary 3 certificate (`pacgen design` prints it in full)."""
+    from pacgen.design import certificate
+    from pacgen.errors import DesignError
+
     try:
-        from pacgen.design import certificate
-    except ImportError:
+        _, conditions, _ = certificate(problem)
+    except DesignError as exc:
+        print(f"design certificate: no stabilizing design ({exc})")
         return
-    _, conditions, _ = certificate(problem)  # (design, conditions, notes)
     failed = [c for c in conditions if not c.passed]
     print(f"design certificate: {len(conditions) - len(failed)}/{len(conditions)} conditions pass"
-          + ("" if not failed else " (failing: " + ", ".join(c.name for c in failed) + ")"))
+          + ("" if not failed else " (failing: " + "; ".join(c.name for c in failed) + ")")
+          + "; details: pacgen design")
 
 
 def cmd_validate(args):

@@ -17,6 +17,9 @@ from pacgen.simulate import Noise, simulate
 from pacgen.spec import Problem
 
 TIGHT_IPOPT = {"ipopt.tol": 1e-12, "ipopt.bound_relax_factor": 0.0}
+# only where the tight solve fails (paper_state: P_c ~ 1e5 scales the cost badly) is the step
+# re-solved with IPOPT's acceptable level (1e-9): the other steps keep the tight optimum
+RETRY_IPOPT = {**TIGHT_IPOPT, "ipopt.acceptable_tol": 1e-9, "ipopt.acceptable_iter": 3}
 DU_TOLERANCE = {"nlp": 1e-5, "rti": 1e-3}
 
 
@@ -39,7 +42,7 @@ class BackendReport:
 
 def reference_runs(problem: Problem, steps: int, seeds: int, reference: ReferenceController | None = None):
     """Reference closed loops with tight IPOPT settings, with their noise for replay."""
-    reference = reference or ReferenceController(problem, ipopt_options=TIGHT_IPOPT)
+    reference = reference or ReferenceController(problem, ipopt_options=TIGHT_IPOPT, retry_options=RETRY_IPOPT)
     runs = []
     for seed in range(seeds):
         noise = Noise.draw(problem, steps, problem.seed + seed)
