@@ -346,6 +346,12 @@ def plot(report: dict, path: str) -> None:
         if len(N) >= 2 and np.all(med > 0):
             slope = np.polyfit(np.log(N), np.log(med), 1)[0]
             line.set_label(f"{b} (median, slope {slope:.2f})")
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+    horizons = sorted({r["horizon"] for r in report["results"]})
+    ax.set_xticks(horizons)
+    ax.xaxis.set_major_formatter(ScalarFormatter())
+    ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel("horizon N")
     ax.set_ylabel("solve time per step [us]")
     m = report["machine"]

@@ -56,6 +56,8 @@ def cmd_montecarlo(args):
     problem = spec.load(args.spec)
     if args.tightening:
         problem = problem.replace(options={**problem.options, "tightening": args.tightening})
+    if args.no_terminal_set:
+        problem = problem.replace(options={**problem.options, "terminal_set": False})
     backend = bench.select_backends(args.backend)
     if len(backend) != 1:
         raise SpecError("--backend", "montecarlo checks one controller at a time: reference, nlp or rti")
@@ -70,6 +72,7 @@ def cmd_montecarlo(args):
         out = summary.to_dict(per_step=not args.no_per_step)
         out["spec"] = problem.name
         out["tightening"] = problem.options["tightening"]
+        out["terminal_set"] = bool(problem.options["terminal_set"])
         print(json.dumps(out))
     else:
         print(montecarlo.text_report(problem, summary))
@@ -104,6 +107,8 @@ def register(sub):
     p.add_argument("--seed", type=int, help="master seed (default simulation.seed); run i uses "
                    "child i of numpy SeedSequence(seed)")
     p.add_argument("--tightening", choices=["predicted", "causal"], help="override options.tightening")
+    p.add_argument("--no-terminal-set", action="store_true",
+                   help="override options.terminal_set = false (no terminal constraint (8h))")
     p.add_argument("--fan", type=int, default=100, help="runs kept for the fan plot (default 100)")
     p.add_argument("--plot", metavar="FILE.png", help="violation rate over time against eps, and a fan of runs")
     p.add_argument("--json", action="store_true")

@@ -484,7 +484,9 @@ def agreement(a: Summary, b: Summary) -> dict:
 def text_report(problem: Problem, s: Summary) -> str:
     lines = [f"{problem.name}: {s.runs} runs x {s.steps} steps, backend {s.backend}, seed {s.seed}, "
              f"{s.jobs} job(s), {s.wall_s:.1f} s "
-             f"(tightening {problem.options['tightening']!r}, xe ~ N(mu0, Sigma0) per run)"]
+             f"(tightening {problem.options['tightening']!r}"
+             + ("" if problem.options["terminal_set"] else ", no terminal set")
+             + ", xe ~ N(mu0, Sigma0) per run)"]
     for row in s.constraint_rows():
         i = row["index"]
         k = row["worst_step"]

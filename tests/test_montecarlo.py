@@ -193,6 +193,17 @@ def test_causal_tightening_is_consistent_with_eps_where_the_predicted_one_is_not
     assert s.lower[1, 0] <= 0.05 <= s.upper[1, 0]
 
 
+def test_without_terminal_set_causal_is_consistent_at_every_step_and_predicted_is_not(problem):
+    """With no terminal constraint (8h) the OCP stays feasible for environments where the fixed
+    reference is not admissible; then the tightening alone decides (10,000 runs: docs/benchmarks.md)."""
+    results = {}
+    for tight in ("causal", "predicted"):
+        p = problem.replace(options={**problem.options, "tightening": tight, "terminal_set": False})
+        results[tight] = mc.run(p, "nlp", runs=300, steps=10, jobs=2, seed=0)
+    assert results["causal"].consistent, results["causal"].exceeding
+    assert {(0, 2), (0, 3)} <= {e[:2] for e in results["predicted"].exceeding}
+
+
 @pytest.mark.xfail(strict=False, reason=(
     "the issue's `passed` needs every upper bound <= eps; the causal tightening makes step 1's rate exactly "
     "eps (so the upper bound exceeds eps), and runs whose environment makes the reference inadmissible "
