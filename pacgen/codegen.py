@@ -159,7 +159,7 @@ def problem_json(problem: Problem, terminal: Terminal, backend: str, extra: dict
 
 
 def status_cases() -> str:
-    codes = [0, 1] + [c for c in range(-1, -6, -1)] + [c + st.TERMINAL_OFFSET for c in range(-1, -6, -1)]
+    codes = [0, 1, 2] + [c for c in range(-1, -6, -1)] + [c + st.TERMINAL_OFFSET for c in range(-1, -6, -1)]
     return "\n".join(f'    case {c}: return "{st.message(c)}";' for c in codes)
 
 
@@ -229,6 +229,7 @@ def generate_nlp(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
     files = {f"{prefix}.h": render("header.h", **values)}
     glue = dict(values, ns=ocp.ns, nw=ocp.nw, ng=ocp.g_sym.shape[0], np=ocp.np_,
                 lbw=fmt(ocp.lbw), ubw=fmt(ocp.ubw), lbg=fmt(ocp.lbg), ubg=fmt(ocp.ubg),
+                ubg_relaxed=fmt(ocp.ubg_relaxed), nt=ocp.n_terminal,
                 K_f=fmt(terminal.K_f), F_f=fmt(terminal.F_f), A=fmt(p.A), B=fmt(p.B),
                 u_min=fmt(p.u_min), u_max=fmt(p.u_max), r_x=fmt(p.r_x), r_u=fmt(p.r_u),
                 sigma_r_uses_mu=int(ocp.model.sensing_uses_xe), status_cases=status_cases(),

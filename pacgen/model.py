@@ -167,7 +167,8 @@ class Model:
         for i in range(p.nc):
             he = ca.DM(p.h_e[i]).T
             var = he @ Sigma @ he.T
-            out.append(he @ mu + float(self.z_quantile[i]) * ca.sqrt(var + SQRT_SMOOTHING))
+            # fmax keeps SQP trial points with a (slightly) negative variance finite
+            out.append(he @ mu + float(self.z_quantile[i]) * ca.sqrt(ca.fmax(var, 0.0) + SQRT_SMOOTHING))
         return ca.vertcat(*out)
 
     @cached_property

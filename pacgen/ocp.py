@@ -177,6 +177,11 @@ class OCP:
         self.lbw, self.ubw = np.array(lbw, float), np.array(ubw, float)
         self.lbg, self.ubg = np.array(lbg, float), np.array(ubg, float)
         self.gamma_traj = ca.Function("gamma_traj", [prm, w], [ca.horzcat(*gammas).T])
+        # the terminal rows (8h) are the last rows of g; without them for the relaxed re-solve
+        self.n_terminal = T.h.shape[0]
+        self.ubg_relaxed = self.ubg.copy()
+        if self.n_terminal:
+            self.ubg_relaxed[-self.n_terminal:] = np.inf
         self.n_chance = N * p.nc
 
     def _diag_index(self, i):
@@ -187,6 +192,10 @@ class OCP:
     @property
     def nlp(self) -> dict:
         return {"x": self.w_sym, "p": self.p_sym, "f": self.f_sym, "g": self.g_sym}
+
+    @cached_property
+    def g_function(self) -> ca.Function:
+        return ca.Function("g", [self.w_sym, self.p_sym], [self.g_sym])
 
     @cached_property
     def cost_function(self) -> ca.Function:
@@ -234,11 +243,12 @@ class OCP:
         u = self.unpack(w_prev, prm)["u"][steps_since]
         return np.clip(u, self.problem.u_min, self.problem.u_max)
 
-    def max_violation(self, w, prm) -> float:
+    def max_violation(self, w, prm, ubg=None) -> float:
         """Largest violation of bounds and constraints (the convergence check shared by all backends)."""
-        g = np.asarray(ca.Function("g", [self.w_sym, self.p_sym], [self.g_sym])(w, prm)).ravel()
+        g = np.asarray(self.g_function(w, prm)).ravel()
         w = np.asarray(w).ravel()
-        parts = [self.lbg - g, g - self.ubg, self.lbw - w, w - self.ubw]
+        ubg = self.ubg if ubg is None else ubg
+        parts = [self.lbg - g, g - ubg, self.lbw - w, w - self.ubw]
         return float(max(0.0, max(np.max(np.where(np.isfinite(v), v, -np.inf)) for v in parts if v.size)))
 
 
@@ -300,6 +310,11 @@ class ReferenceController:
         if code is None and self.retry is not None:
             w, cost, code, more, ret = self._ipopt(self.retry, guess, prm)
             iters += more
+        if code is None and self.ocp.n_terminal:
+            # (8h) infeasible (e.g. r^x not admissible for this estimate): keep (8b)-(8g), drop (8h)
+            w, cost, code, more, ret = self._ipopt(self.solver, guess, prm, self.ocp.ubg_relaxed)
+            iters += more
+            code = None if code is None else st.TERMINAL_RELAXED
         elapsed = time.perf_counter() - t0
         if code is None:
             result = self._fallback(x, st.SOLVER_FAILED, elapsed, iters)
@@ -308,15 +323,16 @@ class ReferenceController:
         self.w_prev, self.prm_prev, self.steps_since = w, prm, 0
         return self._result(w, prm, code, iters, elapsed, cost, ret)
 
-    def _ipopt(self, solver, guess, prm):
+    def _ipopt(self, solver, guess, prm, ubg=None):
         """One IPOPT solve -> (w, cost, status code or None on failure, iterations, IPOPT status)."""
-        sol = solver(x0=guess, p=prm, lbx=self.ocp.lbw, ubx=self.ocp.ubw, lbg=self.ocp.lbg, ubg=self.ocp.ubg)
+        ubg = self.ocp.ubg if ubg is None else ubg
+        sol = solver(x0=guess, p=prm, lbx=self.ocp.lbw, ubx=self.ocp.ubw, lbg=self.ocp.lbg, ubg=ubg)
         stats = solver.stats()
         w = np.asarray(sol["x"]).ravel()
         ret = stats.get("return_status", "")
         if stats.get("success") or ret in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
             code = st.OK
-        elif ret == "Maximum_Iterations_Exceeded" and self.ocp.max_violation(w, prm) < 1e-6:
+        elif ret == "Maximum_Iterations_Exceeded" and self.ocp.max_violation(w, prm, ubg) < 1e-6:
             code = st.ITERATION_LIMIT
         else:
             code = None

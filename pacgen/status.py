@@ -11,6 +11,7 @@ import numpy as np
 
 OK = 0
 ITERATION_LIMIT = 1
+TERMINAL_RELAXED = 2
 NULL_POINTER = -1
 NONFINITE_INPUT = -2
 SIGMA_NOT_SYMMETRIC = -3
@@ -21,6 +22,8 @@ TERMINAL_OFFSET = -10
 REASONS = {
     OK: "success",
     ITERATION_LIMIT: "iteration limit reached; the plan satisfies the constraints and is used",
+    TERMINAL_RELAXED: "the terminal constraint (8h) was infeasible; solved without it (no recursive-feasibility "
+                      "guarantee at this step)",
     NULL_POINTER: "a NULL pointer was passed",
     NONFINITE_INPUT: "an input (x, mu_e or Sigma_e) is NaN or infinite",
     SIGMA_NOT_SYMMETRIC: "Sigma_e is not symmetric",

@@ -24,13 +24,14 @@ int paper_input_nlp_cs_sensing(const casadi_real **arg, casadi_real **res, casad
 extern casadi_int paper_input_nlp_casadi_sqp_iterations;
 
 enum { NX = paper_input_nlp_NX, NU = paper_input_nlp_NU, NE = paper_input_nlp_NE, NYE = paper_input_nlp_NYE, N = paper_input_nlp_N, NZ = 2,
-       NS = 3, NW = 70, NG = 91, NP = 14 };
+       NS = 3, NW = 70, NG = 91, NP = 14, NT = 21 };
 
 /* Problem data, printed with %.17g. */
 static const double lbw[NW] = {-5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07};
 static const double ubw[NW] = {5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY};
 static const double lbg[NG] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY};
 static const double ubg[NG] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, -2.0014142135623731, -0.0014142135623730952, 10, 10, 10, 3.5922769559204397, 5.352173066771714, 0, 0, -0.36495819999812135, -0.8827678291804999, -1.2127186689966942, -0.67470468718633714, -1.8526290481142484, -0.30663138748673158, -2.0641483679589259, -0.057855714359316385, -2.076908799863773, 0.032771727488583084, -2.0422350081131535, 0.038625270316272609};
+static const double ubg_relaxed[NG] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY};  /* ubg without the terminal rows (8h) */
 static const double K_f[NU * NX] = {-0.4918961217253161, -1.0039862662942522, 0, 0};          /* terminal gain (13) */
 static const double F_f[NU * (NX + NU)] = {0.4918961217253161, 1.0039862662942522, 1, 0, 0, 0, 0, 1};   /* terminal feedforward (13) */
 static const double A_sys[NX * NX] = {1, 1, 0, 1};           /* (11a) */
@@ -101,10 +102,10 @@ static int fallback(paper_input_nlp_workspace *ws, const double *x, int reason, 
 
 /* Initial guess (8i): previous plan shifted by one with the terminal controller appended, or the
  * terminal controller from x; both re-simulated through (8b)-(8d) by the generated `guess`. */
-static void initial_guess(paper_input_nlp_workspace *ws, const double *x) {
+static void initial_guess(paper_input_nlp_workspace *ws, const double *x, int cold) {
     int k;
     double ug[N * NU]; /* the guess's inputs: ws->useq keeps the last plan for the fallback */
-    if (ws->has_plan) {
+    if (ws->has_plan && !cold) {
         pgrt_copy(ws->useq, ug, N * NU);
         pgrt_shift_inputs(ug, N, NU);
         pgrt_terminal_control(K_f, F_f, ws->x_end, ws->r_x, ws->r_u, NX, NU, u_min, u_max, ug + (N - 1) * NU);
@@ -143,11 +144,38 @@ static int finish(paper_input_nlp_workspace *ws, double t0, int status, double *
     return status;
 }
 
+/* One SQP solve from ws->z0 with the constraint upper bounds ub; 1 when it converged to a point
+ * that satisfies every bound and constraint to PRIMAL_TOL. */
+static int run_sqp(paper_input_nlp_workspace *ws, const double *ub) {
+    double viol;
+    int k;
+    ws->arg[0] = ws->z0;
+    ws->arg[1] = ws->p;
+    ws->arg[2] = lbw;
+    ws->arg[3] = ubw;
+    ws->arg[4] = lbg;
+    ws->arg[5] = ub;
+    ws->arg[6] = NULL; /* multipliers are not warm-started: it made qrqp stall */
+    ws->arg[7] = NULL;
+    ws->res[0] = ws->z;
+    ws->res[1] = &ws->f;
+    ws->res[2] = ws->g;
+    ws->res[3] = ws->lam_x;
+    ws->res[4] = ws->lam_g;
+    ws->res[5] = NULL;
+    paper_input_nlp_casadi_sqp_iterations = 0;
+    k = call(paper_input_nlp_cs_nlp, ws);
+    ws->info.iterations += (int)paper_input_nlp_casadi_sqp_iterations;
+    viol = pgrt_bound_violation(ws->g, lbg, ub, NG);
+    if (pgrt_bound_violation(ws->z, lbw, ubw, NW) > viol) viol = pgrt_bound_violation(ws->z, lbw, ubw, NW);
+    return k == 0 && pgrt_all_finite(ws->z, NW) && viol <= PRIMAL_TOL;
+}
+
 API int paper_input_nlp_solve(paper_input_nlp_workspace *ws, const double x[paper_input_nlp_NX], const double mu_e[paper_input_nlp_NE],
                    const double Sigma_e[paper_input_nlp_NE * paper_input_nlp_NE], double u[paper_input_nlp_NU]) {
     double t0 = pgrt_now();
-    double viol, kkt;
-    int reason, status, k;
+    double kkt;
+    int reason, status, k, relaxed;
     if (!ws || !u) return paper_input_nlp_NULL_POINTER;
     ws->info.iterations = 0;
     if (!x || !mu_e || !Sigma_e) return finish(ws, t0, fallback(ws, x, paper_input_nlp_NULL_POINTER, u), u);
@@ -161,31 +189,23 @@ API int paper_input_nlp_solve(paper_input_nlp_workspace *ws, const double x[pape
     pgrt_copy(ws->r_x, ws->p + NX + NE + NS, NX);
     pgrt_copy(ws->r_u, ws->p + 2 * NX + NE + NS, NU);
     pgrt_vech(ws->sigma_r, NE, ws->p + 2 * NX + NE + NS + NU);
-    initial_guess(ws, x);
-    pgrt_copy(ws->z, ws->z0, NW);
-    ws->arg[0] = ws->z0;
-    ws->arg[1] = ws->p;
-    ws->arg[2] = lbw;
-    ws->arg[3] = ubw;
-    ws->arg[4] = lbg;
-    ws->arg[5] = ubg;
-    ws->arg[6] = NULL; /* multipliers are not warm-started: it made qrqp stall */
-    ws->arg[7] = NULL;
-    ws->res[0] = ws->z;
-    ws->res[1] = &ws->f;
-    ws->res[2] = ws->g;
-    ws->res[3] = ws->lam_x;
-    ws->res[4] = ws->lam_g;
-    ws->res[5] = NULL;
-    paper_input_nlp_casadi_sqp_iterations = 0;
-    k = call(paper_input_nlp_cs_nlp, ws);
-    ws->info.iterations = (int)paper_input_nlp_casadi_sqp_iterations;
-    viol = pgrt_bound_violation(ws->g, lbg, ubg, NG);
-    if (pgrt_bound_violation(ws->z, lbw, ubw, NW) > viol) viol = pgrt_bound_violation(ws->z, lbw, ubw, NW);
-    if (k != 0 || !pgrt_all_finite(ws->z, NW) || !(viol <= PRIMAL_TOL))
-        return finish(ws, t0, fallback(ws, x, paper_input_nlp_SOLVER_FAILED, u), u);
+    /* attempts: the shifted plan (8i) with and without the terminal rows (8h), then the same from the
+     * terminal controller's rollout. Dropping (8h) (e.g. the reference is not admissible for this
+     * estimate) keeps (8b)-(8g) but gives no recursive-feasibility guarantee at this step. */
+    relaxed = -1;
+    for (k = 0; k < 4 && relaxed < 0; ++k) {
+        int cold = k >= 2, without = k % 2;
+        if (cold && !ws->has_plan) break;
+        if (without && NT == 0) continue;
+        if (k % 2 == 0) {
+            initial_guess(ws, x, cold);
+            pgrt_copy(ws->z, ws->z0, NW);
+        }
+        if (run_sqp(ws, without ? ubg_relaxed : ubg)) relaxed = without;
+    }
+    if (relaxed < 0) return finish(ws, t0, fallback(ws, x, paper_input_nlp_SOLVER_FAILED, u), u);
     kkt = kkt_residual(ws);
-    status = (kkt <= KKT_TOL) ? paper_input_nlp_OK : paper_input_nlp_ITERATION_LIMIT;
+    status = relaxed ? paper_input_nlp_TERMINAL_RELAXED : (kkt <= KKT_TOL) ? paper_input_nlp_OK : paper_input_nlp_ITERATION_LIMIT;
     for (k = 0; k < N; ++k) pgrt_copy(ws->z + k * (NW / N), ws->useq + k * NU, NU);
     pgrt_copy(ws->z + (N - 1) * (NW / N) + NU, ws->x_end, NX);
     ws->has_plan = 1;
@@ -250,6 +270,7 @@ API const char *paper_input_nlp_status_message(int status) {
     switch (status) {
     case 0: return "success";
     case 1: return "iteration limit reached; the plan satisfies the constraints and is used";
+    case 2: return "the terminal constraint (8h) was infeasible; solved without it (no recursive-feasibility guarantee at this step)";
     case -1: return "a NULL pointer was passed; applied the shifted previous plan";
     case -2: return "an input (x, mu_e or Sigma_e) is NaN or infinite; applied the shifted previous plan";
     case -3: return "Sigma_e is not symmetric; applied the shifted previous plan";

@@ -32,6 +32,7 @@ extern "C" {
  * codes -11..-19 (same reason - 10) the terminal controller (13) clipped to the bounds. */
 #define paper_input_nlp_OK 0
 #define paper_input_nlp_ITERATION_LIMIT 1        /* solver stopped early; constraints hold, plan used */
+#define paper_input_nlp_TERMINAL_RELAXED 2       /* (8h) infeasible: solved without the terminal set, plan used */
 #define paper_input_nlp_NULL_POINTER (-1)        /* a required pointer was NULL (see paper_input_nlp_solve) */
 #define paper_input_nlp_NONFINITE_INPUT (-2)     /* x, mu_e or Sigma_e has NaN/Inf */
 #define paper_input_nlp_SIGMA_NOT_SYMMETRIC (-3) /* Sigma_e not symmetric (tolerance 1e-9 relative) */

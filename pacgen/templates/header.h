@@ -30,6 +30,7 @@ ${backend_defines}
  * codes -11..-19 (same reason - 10) the terminal controller (13) clipped to the bounds. */
 #define ${P}_OK 0
 #define ${P}_ITERATION_LIMIT 1        /* solver stopped early; constraints hold, plan used */
+#define ${P}_TERMINAL_RELAXED 2       /* (8h) infeasible: solved without the terminal set, plan used */
 #define ${P}_NULL_POINTER (-1)        /* a required pointer was NULL (see ${P}_solve) */
 #define ${P}_NONFINITE_INPUT (-2)     /* x, mu_e or Sigma_e has NaN/Inf */
 #define ${P}_SIGMA_NOT_SYMMETRIC (-3) /* Sigma_e not symmetric (tolerance 1e-9 relative) */

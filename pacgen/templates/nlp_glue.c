@@ -24,13 +24,14 @@ int ${prefix}_cs_sensing(const casadi_real **arg, casadi_real **res, casadi_int 
 extern casadi_int ${prefix}_casadi_sqp_iterations;
 
 enum { NX = ${P}_NX, NU = ${P}_NU, NE = ${P}_NE, NYE = ${P}_NYE, N = ${P}_N, NZ = ${nzeta},
-       NS = ${ns}, NW = ${nw}, NG = ${ng}, NP = ${np} };
+       NS = ${ns}, NW = ${nw}, NG = ${ng}, NP = ${np}, NT = ${nt} };
 
 /* Problem data, printed with %.17g. */
 static const double lbw[NW] = {${lbw}};
 static const double ubw[NW] = {${ubw}};
 static const double lbg[NG] = {${lbg}};
 static const double ubg[NG] = {${ubg}};
+static const double ubg_relaxed[NG] = {${ubg_relaxed}};  /* ubg without the terminal rows (8h) */
 static const double K_f[NU * NX] = {${K_f}};          /* terminal gain (13) */
 static const double F_f[NU * (NX + NU)] = {${F_f}};   /* terminal feedforward (13) */
 static const double A_sys[NX * NX] = {${A}};           /* (11a) */
@@ -101,10 +102,10 @@ static int fallback(${P}_workspace *ws, const double *x, int reason, double *u) 
 
 /* Initial guess (8i): previous plan shifted by one with the terminal controller appended, or the
  * terminal controller from x; both re-simulated through (8b)-(8d) by the generated `guess`. */
-static void initial_guess(${P}_workspace *ws, const double *x) {
+static void initial_guess(${P}_workspace *ws, const double *x, int cold) {
     int k;
     double ug[N * NU]; /* the guess's inputs: ws->useq keeps the last plan for the fallback */
-    if (ws->has_plan) {
+    if (ws->has_plan && !cold) {
         pgrt_copy(ws->useq, ug, N * NU);
         pgrt_shift_inputs(ug, N, NU);
         pgrt_terminal_control(K_f, F_f, ws->x_end, ws->r_x, ws->r_u, NX, NU, u_min, u_max, ug + (N - 1) * NU);
@@ -143,11 +144,38 @@ static int finish(${P}_workspace *ws, double t0, int status, double *u) {
     return status;
 }
 
+/* One SQP solve from ws->z0 with the constraint upper bounds ub; 1 when it converged to a point
+ * that satisfies every bound and constraint to PRIMAL_TOL. */
+static int run_sqp(${P}_workspace *ws, const double *ub) {
+    double viol;
+    int k;
+    ws->arg[0] = ws->z0;
+    ws->arg[1] = ws->p;
+    ws->arg[2] = lbw;
+    ws->arg[3] = ubw;
+    ws->arg[4] = lbg;
+    ws->arg[5] = ub;
+    ws->arg[6] = NULL; /* multipliers are not warm-started: it made qrqp stall */
+    ws->arg[7] = NULL;
+    ws->res[0] = ws->z;
+    ws->res[1] = &ws->f;
+    ws->res[2] = ws->g;
+    ws->res[3] = ws->lam_x;
+    ws->res[4] = ws->lam_g;
+    ws->res[5] = NULL;
+    ${prefix}_casadi_sqp_iterations = 0;
+    k = call(${prefix}_cs_nlp, ws);
+    ws->info.iterations += (int)${prefix}_casadi_sqp_iterations;
+    viol = pgrt_bound_violation(ws->g, lbg, ub, NG);
+    if (pgrt_bound_violation(ws->z, lbw, ubw, NW) > viol) viol = pgrt_bound_violation(ws->z, lbw, ubw, NW);
+    return k == 0 && pgrt_all_finite(ws->z, NW) && viol <= PRIMAL_TOL;
+}
+
 API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_e[${P}_NE],
                    const double Sigma_e[${P}_NE * ${P}_NE], double u[${P}_NU]) {
     double t0 = pgrt_now();
-    double viol, kkt;
-    int reason, status, k;
+    double kkt;
+    int reason, status, k, relaxed;
     if (!ws || !u) return ${P}_NULL_POINTER;
     ws->info.iterations = 0;
     if (!x || !mu_e || !Sigma_e) return finish(ws, t0, fallback(ws, x, ${P}_NULL_POINTER, u), u);
@@ -161,31 +189,23 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
     pgrt_copy(ws->r_x, ws->p + NX + NE + NS, NX);
     pgrt_copy(ws->r_u, ws->p + 2 * NX + NE + NS, NU);
     pgrt_vech(ws->sigma_r, NE, ws->p + 2 * NX + NE + NS + NU);
-    initial_guess(ws, x);
-    pgrt_copy(ws->z, ws->z0, NW);
-    ws->arg[0] = ws->z0;
-    ws->arg[1] = ws->p;
-    ws->arg[2] = lbw;
-    ws->arg[3] = ubw;
-    ws->arg[4] = lbg;
-    ws->arg[5] = ubg;
-    ws->arg[6] = NULL; /* multipliers are not warm-started: it made qrqp stall */
-    ws->arg[7] = NULL;
-    ws->res[0] = ws->z;
-    ws->res[1] = &ws->f;
-    ws->res[2] = ws->g;
-    ws->res[3] = ws->lam_x;
-    ws->res[4] = ws->lam_g;
-    ws->res[5] = NULL;
-    ${prefix}_casadi_sqp_iterations = 0;
-    k = call(${prefix}_cs_nlp, ws);
-    ws->info.iterations = (int)${prefix}_casadi_sqp_iterations;
-    viol = pgrt_bound_violation(ws->g, lbg, ubg, NG);
-    if (pgrt_bound_violation(ws->z, lbw, ubw, NW) > viol) viol = pgrt_bound_violation(ws->z, lbw, ubw, NW);
-    if (k != 0 || !pgrt_all_finite(ws->z, NW) || !(viol <= PRIMAL_TOL))
-        return finish(ws, t0, fallback(ws, x, ${P}_SOLVER_FAILED, u), u);
+    /* attempts: the shifted plan (8i) with and without the terminal rows (8h), then the same from the
+     * terminal controller's rollout. Dropping (8h) (e.g. the reference is not admissible for this
+     * estimate) keeps (8b)-(8g) but gives no recursive-feasibility guarantee at this step. */
+    relaxed = -1;
+    for (k = 0; k < 4 && relaxed < 0; ++k) {
+        int cold = k >= 2, without = k % 2;
+        if (cold && !ws->has_plan) break;
+        if (without && NT == 0) continue;
+        if (k % 2 == 0) {
+            initial_guess(ws, x, cold);
+            pgrt_copy(ws->z, ws->z0, NW);
+        }
+        if (run_sqp(ws, without ? ubg_relaxed : ubg)) relaxed = without;
+    }
+    if (relaxed < 0) return finish(ws, t0, fallback(ws, x, ${P}_SOLVER_FAILED, u), u);
     kkt = kkt_residual(ws);
-    status = (kkt <= KKT_TOL) ? ${P}_OK : ${P}_ITERATION_LIMIT;
+    status = relaxed ? ${P}_TERMINAL_RELAXED : (kkt <= KKT_TOL) ? ${P}_OK : ${P}_ITERATION_LIMIT;
     for (k = 0; k < N; ++k) pgrt_copy(ws->z + k * (NW / N), ws->useq + k * NU, NU);
     pgrt_copy(ws->z + (N - 1) * (NW / N) + NU, ws->x_end, NX);
     ws->has_plan = 1;

@@ -82,7 +82,7 @@ static void check_u_safe(int i, int status) {
 
 static int is_documented(int status) {
     int reason = status < P(_TERMINAL_OFFSET) ? status - P(_TERMINAL_OFFSET) : status;
-    return status == P(_OK) || status == P(_ITERATION_LIMIT) ||
+    return status == P(_OK) || status == P(_ITERATION_LIMIT) || status == P(_TERMINAL_RELAXED) ||
            (reason <= P(_NULL_POINTER) && reason >= P(_SOLVER_FAILED));
 }
 

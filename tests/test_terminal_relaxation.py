@@ -1,0 +1,39 @@
+"""When the terminal set (8h) is infeasible (here: r^x is not admissible for the true environment,
+xe1 = 1.5 < r^x_1 = 2), every controller drops (8h), keeps the chance constraints (8g) and reports
+status 2 (TERMINAL_RELAXED); the C controller agrees with the reference."""
+
+import numpy as np
+import pytest
+
+import pacgen
+from pacgen import codegen, spec
+from pacgen import status as st
+from pacgen.ocp import ReferenceController
+from pacgen.simulate import Noise, simulate
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    problem = spec.load("paper_input").replace(xe=np.array([1.5, 3.5]))
+    noise = Noise.draw(problem, 40, problem.seed)
+    ref = simulate(problem, ReferenceController(problem), steps=40, noise=noise)
+    return problem, noise, ref
+
+
+def test_reference_relaxes_terminal_set_and_keeps_constraints(scenario):
+    problem, _, ref = scenario
+    assert st.TERMINAL_RELAXED in ref.status            # (8h) was dropped at some steps ...
+    assert np.all(ref.status >= 0)                      # ... and never needed a fallback
+    assert ref.violations == 0                          # (4) kept: x1 stays below xe1
+    assert ref.x[-1, 0] < 1.5 - 0.3                     # it settles short of r^x, below xe1
+    assert "terminal constraint (8h)" in st.message(st.TERMINAL_RELAXED)
+
+
+def test_nlp_backend_relaxes_like_the_reference(scenario, tmp_path):
+    problem, noise, ref = scenario
+    built = codegen.build(problem, "nlp", tmp_path)
+    ctrl = pacgen.load(built.directory)
+    own = simulate(problem, ctrl, steps=40, noise=noise)
+    assert np.array_equal(own.status, ref.status)
+    assert np.max(np.abs(own.u - ref.u)) < 1e-5
+    assert ctrl.status_message(st.TERMINAL_RELAXED) == st.message(st.TERMINAL_RELAXED)
