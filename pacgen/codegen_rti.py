@@ -393,7 +393,9 @@ def generate_rti(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
         workspace_members=_workspace_members(sizes, qp, ocp, prefix))
     files = {f"{prefix}.h": cg.render("header.h", **values)}
     var_idx = np.array(qp.var_idx, dtype=int)
-    glue = dict(values, ns=ocp.ns, nw=qp.nw, nz=qp.nz, nsl=qp.nsl, ng=qp.ng, m=qp.m, np=ocp.np_, nav=max(1, nav), nav_real=nav,
+    if qp.ng != ocp.g_sym.shape[0]:  # the glue drops (8h) by its rows' position: the NLP's last rows
+        raise SolverError("RTI QP rows do not match the NLP constraints")
+    glue = dict(values, ns=ocp.ns, nw=qp.nw, nz=qp.nz, nsl=qp.nsl, ng=qp.ng, nt=ocp.n_terminal, m=qp.m, np=ocp.np_, nav=max(1, nav), nav_real=nav,
                 stage=ocp.stage, nnz_a=qp.nnzA,
                 A_var_idx=_ifmt(var_idx), dual_src=_ifmt(qp.dual_shift),
                 lb_bounds=cg.fmt(qp.lb_bounds), ub_bounds=cg.fmt(qp.ub_bounds),
@@ -496,6 +498,7 @@ def _workspace_members(sizes: dict, qp: RtiQP, ocp: OCP, P: str) -> str:
         f"    double useq[{p.horizon * p.nu}];  /* current plan u_0..u_(N-1) */",
         f"    double r_x[{p.nx}], r_u[{p.nu}], sigma_r[{p.ne * p.ne}];",
         "    double timing[5];  /* last solve: linearization, matrix update, vector update, OSQP, ADMM iterations */",
-        "    int has_plan, steps_since, iterations, startup_iterations, fresh;",
+        f"    double z_lin[{qp.nz}], y_lin[{qp.m}];  /* this step's linearization point and duals (for the retry) */",
+        "    int has_plan, steps_since, iterations, startup_iterations, fresh, relax;",
         f"    {P}_info info;",
     ])

@@ -37,3 +37,14 @@ def test_nlp_backend_relaxes_like_the_reference(scenario, tmp_path):
     assert np.array_equal(own.status, ref.status)
     assert np.max(np.abs(own.u - ref.u)) < 1e-5
     assert ctrl.status_message(st.TERMINAL_RELAXED) == st.message(st.TERMINAL_RELAXED)
+
+
+def test_rti_backend_relaxes_and_keeps_constraints(scenario, tmp_path):
+    problem, noise, ref = scenario
+    built = codegen.build(problem, "rti", tmp_path)
+    own = simulate(problem, pacgen.load(built.directory), steps=40, noise=noise)
+    assert st.TERMINAL_RELAXED in own.status
+    assert np.mean(own.status >= 0) >= 0.9              # (8h) no longer forces fallbacks (measured: 3 of 40)
+    assert own.violations == 0
+    # settles near the reference (measured 0.037: one QP per step lags the active constraint (9))
+    assert abs(own.x[-1, 0] - ref.x[-1, 0]) < 0.05

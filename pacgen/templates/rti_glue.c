@@ -31,7 +31,7 @@ int ${prefix}_cs_sigma_ref(const casadi_real **arg, casadi_real **res, casadi_in
 int ${prefix}_cs_sensing(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 
 enum { NX = ${P}_NX, NU = ${P}_NU, NE = ${P}_NE, NYE = ${P}_NYE, N = ${P}_N, NZ = ${nzeta},
-       NS = ${ns}, NW = ${nw}, NZV = ${nz}, NSL = ${nsl}, NG = ${ng}, M = ${m}, NP = ${np}, STAGE = ${stage}, NAV = ${nav},
+       NS = ${ns}, NW = ${nw}, NZV = ${nz}, NSL = ${nsl}, NG = ${ng}, NT = ${nt}, M = ${m}, NP = ${np}, STAGE = ${stage}, NAV = ${nav},
        NAV_REAL = ${nav_real} };
 
 /* Problem data, printed with %.17g. */
@@ -190,6 +190,7 @@ static int qp_iteration(${P}_workspace *ws, int startup) {
         return -1;
     pgrt_clip_scalar(ws->l, NG, -1e30, 1e30);
     pgrt_clip_scalar(ws->u, NG, -1e30, 1e30);
+    if (ws->relax) pgrt_clip_scalar(ws->u + (NG - NT), NT, 1e30, 1e30); /* drop (8h): its rows are last */
     t1 = pgrt_now();
     if (NAV_REAL > 0 && osqp_update_data_mat(solver, OSQP_NULL, OSQP_NULL, 0, ws->A_var, A_var_idx, NAV_REAL))
         return -1;
@@ -238,6 +239,19 @@ static int qp_iteration(${P}_workspace *ws, int startup) {
     return st == OSQP_SOLVED ? 0 : 1;
 }
 
+/* The QPs of one step from z_bar: the worst usable result (0 or 1), or -1 when a QP failed. */
+static int rti_iterations(${P}_workspace *ws, int startup, int iters) {
+    int k, worst = 0;
+    for (k = 0; k < iters; ++k) {
+        int r = qp_iteration(ws, startup);
+        ws->info.iterations += 1;
+        if (r == 2 && startup && k + 1 < iters) continue; /* start-up: the next QP continues from it */
+        if (r < 0 || r == 2) return -1;
+        if (r > worst) worst = r;
+    }
+    return worst;
+}
+
 static int finish(${P}_workspace *ws, double t0, int status) {
     ws->info.status = status;
     ws->info.solve_time_s = pgrt_now() - t0;
@@ -269,13 +283,19 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
     iters = startup ? ws->startup_iterations : ws->iterations;
     linearization_point(ws, x);
     ws->timing[0] = pgrt_now() - t0;
-    for (k = 0; k < iters; ++k) {
-        int r = qp_iteration(ws, startup);
-        ws->info.iterations += 1;
-        if (r == 2 && startup && k + 1 < iters) continue; /* start-up: the next QP continues from it */
-        if (r < 0 || r == 2) return finish(ws, t0, fallback(ws, x, ${P}_SOLVER_FAILED, u));
-        if (r > worst) worst = r;
+    pgrt_copy(ws->z_bar, ws->z_lin, NZV);
+    pgrt_copy(ws->y, ws->y_lin, M);
+    ws->relax = 0;
+    worst = rti_iterations(ws, startup, iters);
+    if (worst < 0 && NT > 0) {
+        /* (8h) infeasible (e.g. the reference is not admissible for this estimate): the same
+         * iterations without the terminal rows, keeping (8b)-(8g); no recursive-feasibility guarantee */
+        pgrt_copy(ws->z_lin, ws->z_bar, NZV);
+        pgrt_copy(ws->y_lin, ws->y, M);
+        ws->relax = 1;
+        worst = rti_iterations(ws, startup, iters);
     }
+    if (worst < 0) return finish(ws, t0, fallback(ws, x, ${P}_SOLVER_FAILED, u));
     pgrt_copy(ws->z_bar, ws->z, NZV);
     for (k = 0; k < N; ++k) pgrt_copy(ws->z + k * STAGE, ws->useq + k * NU, NU);
     ws->has_plan = 1;
@@ -287,7 +307,7 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
     call(${prefix}_cs_cost, ws);
     pgrt_copy(ws->useq, u, NU);
     pgrt_clip(u, u_min, u_max, NU);
-    return finish(ws, t0, worst ? ${P}_ITERATION_LIMIT : ${P}_OK);
+    return finish(ws, t0, ws->relax ? ${P}_TERMINAL_RELAXED : worst ? ${P}_ITERATION_LIMIT : ${P}_OK);
 }
 
 API int ${P}_estimate(${P}_workspace *ws, const double x[${P}_NX], const double u[${P}_NU],
