@@ -69,8 +69,8 @@ def bench_table(rec: dict) -> str:
 
 def mc_rows(records: list) -> str:
     lines = ["| command | wall [s] | constraint | worst step | violations | rate | 95% CI | step 0 rate "
-             "| fallback runs | iteration-limit runs | mean cost | passed | consistent |",
-             "|---|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---|---|"]
+             "| fallback runs | iteration-limit runs | terminal-relaxed runs | mean cost | passed | consistent |",
+             "|---|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---|---|"]
     for rec in records:
         o = rec["output"]
         for c in o["constraints"]:
@@ -79,6 +79,7 @@ def mc_rows(records: list) -> str:
                 f"| `{rec['command']}` | {o['wall_s']:.1f} | {c['index']} | {k} | {c['worst_step_violations']}/{o['runs']} "
                 f"| {c['worst_step_violations'] / o['runs']:.4f} | [{c['worst_step_lower_bound']:.4f}, "
                 f"{c['max_upper_bound']:.4f}] | {c['step0_rate']:.4f} | {o['fallbacks']} | {o['iteration_limit_runs']} "
+                f"| {o.get('terminal_relaxed_runs', 0)} "
                 f"| {o['mean_cost']:.3f} | {o['passed']} | {o['consistent']} |")
     return "\n".join(lines)
 

@@ -35,6 +35,7 @@ from pacgen.simulate import Noise, simulate
 from pacgen.spec import Problem
 
 CONFIDENCE = 0.95
+TERMINAL_RELAXED = getattr(st, "TERMINAL_RELAXED", 2)  # solved without the terminal set (8h)
 BACKENDS = ("reference", "nlp", "rti")
 
 
@@ -70,6 +71,7 @@ class Summary:
     iteration_limit_runs: int   # runs with at least one iteration-limit step (status 1)
     feasible_runs: int          # runs in which every solve succeeded (status >= 0)
     fallback_steps: int
+    status_runs: dict           # status code -> number of runs in which it occurred at least once
     mean_cost: float            # mean closed-loop cost sum_k l(xi_k, u_k) over runs
     std_cost: float
     wall_s: float
@@ -127,6 +129,8 @@ class Summary:
             "fallback_steps": self.fallback_steps,
             "iteration_limit_runs": self.iteration_limit_runs,
             "feasible_runs": self.feasible_runs,
+            "terminal_relaxed_runs": self.status_runs.get(TERMINAL_RELAXED, 0),
+            "status_runs": {str(c): n for c, n in sorted(self.status_runs.items())},
             "mean_cost": self.mean_cost, "std_cost": self.std_cost,
             "passed": self.passed,
             "failing": [{"constraint": c, "step": k, "rate": r, "upper_bound": u} for c, k, r, u in self.failing],
@@ -162,6 +166,7 @@ def summarize(violated: np.ndarray, epsilon, status: np.ndarray | None = None, c
         iteration_limit_runs=int(np.sum(np.any(status == st.ITERATION_LIMIT, axis=1))),
         feasible_runs=int(np.sum(np.all(status >= 0, axis=1))),
         fallback_steps=int(np.sum(status < 0)),
+        status_runs={int(c): int(np.sum(np.any(status == c, axis=1))) for c in np.unique(status)},
         mean_cost=float(np.mean(cost)) if runs else float("nan"),
         std_cost=float(np.std(cost)) if runs else float("nan"),
         wall_s=wall_s, seed=seed, jobs=jobs, failing=failing)
@@ -498,7 +503,8 @@ def text_report(problem: Problem, s: Summary) -> str:
             f"[{row['step0_interval'][0]:.4f}, {row['step0_interval'][1]:.4f}]  "
             + ("ok" if row["passed"] else f"EXCEEDS eps at step(s) {_ranges(row['failing_steps'])}"))
     lines.append(f"  runs: {s.feasible_runs} stayed feasible, {s.fallback_runs} fell back at least once "
-                 f"({s.fallback_steps} steps), {s.iteration_limit_runs} hit an iteration limit; "
+                 f"({s.fallback_steps} steps), {s.iteration_limit_runs} hit an iteration limit, "
+                 f"{s.status_runs.get(TERMINAL_RELAXED, 0)} dropped the terminal set at some step; "
                  f"mean closed-loop cost {s.mean_cost:.4f} (sd {s.std_cost:.4f})")
     if s.exceeding:
         worst = max(s.exceeding, key=lambda f: f[3] - s.epsilon[f[0]])

@@ -62,6 +62,7 @@ def test_summarize_counts_per_step_and_constraint_against_scipy():
     status[5, 1] = -5          # one run falls back once
     status[6, :] = -15         # one run falls back every step
     status[7, 2] = 1           # one run hits the iteration limit
+    status[8, 0] = status[9, 2] = 2   # two runs drop the terminal set once
     s = mc.summarize(violated, [0.05, 0.05], status, cost=np.arange(runs, dtype=float))
     assert np.array_equal(s.counts, counts)
     for k in range(steps + 1):
@@ -76,6 +77,8 @@ def test_summarize_counts_per_step_and_constraint_against_scipy():
     assert [e[:2] for e in s.exceeding] == [(1, 2)]      # only 40/200 is significantly above eps
     assert s.fallback_runs == 2 and s.fallback_steps == 4 and s.iteration_limit_runs == 1
     assert s.feasible_runs == runs - 2
+    assert s.status_runs == {-15: 1, -5: 1, 0: runs - 1, 1: 1, 2: 2}
+    assert s.to_dict()["terminal_relaxed_runs"] == 2
     assert s.mean_cost == pytest.approx((runs - 1) / 2)
     rows = s.to_dict()["constraints"]
     assert rows[1]["worst_step"] == 2 and rows[1]["max_rate"] == 0.2
