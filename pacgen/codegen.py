@@ -56,6 +56,11 @@ def render(template: str, **values) -> str:
     return string.Template(text).substitute(values)
 
 
+def glue_source(template: str, values: dict) -> str:
+    """A backend's glue followed by the API functions every backend shares (api_common.c)."""
+    return render(template, **values) + "\n" + render("api_common.c", **values)
+
+
 def runtime_header() -> Path:
     path = RUNTIME_DIR / "pacgen_rt.h"
     if not path.is_file():
@@ -235,7 +240,7 @@ def generate_nlp(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
                 sigma_r_uses_mu=int(ocp.model.sensing_uses_xe), status_cases=status_cases(),
                 sensing_sz_arg=max(1, sens.sz_arg()), sensing_sz_res=max(1, sens.sz_res()),
                 sensing_sz_iw=max(1, sens.sz_iw()), sensing_sz_w=max(1, sens.sz_w()))
-    files[f"{prefix}.c"] = render("nlp_glue.c", **glue)
+    files[f"{prefix}.c"] = glue_source("nlp_glue.c", glue)
     build_vals = dict(values, own_sources=f"{prefix}.c", gen_sources=f"{cg_name}.c",
                       generated_list=f"{cg_name}.c", gen_silence=" ".join(GEN_SILENCE),
                       gen_silence_cmake=";".join(GEN_SILENCE), extra_include="", cmake_include="")

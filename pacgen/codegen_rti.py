@@ -408,7 +408,7 @@ def generate_rti(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
                 first_pass=int(_opt("rti_first_pass")), accept_prim_res="%.17g" % float(_opt("rti_accept_prim_res")), check_termination=int(_opt("check_termination")),
                 sensing_sz_arg=max(1, sensing.sz_arg()), sensing_sz_res=max(1, sensing.sz_res()),
                 sensing_sz_iw=max(1, sensing.sz_iw()), sensing_sz_w=max(1, sensing.sz_w()))
-    files[f"{prefix}.c"] = cg.render("rti_glue.c", **glue)
+    files[f"{prefix}.c"] = cg.glue_source("rti_glue.c", glue)
     gen_sources = [f"{cg_name}.c"] + _osqp_sources(out_dir)
     include = "-Iosqp -Iosqp/inc/public -Iosqp/inc/private"
     build_vals = dict(values, own_sources=f"{prefix}.c", gen_sources=" ".join(gen_sources),

@@ -216,6 +216,9 @@ API int paper_input_nlp_solve(paper_input_nlp_workspace *ws, const double x[pape
     return finish(ws, t0, status, u);
 }
 
+/* Estimator (20), sensing model (19b), diagnostics and status texts: the part of the public API
+ * that is the same for every backend (appended to each backend's glue by pacgen). */
+
 API int paper_input_nlp_estimate(paper_input_nlp_workspace *ws, const double x[paper_input_nlp_NX], const double u[paper_input_nlp_NU],
                       const double y_e[paper_input_nlp_NYE], double mu_e[paper_input_nlp_NE], double Sigma_e[paper_input_nlp_NE * paper_input_nlp_NE]) {
     double mu_n[NE], S_n[NE * NE];
