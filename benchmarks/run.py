@@ -6,8 +6,8 @@ figures in docs/benchmarks.md and writes their JSON and a Markdown summary.
 
 Every figure comes from a plain `pacgen ...` command line (recorded next to its output), run as
 its own process so that pinning and worker processes behave as they do for a user. `--quick`
-shrinks every count (a smoke run of a few minutes, not for the README). Not part of the test
-suite: timings depend on the machine and its load.
+shrinks every count (a smoke run of a few minutes, not for the README); the full run takes
+15-25 minutes on 2 cores. Not part of the test suite: timings depend on the machine and its load.
 """
 
 from __future__ import annotations
@@ -155,7 +155,8 @@ def main(argv=None) -> int:
         for tight in ("predicted", "causal"):
             md += [first_steps(nts[tight]), ""]
         if args.backend != "nlp":
-            rec = run(["montecarlo", "--backend", "nlp", "--runs", big, "--steps", "40", "--jobs", "2", "--json",
+            rec = run(["montecarlo", "--backend", "nlp", "--runs", "100" if q else "1000", "--steps", "40", "--jobs", "2",
+                       "--json",
                        "--quiet", "--no-per-step"], out, "montecarlo_predicted_nlp")
             md += ["", mc_rows([rec]), ""]
     (out / "results.md").write_text("\n".join(md) + "\n")

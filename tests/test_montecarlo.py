@@ -208,9 +208,9 @@ def test_without_terminal_set_causal_is_consistent_at_every_step_and_predicted_i
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    "the issue's `passed` needs every upper bound <= eps; the causal tightening makes step 1's rate exactly "
-    "eps (so the upper bound exceeds eps), and runs whose environment makes the reference inadmissible "
-    "become infeasible and fall back (see docs/benchmarks.md)"))
+    "the issue's `passed` needs every upper bound <= eps, but where a chance constraint binds the causal "
+    "tightening is exact: the rate equals eps (step 1: 0.0523 [0.0480, 0.0568] over 10,000 runs), so its "
+    "upper bound exceeds eps for any number of runs (docs/benchmarks.md)"))
 def test_causal_tightening_passes_on_the_builtin_example(causal_dir):
     causal, directory = causal_dir
     s = mc.run(causal, "nlp", runs=300, steps=10, jobs=2, seed=0, directory=directory)
