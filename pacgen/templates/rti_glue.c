@@ -58,6 +58,8 @@ static const int sigma_r_uses_mu = ${sigma_r_uses_mu};  /* C^e/D^e involve xe: S
 #define MAX_ITER_RTI ${max_iter_rti}
 #define FIRST_PASS ${first_pass}
 #define CHECK_TERMINATION ${check_termination}
+/* QPs of the recovery attempt after a failed step (bounds its extra time). */
+#define RECOVERY_QPS 5
 
 static int call(int (*f)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *, int),
                 ${P}_workspace *ws) {
@@ -294,6 +296,15 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
         pgrt_copy(ws->y_lin, ws->y, M);
         ws->relax = 1;
         worst = rti_iterations(ws, startup, iters);
+    }
+    if (worst < 0 && ws->has_plan) {
+        /* the shifted plan linearizes badly (e.g. after a jump of the estimate): once more from the
+         * terminal controller's rollout with cold duals, RECOVERY_QPS QPs, without (8h) */
+        ws->has_plan = 0;
+        linearization_point(ws, x);
+        ws->has_plan = 1;
+        ws->relax = NT > 0;
+        worst = rti_iterations(ws, 1, RECOVERY_QPS);
     }
     if (worst < 0) return finish(ws, t0, fallback(ws, x, ${P}_SOLVER_FAILED, u));
     pgrt_copy(ws->z_bar, ws->z, NZV);
