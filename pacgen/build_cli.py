@@ -58,14 +58,12 @@ def cmd_build(args):
     _check_backends(names)
     if args.name and len(names) > 1:
         raise SpecError("--name", "give --name only with a single --backend")
-    if args.float:
-        raise SpecError("--float", "single precision is not supported by this version; build in double")
     out = Path(args.out)
     results = []
     for backend in names:
         print(f"building {backend} backend of {problem.name} ...", file=sys.stderr, flush=True)
         with _rti_options(args):
-            results.append(codegen.build(problem, backend, out, args.name))
+            results.append(codegen.build(problem, backend, out, args.name, single=args.float))
     for r in results:
         print(f"{r.prefix}: {r.directory}/  ({len(r.files)} source files, lib{r.prefix}.a "
               f"{r.library_bytes / 1024:.0f} KiB, workspace {r.workspace_bytes} B, "
@@ -147,7 +145,8 @@ def register(sub):
     p.add_argument("--backend", choices=["nlp", "rti", "all"], default="nlp")
     p.add_argument("--out", default="generated", help="output directory (default generated/)")
     p.add_argument("--name", help="C symbol prefix (default <name>_<backend>)")
-    p.add_argument("--float", action="store_true", help="single precision (not supported yet)")
+    p.add_argument("--float", action="store_true",
+                   help="nlp backend: compute in single precision (the API stays double)")
     p.add_argument("--no-validate", action="store_true", help="skip the quick validation")
     _add_rti_arguments(p)
     p.set_defaults(func=cmd_build)

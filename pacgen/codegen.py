@@ -41,6 +41,11 @@ SQP_OPTIONS = {
     "convexify_strategy": "eigen-clip",
 }
 RICCATI_ITERATIONS = 400
+# Single precision (`--float`): about 7 significant digits, so the SQP and pacgen's convergence
+# check stop at what float can resolve (chosen so that paper_input converges at every step).
+FLOAT_SQP = {"tol_pr": 1e-5, "tol_du": 1e-5, "min_step_size": 1e-7,
+             "qpsol_options": {**SQP_OPTIONS["qpsol_options"], "constr_viol_tol": 1e-6, "dual_inf_tol": 1e-6}}
+TOLERANCES = {"double": {"primal": 1e-7, "kkt": 1e-6}, "float": {"primal": 1e-4, "kkt": 1e-3}}
 
 
 def fmt(values) -> str:
@@ -98,11 +103,15 @@ def sigma_ref_function(model: Model, name: str) -> ca.Function:
     return ca.Function(name, [r_x, r_u, mu], [Sig], ["r_x", "r_u", "mu"], ["Sigma_r"])
 
 
-def casadi_functions(ocp: OCP, prefix: str) -> dict:
+def sqp_options(real: str = "double") -> dict:
+    return {**SQP_OPTIONS, **(FLOAT_SQP if real == "float" else {})}
+
+
+def casadi_functions(ocp: OCP, prefix: str, real: str = "double") -> dict:
     """All CasADi functions the C glue calls, keyed by their C name."""
     p, model = ocp.problem, ocp.model
     w, prm = ocp.w_sym, ocp.p_sym
-    nlp = ca.nlpsol(f"{prefix}_cs_nlp", "sqpmethod", ocp.nlp, SQP_OPTIONS)
+    nlp = ca.nlpsol(f"{prefix}_cs_nlp", "sqpmethod", ocp.nlp, sqp_options(real))
     lam_x, lam_g = ca.SX.sym("lam_x", ocp.nw), ca.SX.sym("lam_g", ocp.g_sym.shape[0])
     lag = ocp.f_sym + ca.dot(lam_g, ocp.g_sym) + ca.dot(lam_x, w)   # CasADi's multiplier sign convention
     kkt = ca.Function(f"{prefix}_cs_kkt", [w, prm, lam_x, lam_g], [ca.gradient(lag, w), ca.gradient(ocp.f_sym, w)])
@@ -174,14 +183,31 @@ def common_values(problem: Problem, prefix: str, backend: str) -> dict:
                 nx=p.nx, nu=p.nu, ne=p.ne, nye=p.nye, N=p.horizon, nc=p.nc, nzeta=p.nzeta, npsi=p.npsi)
 
 
-def workspace_members(sizes: dict, ocp: OCP, P: str) -> str:
+def io_sizes(funcs: dict) -> str:
+    """C arrays IO_<name> = {n_in, n_out, nonzeros of each input, of each output} per function."""
+    lines = []
+    for key, f in funcs.items():
+        nz = [f.n_in(), f.n_out()] + [f.nnz_in(i) for i in range(f.n_in())] + \
+            [f.nnz_out(i) for i in range(f.n_out())]
+        lines.append(f"static const int IO_{key}[] = {{{', '.join(map(str, nz))}}};")
+    return "\n".join(lines)
+
+
+def conversion_buffer(funcs: dict) -> int:
+    """Scratch size for ``call``: the largest total of a function's input and output nonzeros."""
+    return max(sum(f.nnz_in(i) for i in range(f.n_in())) + sum(f.nnz_out(i) for i in range(f.n_out()))
+               for f in funcs.values())
+
+
+def workspace_members(sizes: dict, ocp: OCP, P: str, real: str = "double") -> str:
     p = ocp.problem
     ng = ocp.g_sym.shape[0]
     lines = [
         f"    const double *arg[{sizes['arg']}];  /* CasADi work arrays */",
         f"    double *res[{sizes['res']}];",
         f"    long long iw[{sizes['iw']}];",
-        f"    double w[{sizes['w']}];",
+        f"    {real} w[{sizes['w']}];  /* CasADi work ({real}) */",
+        f"    {real} buf[{sizes['buf']}];  /* {real} copies of a CasADi call's arguments and results */",
         f"    double z[{ocp.nw}], z0[{ocp.nw}], lam_x[{ocp.nw}], grad[{ocp.nw}], grad_f[{ocp.nw}];  /* decision vector, multipliers */",
         f"    double g[{ng}], lam_g[{ng}];",
         f"    double p[{ocp.np_}];  /* OCP parameters (8i) */",
@@ -206,21 +232,26 @@ def main_values(problem: Problem) -> dict:
                 Sigma0=fmt(p.Sigma0), xe0=fmt(xe0), steps=p.steps)
 
 
-def generate_nlp(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal | None = None) -> list:
-    """Write the nlp backend's sources into ``out_dir``; returns the written file names."""
+def generate_nlp(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal | None = None,
+                 single: bool = False) -> list:
+    """Write the nlp backend's sources into ``out_dir``; returns the written file names.
+
+    ``single``: the CasADi functions compute in float (the API stays double)."""
+    real = "float" if single else "double"
     terminal = terminal or design_terminal(problem)
     ocp = OCP(problem, terminal)
-    funcs = casadi_functions(ocp, prefix)
+    funcs = casadi_functions(ocp, prefix, real)
     _check_sigma_ref(ocp.model, funcs["sigma_ref"])
     out_dir.mkdir(parents=True, exist_ok=True)
     cg_name = f"{prefix}_casadi"
-    cg = ca.CodeGenerator(f"{cg_name}.c", {"with_header": False})
+    cg = ca.CodeGenerator(f"{cg_name}.c", {"with_header": False, "casadi_real": real})
     for key in ("nlp", "kkt", "guess", "estimator", "sigma_ref", "sensing"):
         cg.add(funcs[key])
     cg.generate(str(out_dir) + "/")
     _patch_iteration_counter(out_dir / f"{cg_name}.c", cg_name)
     sizes = {k: max(1, max(int(getattr(f, f"sz_{k}")()) for f in funcs.values()))
              for k in ("arg", "res", "iw", "w")}
+    sizes["buf"] = conversion_buffer(funcs)
     sens = funcs["sensing"]
     p = problem
     values = common_values(problem, prefix, "nlp")
@@ -230,7 +261,7 @@ def generate_nlp(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
                     "functions of one library from one thread at a time.",
         backend_defines=f"#define {prefix}_NW {ocp.nw}   /* NLP decision variables */\n"
                         f"#define {prefix}_NG {ocp.g_sym.shape[0]}   /* NLP constraints */\n",
-        workspace_members=workspace_members(sizes, ocp, prefix))
+        workspace_members=workspace_members(sizes, ocp, prefix, real))
     files = {f"{prefix}.h": render("header.h", **values)}
     glue = dict(values, ns=ocp.ns, nw=ocp.nw, ng=ocp.g_sym.shape[0], np=ocp.np_,
                 lbw=fmt(ocp.lbw), ubw=fmt(ocp.ubw), lbg=fmt(ocp.lbg), ubg=fmt(ocp.ubg),
@@ -239,7 +270,9 @@ def generate_nlp(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
                 u_min=fmt(p.u_min), u_max=fmt(p.u_max), r_x=fmt(p.r_x), r_u=fmt(p.r_u),
                 sigma_r_uses_mu=int(ocp.model.sensing_uses_xe), status_cases=status_cases(),
                 sensing_sz_arg=max(1, sens.sz_arg()), sensing_sz_res=max(1, sens.sz_res()),
-                sensing_sz_iw=max(1, sens.sz_iw()), sensing_sz_w=max(1, sens.sz_w()))
+                sensing_sz_iw=max(1, sens.sz_iw()), sensing_sz_w=max(1, sens.sz_w()),
+                real=real, io_sizes=io_sizes({k: funcs[k] for k in ("nlp", "kkt", "guess", "sigma_ref")}), primal_tol="%g" % TOLERANCES[real]["primal"],
+                kkt_tol="%g" % TOLERANCES[real]["kkt"])
     files[f"{prefix}.c"] = glue_source("nlp_glue.c", glue)
     build_vals = dict(values, own_sources=f"{prefix}.c", gen_sources=f"{cg_name}.c",
                       generated_list=f"{cg_name}.c", gen_silence=" ".join(GEN_SILENCE),
@@ -249,7 +282,7 @@ def generate_nlp(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
     files["main.c"] = render("main.c", **values, **main_values(problem))
     files["problem.json"] = problem_json(problem, terminal, "nlp", {
         "prefix": prefix, "nw": ocp.nw, "ng": int(ocp.g_sym.shape[0]), "np": ocp.np_,
-        "sqp_options": SQP_OPTIONS, "sigma_r_uses_mu": bool(ocp.model.sensing_uses_xe)})
+        "sqp_options": sqp_options(real), "sigma_r_uses_mu": bool(ocp.model.sensing_uses_xe), "real": real})
     for name, text in files.items():
         (out_dir / name).write_text(text)
     shutil.copyfile(runtime_header(), out_dir / "pacgen_rt.h")
@@ -293,12 +326,14 @@ def compile_dir(out_dir: Path, prefix: str) -> float:
 
 
 def build(problem: Problem, backend: str, out: Path, prefix: str | None = None, compile: bool = True,
-          terminal: Terminal | None = None) -> BuildResult:
-    """Generate (and compile) one backend into ``out/<prefix>/``."""
+          terminal: Terminal | None = None, single: bool = False) -> BuildResult:
+    """Generate (and compile) one backend into ``out/<prefix>/``; ``single``: float arithmetic."""
     prefix = check_prefix(prefix or default_prefix(problem, backend))
     out_dir = Path(out) / prefix
+    if single and backend != "nlp":
+        raise SpecError("--float", f"single precision is available for the nlp backend only, not {backend!r}")
     if backend == "nlp":
-        files = generate_nlp(problem, out_dir, prefix, terminal)
+        files = generate_nlp(problem, out_dir, prefix, terminal, single)
     elif backend == "rti":
         from pacgen.codegen_rti import generate_rti
 

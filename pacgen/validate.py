@@ -21,6 +21,7 @@ TIGHT_IPOPT = {"ipopt.tol": 1e-12, "ipopt.bound_relax_factor": 0.0}
 # re-solved with IPOPT's acceptable level (1e-9): the other steps keep the tight optimum
 RETRY_IPOPT = {**TIGHT_IPOPT, "ipopt.acceptable_tol": 1e-9, "ipopt.acceptable_iter": 3}
 DU_TOLERANCE = {"nlp": 1e-5, "rti": 1e-3}
+FLOAT_DU_TOLERANCE = 1e-3     # `pacgen build --float`: ~7 significant digits through the SQP
 
 
 @dataclasses.dataclass
@@ -64,7 +65,12 @@ def validate_backend(problem: Problem, controller, runs, tolerance: float | None
         own = simulate(problem, controller, steps=ref.u.shape[0], noise=noise)
         dx = max(dx, float(np.max(np.abs(own.x - ref.x))))
         pairs.append((ref, own))
-    tol = DU_TOLERANCE.get(controller.backend, 1e-5) if tolerance is None else tolerance
+    if tolerance is not None:
+        tol = tolerance
+    elif getattr(controller, "meta", {}).get("real") == "float":
+        tol = FLOAT_DU_TOLERANCE
+    else:
+        tol = DU_TOLERANCE.get(controller.backend, 1e-5)
     extra = {"tolerance_du": tol}
     if controller.backend == "rti":
         passed, more = rti_criteria(problem, controller, pairs, du, tol)

@@ -137,7 +137,7 @@ def test_build_error_shows_compiler_stderr(built_input, tmp_path, monkeypatch, c
                                         + (pgbuild.RUNTIME / "pacgen_rt.h").read_text())
     monkeypatch.setattr(codegen, "RUNTIME_DIR", broken)
 
-    def generate_from_fixture(problem, out_dir, prefix, terminal=None):
+    def generate_from_fixture(problem, out_dir, prefix, terminal=None, single=False):
         # the sources of the session build (CasADi objects up to date: only the glue recompiles)
         shutil.copytree(built_input.directory, out_dir)
         shutil.copyfile(codegen.runtime_header(), out_dir / "pacgen_rt.h")

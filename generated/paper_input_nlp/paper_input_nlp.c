@@ -43,12 +43,42 @@ static const double r_u_default[NU] = {0, 0};
 static const int sigma_r_uses_mu = 0;  /* C^e/D^e involve xe: Sigma^r at mu_e */
 
 /* Convergence check of the generated SQP, which reports no status of its own. */
-#define PRIMAL_TOL 1e-7
-#define KKT_TOL 1e-6
+#define PRIMAL_TOL 1e-07
+#define KKT_TOL 1e-06
 
-static int call(int (*f)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *, int),
-                paper_input_nlp_workspace *ws) {
-    return f(ws->arg, ws->res, ws->iw, ws->w, 0);
+typedef int (*cs_function)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *, int);
+
+/* Nonzeros of each CasADi function's inputs and outputs: {n_in, n_out, sizes...}. */
+static const int IO_nlp[] = {8, 6, 70, 14, 70, 70, 91, 91, 70, 91, 70, 1, 91, 70, 91, 14};
+static const int IO_kkt[] = {4, 2, 70, 14, 70, 91, 70, 70};
+static const int IO_guess[] = {2, 1, 20, 14, 70};
+static const int IO_sigma_ref[] = {3, 1, 2, 2, 2, 4};
+
+/* Call a CasADi function on the double arrays in ws->arg / ws->res, copying them to and from
+ * casadi_real (a no-op copy in double precision; float with `pacgen build --float`). */
+static int call(cs_function f, const int *io, paper_input_nlp_workspace *ws) {
+    const casadi_real *a[sizeof ws->arg / sizeof ws->arg[0]];
+    casadi_real *r[sizeof ws->res / sizeof ws->res[0]];
+    casadi_real *buf = ws->buf;
+    const int n_in = io[0], n_out = io[1], *nz_in = io + 2, *nz_out = io + 2 + io[0];
+    int i, j, ret;
+    for (i = 0; i < n_in; ++i) {
+        a[i] = NULL;
+        if (!ws->arg[i]) continue;
+        for (j = 0; j < nz_in[i]; ++j) buf[j] = (casadi_real)ws->arg[i][j];
+        a[i] = buf;
+        buf += nz_in[i];
+    }
+    for (i = 0; i < n_out; ++i) {
+        r[i] = ws->res[i] ? buf : NULL;
+        if (ws->res[i]) buf += nz_out[i];
+    }
+    ret = f(a, r, ws->iw, ws->w, 0);
+    for (i = 0; i < n_out; ++i) {
+        if (!ws->res[i]) continue;
+        for (j = 0; j < nz_out[i]; ++j) ws->res[i][j] = (double)r[i][j];
+    }
+    return ret;
 }
 
 static void compute_sigma_ref(paper_input_nlp_workspace *ws, const double *mu) {
@@ -56,7 +86,7 @@ static void compute_sigma_ref(paper_input_nlp_workspace *ws, const double *mu) {
     ws->arg[1] = ws->r_u;
     ws->arg[2] = mu;
     ws->res[0] = ws->sigma_r;
-    call(paper_input_nlp_cs_sigma_ref, ws);
+    call(paper_input_nlp_cs_sigma_ref, IO_sigma_ref, ws);
 }
 
 API unsigned long paper_input_nlp_workspace_size(void) { return (unsigned long)sizeof(paper_input_nlp_workspace); }
@@ -121,7 +151,7 @@ static void initial_guess(paper_input_nlp_workspace *ws, const double *x, int co
     ws->arg[0] = ug;
     ws->arg[1] = ws->p;
     ws->res[0] = ws->z;
-    call(paper_input_nlp_cs_guess, ws);
+    call(paper_input_nlp_cs_guess, IO_guess, ws);
 }
 
 static double kkt_residual(paper_input_nlp_workspace *ws) {
@@ -131,7 +161,7 @@ static double kkt_residual(paper_input_nlp_workspace *ws) {
     ws->arg[3] = ws->lam_g;
     ws->res[0] = ws->grad;
     ws->res[1] = ws->grad_f;
-    call(paper_input_nlp_cs_kkt, ws);
+    call(paper_input_nlp_cs_kkt, IO_kkt, ws);
     /* stationarity of the Lagrangian relative to the objective gradient's scale */
     return pgrt_max_abs(ws->grad, NW) / (1.0 + pgrt_max_abs(ws->grad_f, NW));
 }
@@ -164,7 +194,7 @@ static int run_sqp(paper_input_nlp_workspace *ws, const double *ub) {
     ws->res[4] = ws->lam_g;
     ws->res[5] = NULL;
     paper_input_nlp_casadi_sqp_iterations = 0;
-    k = call(paper_input_nlp_cs_nlp, ws);
+    k = call(paper_input_nlp_cs_nlp, IO_nlp, ws);
     ws->info.iterations += (int)paper_input_nlp_casadi_sqp_iterations;
     viol = pgrt_bound_violation(ws->g, lbg, ub, NG);
     if (pgrt_bound_violation(ws->z, lbw, ubw, NW) > viol) viol = pgrt_bound_violation(ws->z, lbw, ubw, NW);
@@ -219,26 +249,45 @@ API int paper_input_nlp_solve(paper_input_nlp_workspace *ws, const double x[pape
 /* Estimator (20), sensing model (19b), diagnostics and status texts: the part of the public API
  * that is the same for every backend (appended to each backend's glue by pacgen). */
 
+/* The CasADi functions work in casadi_real (double, or float with `pacgen build --float`); the
+ * API is always double: these copy at the boundary. */
+static void to_real(const double *src, casadi_real *dst, int n) {
+    int i;
+    for (i = 0; i < n; ++i) dst[i] = (casadi_real)src[i];
+}
+
 API int paper_input_nlp_estimate(paper_input_nlp_workspace *ws, const double x[paper_input_nlp_NX], const double u[paper_input_nlp_NU],
                       const double y_e[paper_input_nlp_NYE], double mu_e[paper_input_nlp_NE], double Sigma_e[paper_input_nlp_NE * paper_input_nlp_NE]) {
-    double mu_n[NE], S_n[NE * NE];
+    casadi_real xr[NX], ur[NU], yr[NYE], mur[NE], Sr[NE * NE], mu_n[NE], S_n[NE * NE];
+    const casadi_real *arg[sizeof ws->arg / sizeof ws->arg[0]];
+    casadi_real *res[sizeof ws->res / sizeof ws->res[0]];
     int reason, i, j;
     if (!ws || !x || !u || !y_e || !mu_e || !Sigma_e) return paper_input_nlp_NULL_POINTER;
     if (!pgrt_all_finite(u, NU) || !pgrt_all_finite(y_e, NYE)) return paper_input_nlp_NONFINITE_INPUT;
     reason = pgrt_check_inputs(x, NX, mu_e, NE, Sigma_e);
     if (reason) return reason;
-    ws->arg[0] = x;
-    ws->arg[1] = u;
-    ws->arg[2] = y_e;
-    ws->arg[3] = mu_e;
-    ws->arg[4] = Sigma_e; /* symmetric: column-major equals row-major */
-    ws->res[0] = mu_n;
-    ws->res[1] = S_n;
-    if (call(paper_input_nlp_cs_estimator, ws)) return paper_input_nlp_SOLVER_FAILED;
-    if (!pgrt_all_finite(mu_n, NE) || !pgrt_all_finite(S_n, NE * NE)) return paper_input_nlp_NONFINITE_INPUT;
-    pgrt_copy(mu_n, mu_e, NE);
+    to_real(x, xr, NX);
+    to_real(u, ur, NU);
+    to_real(y_e, yr, NYE);
+    to_real(mu_e, mur, NE);
+    to_real(Sigma_e, Sr, NE * NE); /* symmetric: column-major equals row-major */
+    arg[0] = xr;
+    arg[1] = ur;
+    arg[2] = yr;
+    arg[3] = mur;
+    arg[4] = Sr;
+    res[0] = mu_n;
+    res[1] = S_n;
+    if (paper_input_nlp_cs_estimator(arg, res, ws->iw, ws->w, 0)) return paper_input_nlp_SOLVER_FAILED;
     for (i = 0; i < NE; ++i) {
-        for (j = 0; j < NE; ++j) Sigma_e[i * NE + j] = 0.5 * (S_n[i * NE + j] + S_n[j * NE + i]);
+        if (!isfinite(mu_n[i])) return paper_input_nlp_NONFINITE_INPUT;
+        for (j = 0; j < NE; ++j) {
+            if (!isfinite(S_n[i * NE + j])) return paper_input_nlp_NONFINITE_INPUT;
+        }
+    }
+    for (i = 0; i < NE; ++i) {
+        mu_e[i] = (double)mu_n[i];
+        for (j = 0; j < NE; ++j) Sigma_e[i * NE + j] = 0.5 * ((double)S_n[i * NE + j] + (double)S_n[j * NE + i]);
     }
     return paper_input_nlp_OK;
 }
@@ -249,18 +298,21 @@ API int paper_input_nlp_sensing(const double x[paper_input_nlp_NX], const double
     casadi_real *res[2];
     casadi_int iw[1];
     casadi_real w[6];
-    double Cc[NYE * NE], Dc[NYE * NZ];
+    casadi_real xr[NX], ur[NU], xer[NE], Cc[NYE * NE], Dc[NYE * NZ];
     int i, j;
     if (!x || !u || !xe || !C || !D) return paper_input_nlp_NULL_POINTER;
-    arg[0] = x;
-    arg[1] = u;
-    arg[2] = xe;
+    to_real(x, xr, NX);
+    to_real(u, ur, NU);
+    to_real(xe, xer, NE);
+    arg[0] = xr;
+    arg[1] = ur;
+    arg[2] = xer;
     res[0] = Cc;
     res[1] = Dc;
     if (paper_input_nlp_cs_sensing(arg, res, iw, w, 0)) return paper_input_nlp_SOLVER_FAILED;
     for (i = 0; i < NYE; ++i) { /* CasADi is column-major */
-        for (j = 0; j < NE; ++j) C[i * NE + j] = Cc[j * NYE + i];
-        for (j = 0; j < NZ; ++j) D[i * NZ + j] = Dc[j * NYE + i];
+        for (j = 0; j < NE; ++j) C[i * NE + j] = (double)Cc[j * NYE + i];
+        for (j = 0; j < NZ; ++j) D[i * NZ + j] = (double)Dc[j * NYE + i];
     }
     return paper_input_nlp_OK;
 }

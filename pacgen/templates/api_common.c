@@ -1,26 +1,45 @@
 /* Estimator (20), sensing model (19b), diagnostics and status texts: the part of the public API
  * that is the same for every backend (appended to each backend's glue by pacgen). */
 
+/* The CasADi functions work in casadi_real (double, or float with `pacgen build --float`); the
+ * API is always double: these copy at the boundary. */
+static void to_real(const double *src, casadi_real *dst, int n) {
+    int i;
+    for (i = 0; i < n; ++i) dst[i] = (casadi_real)src[i];
+}
+
 API int ${P}_estimate(${P}_workspace *ws, const double x[${P}_NX], const double u[${P}_NU],
                       const double y_e[${P}_NYE], double mu_e[${P}_NE], double Sigma_e[${P}_NE * ${P}_NE]) {
-    double mu_n[NE], S_n[NE * NE];
+    casadi_real xr[NX], ur[NU], yr[NYE], mur[NE], Sr[NE * NE], mu_n[NE], S_n[NE * NE];
+    const casadi_real *arg[sizeof ws->arg / sizeof ws->arg[0]];
+    casadi_real *res[sizeof ws->res / sizeof ws->res[0]];
     int reason, i, j;
     if (!ws || !x || !u || !y_e || !mu_e || !Sigma_e) return ${P}_NULL_POINTER;
     if (!pgrt_all_finite(u, NU) || !pgrt_all_finite(y_e, NYE)) return ${P}_NONFINITE_INPUT;
     reason = pgrt_check_inputs(x, NX, mu_e, NE, Sigma_e);
     if (reason) return reason;
-    ws->arg[0] = x;
-    ws->arg[1] = u;
-    ws->arg[2] = y_e;
-    ws->arg[3] = mu_e;
-    ws->arg[4] = Sigma_e; /* symmetric: column-major equals row-major */
-    ws->res[0] = mu_n;
-    ws->res[1] = S_n;
-    if (call(${prefix}_cs_estimator, ws)) return ${P}_SOLVER_FAILED;
-    if (!pgrt_all_finite(mu_n, NE) || !pgrt_all_finite(S_n, NE * NE)) return ${P}_NONFINITE_INPUT;
-    pgrt_copy(mu_n, mu_e, NE);
+    to_real(x, xr, NX);
+    to_real(u, ur, NU);
+    to_real(y_e, yr, NYE);
+    to_real(mu_e, mur, NE);
+    to_real(Sigma_e, Sr, NE * NE); /* symmetric: column-major equals row-major */
+    arg[0] = xr;
+    arg[1] = ur;
+    arg[2] = yr;
+    arg[3] = mur;
+    arg[4] = Sr;
+    res[0] = mu_n;
+    res[1] = S_n;
+    if (${prefix}_cs_estimator(arg, res, ws->iw, ws->w, 0)) return ${P}_SOLVER_FAILED;
     for (i = 0; i < NE; ++i) {
-        for (j = 0; j < NE; ++j) Sigma_e[i * NE + j] = 0.5 * (S_n[i * NE + j] + S_n[j * NE + i]);
+        if (!isfinite(mu_n[i])) return ${P}_NONFINITE_INPUT;
+        for (j = 0; j < NE; ++j) {
+            if (!isfinite(S_n[i * NE + j])) return ${P}_NONFINITE_INPUT;
+        }
+    }
+    for (i = 0; i < NE; ++i) {
+        mu_e[i] = (double)mu_n[i];
+        for (j = 0; j < NE; ++j) Sigma_e[i * NE + j] = 0.5 * ((double)S_n[i * NE + j] + (double)S_n[j * NE + i]);
     }
     return ${P}_OK;
 }
@@ -31,18 +50,21 @@ API int ${P}_sensing(const double x[${P}_NX], const double u[${P}_NU], const dou
     casadi_real *res[${sensing_sz_res}];
     casadi_int iw[${sensing_sz_iw}];
     casadi_real w[${sensing_sz_w}];
-    double Cc[NYE * NE], Dc[NYE * NZ];
+    casadi_real xr[NX], ur[NU], xer[NE], Cc[NYE * NE], Dc[NYE * NZ];
     int i, j;
     if (!x || !u || !xe || !C || !D) return ${P}_NULL_POINTER;
-    arg[0] = x;
-    arg[1] = u;
-    arg[2] = xe;
+    to_real(x, xr, NX);
+    to_real(u, ur, NU);
+    to_real(xe, xer, NE);
+    arg[0] = xr;
+    arg[1] = ur;
+    arg[2] = xer;
     res[0] = Cc;
     res[1] = Dc;
     if (${prefix}_cs_sensing(arg, res, iw, w, 0)) return ${P}_SOLVER_FAILED;
     for (i = 0; i < NYE; ++i) { /* CasADi is column-major */
-        for (j = 0; j < NE; ++j) C[i * NE + j] = Cc[j * NYE + i];
-        for (j = 0; j < NZ; ++j) D[i * NZ + j] = Dc[j * NYE + i];
+        for (j = 0; j < NE; ++j) C[i * NE + j] = (double)Cc[j * NYE + i];
+        for (j = 0; j < NZ; ++j) D[i * NZ + j] = (double)Dc[j * NYE + i];
     }
     return ${P}_OK;
 }

@@ -10,7 +10,7 @@
 
 #include "pacgen_rt.h"
 
-#define casadi_real double
+#define casadi_real ${real}
 #define casadi_int long long int
 #define API __attribute__((visibility("default")))
 
@@ -43,12 +43,39 @@ static const double r_u_default[NU] = {${r_u}};
 static const int sigma_r_uses_mu = ${sigma_r_uses_mu};  /* C^e/D^e involve xe: Sigma^r at mu_e */
 
 /* Convergence check of the generated SQP, which reports no status of its own. */
-#define PRIMAL_TOL 1e-7
-#define KKT_TOL 1e-6
+#define PRIMAL_TOL ${primal_tol}
+#define KKT_TOL ${kkt_tol}
 
-static int call(int (*f)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *, int),
-                ${P}_workspace *ws) {
-    return f(ws->arg, ws->res, ws->iw, ws->w, 0);
+typedef int (*cs_function)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *, int);
+
+/* Nonzeros of each CasADi function's inputs and outputs: {n_in, n_out, sizes...}. */
+${io_sizes}
+
+/* Call a CasADi function on the double arrays in ws->arg / ws->res, copying them to and from
+ * casadi_real (a no-op copy in double precision; float with `pacgen build --float`). */
+static int call(cs_function f, const int *io, ${P}_workspace *ws) {
+    const casadi_real *a[sizeof ws->arg / sizeof ws->arg[0]];
+    casadi_real *r[sizeof ws->res / sizeof ws->res[0]];
+    casadi_real *buf = ws->buf;
+    const int n_in = io[0], n_out = io[1], *nz_in = io + 2, *nz_out = io + 2 + io[0];
+    int i, j, ret;
+    for (i = 0; i < n_in; ++i) {
+        a[i] = NULL;
+        if (!ws->arg[i]) continue;
+        for (j = 0; j < nz_in[i]; ++j) buf[j] = (casadi_real)ws->arg[i][j];
+        a[i] = buf;
+        buf += nz_in[i];
+    }
+    for (i = 0; i < n_out; ++i) {
+        r[i] = ws->res[i] ? buf : NULL;
+        if (ws->res[i]) buf += nz_out[i];
+    }
+    ret = f(a, r, ws->iw, ws->w, 0);
+    for (i = 0; i < n_out; ++i) {
+        if (!ws->res[i]) continue;
+        for (j = 0; j < nz_out[i]; ++j) ws->res[i][j] = (double)r[i][j];
+    }
+    return ret;
 }
 
 static void compute_sigma_ref(${P}_workspace *ws, const double *mu) {
@@ -56,7 +83,7 @@ static void compute_sigma_ref(${P}_workspace *ws, const double *mu) {
     ws->arg[1] = ws->r_u;
     ws->arg[2] = mu;
     ws->res[0] = ws->sigma_r;
-    call(${prefix}_cs_sigma_ref, ws);
+    call(${prefix}_cs_sigma_ref, IO_sigma_ref, ws);
 }
 
 API unsigned long ${P}_workspace_size(void) { return (unsigned long)sizeof(${P}_workspace); }
@@ -121,7 +148,7 @@ static void initial_guess(${P}_workspace *ws, const double *x, int cold) {
     ws->arg[0] = ug;
     ws->arg[1] = ws->p;
     ws->res[0] = ws->z;
-    call(${prefix}_cs_guess, ws);
+    call(${prefix}_cs_guess, IO_guess, ws);
 }
 
 static double kkt_residual(${P}_workspace *ws) {
@@ -131,7 +158,7 @@ static double kkt_residual(${P}_workspace *ws) {
     ws->arg[3] = ws->lam_g;
     ws->res[0] = ws->grad;
     ws->res[1] = ws->grad_f;
-    call(${prefix}_cs_kkt, ws);
+    call(${prefix}_cs_kkt, IO_kkt, ws);
     /* stationarity of the Lagrangian relative to the objective gradient's scale */
     return pgrt_max_abs(ws->grad, NW) / (1.0 + pgrt_max_abs(ws->grad_f, NW));
 }
@@ -164,7 +191,7 @@ static int run_sqp(${P}_workspace *ws, const double *ub) {
     ws->res[4] = ws->lam_g;
     ws->res[5] = NULL;
     ${prefix}_casadi_sqp_iterations = 0;
-    k = call(${prefix}_cs_nlp, ws);
+    k = call(${prefix}_cs_nlp, IO_nlp, ws);
     ws->info.iterations += (int)${prefix}_casadi_sqp_iterations;
     viol = pgrt_bound_violation(ws->g, lbg, ub, NG);
     if (pgrt_bound_violation(ws->z, lbw, ubw, NW) > viol) viol = pgrt_bound_violation(ws->z, lbw, ubw, NW);

@@ -1,0 +1,50 @@
+"""`pacgen build --float`: the nlp backend computing in single precision behind the double API."""
+
+import subprocess
+import sys
+
+import pytest
+
+import pacgen
+from pacgen import codegen, spec, validate
+
+
+@pytest.fixture(scope="module")
+def float_build(tmp_path_factory):
+    problem = spec.load("paper_input")
+    return problem, codegen.build(problem, "nlp", tmp_path_factory.mktemp("float"), single=True)
+
+
+def test_float_changes_the_generated_code(float_build, tmp_path):
+    problem, built = float_build
+    double_dir = tmp_path / "double"
+    codegen.generate_nlp(problem, double_dir, built.prefix)
+    f_src = (built.directory / f"{built.prefix}_casadi.c").read_text()
+    d_src = (double_dir / f"{built.prefix}_casadi.c").read_text()
+    assert "#define casadi_real float" in f_src and "#define casadi_real double" in d_src
+    assert "float w[" in (built.directory / f"{built.prefix}.h").read_text()
+    assert pacgen.load(built.directory).meta["real"] == "float"
+
+
+def test_float_controller_agrees_with_ipopt(float_build):
+    problem, built = float_build
+    controller = pacgen.load(built.directory)
+    report = validate.validate_backend(problem, controller, validate.reference_runs(problem, 40, 1))
+    assert report.extra["tolerance_du"] == validate.FLOAT_DU_TOLERANCE
+    assert report.passed
+    assert report.max_abs_du < 1e-4          # measured 3e-6: float keeps about 7 digits
+    assert report.max_abs_dx_closed_loop < 1e-4
+
+
+def test_float_workspace_is_smaller(float_build, tmp_path):
+    problem, built = float_build
+    double = codegen.build(problem, "nlp", tmp_path, single=False)
+    assert built.workspace_bytes < double.workspace_bytes
+
+
+def test_float_rejected_for_rti(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "pacgen", "build", "--backend", "rti", "--float",
+                           "--out", str(tmp_path), "--no-validate"], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "--float" in proc.stderr and "Traceback" not in proc.stderr
+    assert not any(tmp_path.iterdir())
