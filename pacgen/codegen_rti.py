@@ -179,6 +179,9 @@ class RtiQP:
         self.qpdata = ca.Function(f"{prefix}_cs_qpdata", [zb, prm], [Avar, ca.vertcat(*lg), ca.vertcat(*ug), q],
                                   ["z_bar", "p"], ["A_var", "l_g", "u_g", "q"])
         self.cost = ca.Function(f"{prefix}_cs_cost", [w, prm], [ocp.f_sym])
+        # the terminal rows (8h) of the NLP, exact: does a plan computed without them satisfy them?
+        ng_all = ocp.g_sym.shape[0]
+        self.terminal_rows = ca.Function(f"{prefix}_cs_term", [w, prm], [ocp.g_sym[ng_all - ocp.n_terminal:]])
         self.g_fun = ca.Function("g", [z, prm], [g])
         self.lb_bounds = np.clip(np.r_[ocp.lbw, np.zeros(nsl)], -OSQP_INFTY, OSQP_INFTY)
         self.ub_bounds = np.clip(np.r_[ocp.ubw, np.full(nsl, np.inf)], -OSQP_INFTY, OSQP_INFTY)
@@ -366,7 +369,7 @@ def generate_rti(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
     sensing = ca.Function(f"{prefix}_cs_sensing", [x, u, xe], model.sensing(x, u, xe))
     sigma_ref = cg.sigma_ref_function(model, f"{prefix}_cs_sigma_ref")
     cg._check_sigma_ref(model, sigma_ref)
-    funcs = {"qpdata": qp.qpdata, "guess": guess, "cost": qp.cost, "estimator": estimator,
+    funcs = {"qpdata": qp.qpdata, "guess": guess, "cost": qp.cost, "term": qp.terminal_rows, "estimator": estimator,
              "sigma_ref": sigma_ref, "sensing": sensing}
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -399,7 +402,7 @@ def generate_rti(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
                 stage=ocp.stage, nnz_a=qp.nnzA,
                 A_var_idx=_ifmt(var_idx), dual_src=_ifmt(qp.dual_shift),
                 lb_bounds=cg.fmt(qp.lb_bounds), ub_bounds=cg.fmt(qp.ub_bounds),
-                lbw=cg.fmt(ocp.lbw), ubw=cg.fmt(ocp.ubw),
+                lbw=cg.fmt(ocp.lbw), ubw=cg.fmt(ocp.ubw), term_h=cg.fmt(terminal.h),
                 K_f=cg.fmt(terminal.K_f), F_f=cg.fmt(terminal.F_f), A=cg.fmt(p.A), B=cg.fmt(p.B),
                 u_min=cg.fmt(p.u_min), u_max=cg.fmt(p.u_max), r_x=cg.fmt(p.r_x), r_u=cg.fmt(p.r_u),
                 sigma_r_uses_mu=int(model.sensing_uses_xe), status_cases=cg.status_cases(),
@@ -499,6 +502,6 @@ def _workspace_members(sizes: dict, qp: RtiQP, ocp: OCP, P: str) -> str:
         f"    double r_x[{p.nx}], r_u[{p.nu}], sigma_r[{p.ne * p.ne}];",
         "    double timing[5];  /* last solve: linearization, matrix update, vector update, OSQP, ADMM iterations */",
         f"    double z_lin[{qp.nz}], y_lin[{qp.m}];  /* this step's linearization point and duals (for the retry) */",
-        "    int has_plan, steps_since, iterations, startup_iterations, fresh, relax;",
+        "    int has_plan, steps_since, iterations, startup_iterations, fresh, relax, admm_budget;",
         f"    {P}_info info;",
     ])

@@ -26,6 +26,7 @@
 int ${prefix}_cs_qpdata(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 int ${prefix}_cs_guess(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 int ${prefix}_cs_cost(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
+int ${prefix}_cs_term(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 int ${prefix}_cs_estimator(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 int ${prefix}_cs_sigma_ref(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 int ${prefix}_cs_sensing(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
@@ -39,6 +40,7 @@ static const OSQPInt A_var_idx[NAV] = {${A_var_idx}};  /* CSC positions of the c
 static const int dual_src[M] = {${dual_src}};           /* dual warm start: row r <- old row dual_src[r] */
 static const double lb_bounds[NZV] = {${lb_bounds}};    /* lbw, ubw clipped to +-1e30 (OSQP's infinity); */
 static const double ub_bounds[NZV] = {${ub_bounds}};    /* slacks in [0, 1e30] */
+static const double term_h[NT > 0 ? NT : 1] = {${term_h}};  /* right-hand sides of (8h) */
 static const double K_f[NU * NX] = {${K_f}};          /* terminal gain (13) */
 static const double F_f[NU * (NX + NU)] = {${F_f}};   /* terminal feedforward (13) */
 static const double A_sys[NX * NX] = {${A}};           /* (11a) */
@@ -58,8 +60,12 @@ static const int sigma_r_uses_mu = ${sigma_r_uses_mu};  /* C^e/D^e involve xe: S
 #define MAX_ITER_RTI ${max_iter_rti}
 #define FIRST_PASS ${first_pass}
 #define CHECK_TERMINATION ${check_termination}
-/* QPs of the recovery attempt after a failed step (bounds its extra time). */
+/* QPs of the recovery attempt after a failed step. */
 #define RECOVERY_QPS 5
+/* ADMM iterations that one RTI step (per QP of the step) may spend in all, across its attempts
+ * (with and without (8h), recovery): this bounds the step time (measured: about 3.5 us each). */
+#define STEP_ADMM_BUDGET 120
+#define FIRST_ATTEMPT_BUDGET 70
 
 static int call(int (*f)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *, int),
                 ${P}_workspace *ws) {
@@ -82,6 +88,7 @@ API int ${P}_init(${P}_workspace *ws) {
     if (!ws) return ${P}_NULL_POINTER;
     ws->has_plan = 0;
     ws->fresh = 1;
+    ws->relax = 0;
     ws->steps_since = 0;
     ws->iterations = ${P}_RTI_ITERATIONS;
     ws->startup_iterations = ${P}_RTI_STARTUP_ITERATIONS;
@@ -121,6 +128,7 @@ API int ${P}_set_reference(${P}_workspace *ws, const double r_x[${P}_NX], const 
     compute_sigma_ref(ws, mu0);
     ws->has_plan = 0;
     ws->fresh = 1;
+    ws->relax = 0;
     return ${P}_OK;
 }
 
@@ -208,16 +216,19 @@ static int qp_iteration(${P}_workspace *ws, int startup) {
         /* A warm-started RTI QP usually converges in 1-3 ADMM iterations: a first pass tests
          * termination after every iteration; a QP that needs more continues from its iterates
          * (warm_starting) with the cheaper test every CHECK_TERMINATION iterations. */
+        OSQPInt cap = ws->admm_budget < MAX_ITER_RTI ? ws->admm_budget : MAX_ITER_RTI;
+        if (cap < 1) return -1;
         solver->settings->check_termination = 1;
-        solver->settings->max_iter = FIRST_PASS;
+        solver->settings->max_iter = cap < FIRST_PASS ? cap : FIRST_PASS;
         osqp_solve(solver);
-        if (solver->info->status_val != OSQP_SOLVED) {
+        if (solver->info->status_val != OSQP_SOLVED && cap > FIRST_PASS) {
             OSQPInt done = solver->info->iter;
             solver->settings->check_termination = CHECK_TERMINATION;
-            solver->settings->max_iter = MAX_ITER_RTI - FIRST_PASS;
+            solver->settings->max_iter = cap - FIRST_PASS;
             osqp_solve(solver);
             solver->info->iter += done;
         }
+        ws->admm_budget -= (int)solver->info->iter;
     }
     t4 = pgrt_now();
     ws->timing[0] += t1 - t0;
@@ -239,6 +250,20 @@ static int qp_iteration(${P}_workspace *ws, int startup) {
     pgrt_copy(solver->solution->y, ws->y, M);
     if (NSL > 0 && pgrt_max_abs(ws->z_bar + NW, NSL) > SLACK_TOL) return 1;
     return st == OSQP_SOLVED ? 0 : 1;
+}
+
+/* Whether the plan in ws->z satisfies the terminal rows (8h) of the NLP exactly. */
+static int terminal_rows_hold(${P}_workspace *ws) {
+    double g[NT > 0 ? NT : 1];
+    int i;
+    ws->arg[0] = ws->z;
+    ws->arg[1] = ws->p;
+    ws->res[0] = g;
+    if (call(${prefix}_cs_term, ws)) return 0;
+    for (i = 0; i < NT; ++i) {
+        if (!(g[i] <= term_h[i] + PRIMAL_TOL)) return 0;
+    }
+    return 1;
 }
 
 /* The QPs of one step from z_bar: the worst usable result (0 or 1), or -1 when a QP failed. */
@@ -287,9 +312,13 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
     ws->timing[0] = pgrt_now() - t0;
     pgrt_copy(ws->z_bar, ws->z_lin, NZV);
     pgrt_copy(ws->y, ws->y_lin, M);
-    ws->relax = 0;
+    /* After a step that had to drop (8h), this step starts without it too (one QP set per step
+     * while the reference stays inadmissible); a plan that satisfies (8h) anyway restores it. */
+    /* with a retry without (8h) possible, the first attempt leaves part of the budget to it */
+    ws->admm_budget = (NT > 0 && !ws->relax) ? FIRST_ATTEMPT_BUDGET * iters : STEP_ADMM_BUDGET * iters;
     worst = rti_iterations(ws, startup, iters);
-    if (worst < 0 && NT > 0) {
+    if (worst < 0 && NT > 0 && !ws->relax) {
+        ws->admm_budget += (STEP_ADMM_BUDGET - FIRST_ATTEMPT_BUDGET) * iters;
         /* (8h) infeasible (e.g. the reference is not admissible for this estimate): the same
          * iterations without the terminal rows, keeping (8b)-(8g); no recursive-feasibility guarantee */
         pgrt_copy(ws->z_lin, ws->z_bar, NZV);
@@ -304,10 +333,11 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
         linearization_point(ws, x);
         ws->has_plan = 1;
         ws->relax = NT > 0;
-        worst = rti_iterations(ws, 1, RECOVERY_QPS);
+        worst = rti_iterations(ws, 0, RECOVERY_QPS);
     }
     if (worst < 0) return finish(ws, t0, fallback(ws, x, ${P}_SOLVER_FAILED, u));
     pgrt_copy(ws->z_bar, ws->z, NZV);
+    if (ws->relax && terminal_rows_hold(ws)) ws->relax = 0;
     for (k = 0; k < N; ++k) pgrt_copy(ws->z + k * STAGE, ws->useq + k * NU, NU);
     ws->has_plan = 1;
     ws->fresh = 0;
