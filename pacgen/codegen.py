@@ -116,7 +116,7 @@ def casadi_functions(ocp: OCP, prefix: str, real: str = "double") -> dict:
     lag = ocp.f_sym + ca.dot(lam_g, ocp.g_sym) + ca.dot(lam_x, w)   # CasADi's multiplier sign convention
     kkt = ca.Function(f"{prefix}_cs_kkt", [w, prm, lam_x, lam_g], [ca.gradient(lag, w), ca.gradient(ocp.f_sym, w)])
     useq = ca.SX.sym("useq", p.horizon * p.nu)
-    guess = ca.Function(f"{prefix}_cs_guess", [useq, prm], [_rollout_expr(ocp, useq, prm)])
+    guess = ca.Function(f"{prefix}_cs_guess", [useq, prm], [ocp.rollout_expr(useq, prm)])
     x, u, y = ca.SX.sym("x", p.nx), ca.SX.sym("u", p.nu), ca.SX.sym("y", p.nye)
     mu, Sigma = ca.SX.sym("mu", p.ne), ca.SX.sym("Sigma", p.ne, p.ne)
     est = model.estimator
@@ -125,22 +125,6 @@ def casadi_functions(ocp: OCP, prefix: str, real: str = "double") -> dict:
     sensing = ca.Function(f"{prefix}_cs_sensing", [x, u, xe], model.sensing(x, u, xe))
     return {"nlp": nlp, "kkt": kkt, "guess": guess, "estimator": estimator,
             "sigma_ref": sigma_ref_function(model, f"{prefix}_cs_sigma_ref"), "sensing": sensing}
-
-
-def _rollout_expr(ocp: OCP, useq, prm):
-    """Decision vector from simulating (8b)-(8d) under ``useq``: the symbolic twin of OCP.rollout."""
-    p, m = ocp.problem, ocp.model
-    x0, mu0, s0, *_ = ocp._split_params(prm)
-    x, s, sh, mu = x0, s0, s0, mu0
-    blocks = []
-    for j in range(p.horizon):
-        u = useq[j * p.nu:(j + 1) * p.nu]
-        x_n = ca.DM(p.A) @ x + ca.DM(p.B) @ u
-        s_n = m.covariance_step(x, u, mu, s)
-        sh_n = m.predictor_step(x, u, mu, sh)
-        blocks += [u, x_n, s_n] + ([sh_n] if ocp.separate_hat else [])
-        x, s, sh, mu = x_n, s_n, sh_n, m.mean_prediction(mu)
-    return ca.vertcat(*blocks)
 
 
 # ----------------------------------------------------------------------------- files

@@ -361,7 +361,7 @@ def generate_rti(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
     qp = RtiQP(ocp, prefix, _opt("rho_prox"), _opt("slack_penalty"), _opt("tangent"))
     model = ocp.model
     useq = ca.SX.sym("useq", p.horizon * p.nu)
-    guess = ca.Function(f"{prefix}_cs_guess", [useq, ocp.p_sym], [cg._rollout_expr(ocp, useq, ocp.p_sym)])
+    guess = ca.Function(f"{prefix}_cs_guess", [useq, ocp.p_sym], [ocp.rollout_expr(useq, ocp.p_sym)])
     x, u, y = ca.SX.sym("x", p.nx), ca.SX.sym("u", p.nu), ca.SX.sym("y", p.nye)
     mu, Sigma = ca.SX.sym("mu", p.ne), ca.SX.sym("Sigma", p.ne, p.ne)
     estimator = ca.Function(f"{prefix}_cs_estimator", [x, u, y, mu, Sigma], model.estimator(x, u, y, mu, Sigma))

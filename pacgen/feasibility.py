@@ -60,7 +60,7 @@ class Phase1:
                 "ipopt.max_iter": 200, "ipopt.mu_strategy": "adaptive"}
         self.solver = ca.nlpsol("phase1", "ipopt", nlp, opts)
         self.viol = ca.Function("viol", [w, prm], [g])
-        self.rollout = _rollout_function(ocp)
+        self.rollout = ocp.rollout_function
 
     def violation(self, w, prm) -> float:
         """Largest violation of the constraints and bounds of (8) at w."""
@@ -81,24 +81,6 @@ class Phase1:
         x = np.asarray(sol["x"]).ravel()
         ok = self.solver.stats().get("success", False)
         return float(x[-1]) if ok else np.inf, self.ocp.unpack(x[:-1], prm)["u"]
-
-
-def _rollout_function(ocp) -> ca.Function:
-    """(inputs, parameters) -> decision vector of (8) simulated by (8b)-(8d), (6a) (as OCP.rollout)."""
-    p, m = ocp.problem, ocp.model
-    us = ca.SX.sym("us", p.horizon * p.nu)
-    prm = ca.SX.sym("p", ocp.np_)
-    x0, mu0, s0, *_ = ocp._split_params(prm)
-    x, s, sh, mu = x0, s0, s0, mu0
-    blocks = []
-    for j in range(p.horizon):
-        u = us[j * p.nu:(j + 1) * p.nu]
-        x_n = ca.DM(p.A) @ x + ca.DM(p.B) @ u
-        s_n = m.covariance_step(x, u, mu, s)
-        sh_n = m.predictor_step(x, u, mu, sh)
-        blocks += [u, x_n, s_n] + ([sh_n] if ocp.separate_hat else [])
-        x, s, sh, mu = x_n, s_n, sh_n, m.mean_prediction(mu)
-    return ca.Function("rollout", [us, prm], [ca.vertcat(*blocks)])
 
 
 def phase1(controller) -> Phase1:

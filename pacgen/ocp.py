@@ -193,6 +193,27 @@ class OCP:
     def nlp(self) -> dict:
         return {"x": self.w_sym, "p": self.p_sym, "f": self.f_sym, "g": self.g_sym}
 
+    def rollout_expr(self, useq, prm):
+        """Decision vector from simulating (8b)-(8d), (6a) under the stacked inputs ``useq``."""
+        p, m = self.problem, self.model
+        x0, mu0, s0, *_ = self._split_params(prm)
+        x, s, sh, mu = x0, s0, s0, mu0
+        blocks = []
+        for j in range(p.horizon):
+            u = useq[j * p.nu:(j + 1) * p.nu]
+            x_n = ca.DM(p.A) @ x + ca.DM(p.B) @ u
+            s_n = m.covariance_step(x, u, mu, s)
+            sh_n = m.predictor_step(x, u, mu, sh)
+            blocks += [u, x_n, s_n] + ([sh_n] if self.separate_hat else [])
+            x, s, sh, mu = x_n, s_n, sh_n, m.mean_prediction(mu)
+        return ca.vertcat(*blocks)
+
+    @cached_property
+    def rollout_function(self) -> ca.Function:
+        """(stacked inputs, parameters) -> decision vector: ``rollout_expr`` as a function."""
+        useq = ca.SX.sym("useq", self.problem.horizon * self.problem.nu)
+        return ca.Function("rollout", [useq, self.p_sym], [self.rollout_expr(useq, self.p_sym)])
+
     @cached_property
     def g_function(self) -> ca.Function:
         return ca.Function("g", [self.w_sym, self.p_sym], [self.g_sym])
@@ -216,16 +237,7 @@ class OCP:
 
     def rollout(self, us: np.ndarray, prm: np.ndarray) -> np.ndarray:
         """Decision vector obtained by simulating (8b)-(8d) under the inputs ``us``."""
-        p, m = self.problem, self.model
-        x0, mu0, s0, *_ = self._split_params(prm)
-        xs, ss, shs = [x0], [s0], [s0]
-        mu = mu0
-        for u in us:
-            xs.append(p.A @ xs[-1] + p.B @ u)
-            ss.append(np.asarray(m.covariance_step(xs[-2], u, mu, ss[-1])).ravel())
-            shs.append(np.asarray(m.predictor_step(xs[-2], u, mu, shs[-1])).ravel())
-            mu = np.asarray(m.mean_prediction(mu)).ravel()
-        return self.pack(us, np.array(xs), np.array(ss), np.array(shs))
+        return np.asarray(self.rollout_function(np.asarray(us, float).ravel(), prm)).ravel()
 
     def shifted_guess(self, w_prev: np.ndarray, prm_prev: np.ndarray, prm: np.ndarray) -> np.ndarray:
         """Warm start: previous inputs shifted by one, the terminal controller appended, and

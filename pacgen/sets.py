@@ -297,6 +297,18 @@ class OInf:
         return normalize(self.Hx, self.h - self.Hth @ th - self.Heta @ np.asarray(eta, float))
 
 
+def _polytope_rows(lo, hi, H, K):
+    """Rows (a, b) of a x <= b for the finite box bounds (upper, then lower, per entry) and H x <= K (12)."""
+    n = lo.shape[0]
+    rows = []
+    for i in range(n):
+        if np.isfinite(hi[i]):
+            rows.append((np.eye(n)[i], hi[i]))
+        if np.isfinite(lo[i]):
+            rows.append((-np.eye(n)[i], -lo[i]))
+    return rows + list(zip(H, K))
+
+
 def output_rows(problem, K_f, ref: ReferenceSet):
     """The constraint set Y of (14) in deviation coordinates (x~, theta, eta): list of
     (row, rhs, original rhs, kind)."""
@@ -312,30 +324,10 @@ def output_rows(problem, K_f, ref: ReferenceSet):
 
     z_eta = np.zeros(nc)
     # state rows (12): box and polytope, x = x~ + r0x + Gx theta
-    Hxs, Kxs = [], []
-    for i in range(nx):
-        if np.isfinite(p.x_max[i]):
-            Hxs.append(np.eye(nx)[i])
-            Kxs.append(p.x_max[i])
-        if np.isfinite(p.x_min[i]):
-            Hxs.append(-np.eye(nx)[i])
-            Kxs.append(-p.x_min[i])
-    Hxs += list(p.Hx)
-    Kxs += list(p.Kx)
-    for a, b in zip(Hxs, Kxs):
+    for a, b in _polytope_rows(p.x_min, p.x_max, p.Hx, p.Kx):
         add(a, a @ Gx, z_eta, b, a @ r0x, "state")
     # input rows (12) of u = r^u + K_f x~ = r0u + Gu theta + K_f x~
-    Hus, Kus = [], []
-    for i in range(nu):
-        if np.isfinite(p.u_max[i]):
-            Hus.append(np.eye(nu)[i])
-            Kus.append(p.u_max[i])
-        if np.isfinite(p.u_min[i]):
-            Hus.append(-np.eye(nu)[i])
-            Kus.append(-p.u_min[i])
-    Hus += list(p.Hu)
-    Kus += list(p.Ku)
-    for a, b in zip(Hus, Kus):
+    for a, b in _polytope_rows(p.u_min, p.u_max, p.Hu, p.Ku):
         add(a @ K_f, a @ Gu, z_eta, b, a @ r0u, "input")
     # tightened chance-constraint rows (9)/(14): h_s x + eta_i <= h_b
     for i in range(nc):
