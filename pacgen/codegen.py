@@ -22,6 +22,7 @@ import casadi as ca
 import numpy as np
 
 from pacgen import __version__
+from pacgen import fallback
 from pacgen import status as st
 from pacgen.design import terminal as design_terminal
 from pacgen.errors import SolverError, SpecError
@@ -124,7 +125,14 @@ def casadi_functions(ocp: OCP, prefix: str, real: str = "double") -> dict:
     xe = ca.SX.sym("xe", p.ne)
     sensing = ca.Function(f"{prefix}_cs_sensing", [x, u, xe], model.sensing(x, u, xe))
     return {"nlp": nlp, "kkt": kkt, "guess": guess, "estimator": estimator,
-            "sigma_ref": sigma_ref_function(model, f"{prefix}_cs_sigma_ref"), "sensing": sensing}
+            "sigma_ref": sigma_ref_function(model, f"{prefix}_cs_sigma_ref"), "sensing": sensing,
+            "stage1": fallback.first_stage_function(ocp, f"{prefix}_cs_stage1")}
+
+
+def fallback_projection(stage1: ca.Function, prefix: str, call_stage1: str) -> str:
+    """The glue's projection of fallback inputs (templates/fallback_projection.c, pacgen.fallback)."""
+    return render("fallback_projection.c", P=prefix, m1=stage1.size1_out(0), project_sweeps=fallback.SWEEPS,
+                  project_step_tol="%.17g" % fallback.STEP_TOL, call_stage1=call_stage1)
 
 
 # ----------------------------------------------------------------------------- files
@@ -229,7 +237,7 @@ def generate_nlp(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
     out_dir.mkdir(parents=True, exist_ok=True)
     cg_name = f"{prefix}_casadi"
     cg = ca.CodeGenerator(f"{cg_name}.c", {"with_header": False, "casadi_real": real})
-    for key in ("nlp", "kkt", "guess", "estimator", "sigma_ref", "sensing"):
+    for key in ("nlp", "kkt", "guess", "estimator", "sigma_ref", "sensing", "stage1"):
         cg.add(funcs[key])
     cg.generate(str(out_dir) + "/")
     _patch_iteration_counter(out_dir / f"{cg_name}.c", cg_name)
@@ -255,7 +263,10 @@ def generate_nlp(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
                 sigma_r_uses_mu=int(ocp.model.sensing_uses_xe), status_cases=status_cases(),
                 sensing_sz_arg=max(1, sens.sz_arg()), sensing_sz_res=max(1, sens.sz_res()),
                 sensing_sz_iw=max(1, sens.sz_iw()), sensing_sz_w=max(1, sens.sz_w()),
-                real=real, io_sizes=io_sizes({k: funcs[k] for k in ("nlp", "kkt", "guess", "sigma_ref")}), primal_tol="%g" % TOLERANCES[real]["primal"],
+                real=real, io_sizes=io_sizes({k: funcs[k] for k in ("nlp", "kkt", "guess", "sigma_ref", "stage1")}),
+                fallback_projection=fallback_projection(funcs["stage1"], prefix,
+                                                        f"call({prefix}_cs_stage1, IO_stage1, ws)"),
+                primal_tol="%g" % TOLERANCES[real]["primal"],
                 kkt_tol="%g" % TOLERANCES[real]["kkt"])
     files[f"{prefix}.c"] = glue_source("nlp_glue.c", glue)
     build_vals = dict(values, own_sources=f"{prefix}.c", gen_sources=f"{cg_name}.c",

@@ -35,6 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from pacgen import codegen as cg
+from pacgen import fallback
 from pacgen.design import terminal as design_terminal
 from pacgen.errors import SolverError
 from pacgen.ocp import OCP, Terminal
@@ -370,7 +371,8 @@ def generate_rti(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
     sigma_ref = cg.sigma_ref_function(model, f"{prefix}_cs_sigma_ref")
     cg._check_sigma_ref(model, sigma_ref)
     funcs = {"qpdata": qp.qpdata, "guess": guess, "cost": qp.cost, "term": qp.terminal_rows, "estimator": estimator,
-             "sigma_ref": sigma_ref, "sensing": sensing}
+             "sigma_ref": sigma_ref, "sensing": sensing,
+             "stage1": fallback.first_stage_function(ocp, f"{prefix}_cs_stage1")}
 
     out_dir.mkdir(parents=True, exist_ok=True)
     cg_name = f"{prefix}_casadi"
@@ -406,6 +408,7 @@ def generate_rti(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
                 K_f=cg.fmt(terminal.K_f), F_f=cg.fmt(terminal.F_f), A=cg.fmt(p.A), B=cg.fmt(p.B),
                 u_min=cg.fmt(p.u_min), u_max=cg.fmt(p.u_max), r_x=cg.fmt(p.r_x), r_u=cg.fmt(p.r_u),
                 sigma_r_uses_mu=int(model.sensing_uses_xe), status_cases=cg.status_cases(),
+                fallback_projection=cg.fallback_projection(funcs["stage1"], prefix, f"call({prefix}_cs_stage1, ws)"),
                 iterations=iterations, startup_iterations=startup,
                 max_iter_startup=int(_opt("max_iter")), max_iter_rti=int(_opt("rti_max_iter")),
                 first_pass=int(_opt("rti_first_pass")), accept_prim_res="%.17g" % float(_opt("rti_accept_prim_res")), check_termination=int(_opt("check_termination")),

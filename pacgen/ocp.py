@@ -19,6 +19,7 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
+from pacgen import fallback
 from pacgen import status as st
 from pacgen.model import Model, frobenius_sq_vech, unvech_np, vech_np
 from pacgen.spec import Problem
@@ -141,6 +142,7 @@ class OCP:
                 ubg += [0.0] * ns
             mu = m.mean_prediction(mu)  # (6a)
             # general polytopes (12) beyond the boxes
+            row0 = len(lbg)
             if p.Hu.shape[0]:
                 g.append(ca.DM(p.Hu) @ u)
                 lbg += [-np.inf] * p.Hu.shape[0]
@@ -149,6 +151,8 @@ class OCP:
                 g.append(ca.DM(p.Hx) @ x_n)
                 lbg += [-np.inf] * p.Hx.shape[0]
                 ubg += list(p.Kx)
+            if j == 0:  # (12) on u_0 and x_1: rows of the fallback projection (pacgen.fallback)
+                first_rows = list(range(row0, len(lbg)))
             lbw += list(p.u_min) + list(p.x_min) + list(floor) * (2 if self.separate_hat else 1)
             ubw += list(p.u_max) + list(p.x_max) + [np.inf] * ns * (2 if self.separate_hat else 1)
             x, s, sh = x_n, s_n, sh_n
@@ -158,6 +162,7 @@ class OCP:
         # chance constraints (8g) via tightening (9) on x_1..x_N
         lag = 1 if p.options["tightening"] == "causal" else 0
         gammas = [m.gamma_expr(mus[j], shs[j]) for j in range(N + 1)]
+        first_rows += list(range(len(lbg), len(lbg) + p.nc))  # (8g) on x_1
         for j in range(1, N + 1):
             g.append(ca.DM(p.h_s) @ xs[j] + gammas[j - lag])
             lbg += [-np.inf] * p.nc
@@ -183,6 +188,8 @@ class OCP:
         if self.n_terminal:
             self.ubg_relaxed[-self.n_terminal:] = np.inf
         self.n_chance = N * p.nc
+        # rows of g on u_0 and x_1 only: (12) of the first stage and its chance rows (8g)
+        self.first_stage_rows = np.array(first_rows, int)
 
     def _diag_index(self, i):
         """Position of Sigma_ii in vech order."""
@@ -284,6 +291,7 @@ class ReferenceController:
         # a second IPOPT, used only when the first fails at a step (e.g. acceptable-level settings)
         self.retry = ca.nlpsol("pacmpc_retry", "ipopt", self.ocp.nlp, {**opts, **retry_options}) \
             if retry_options else None
+        self.stage1 = fallback.first_stage_function(self.ocp)
         self.set_reference(problem.r_x, problem.r_u)
 
     name = "reference"
@@ -329,7 +337,7 @@ class ReferenceController:
             code = None if code is None else st.TERMINAL_RELAXED
         elapsed = time.perf_counter() - t0
         if code is None:
-            result = self._fallback(x, st.SOLVER_FAILED, elapsed, iters)
+            result = self._fallback(x, st.SOLVER_FAILED, elapsed, iters, prm)
             result.solver_status = ret
             return result
         self.w_prev, self.prm_prev, self.steps_since = w, prm, 0
@@ -360,8 +368,9 @@ class ReferenceController:
             plan_Sigma_hat=np.array([unvech_np(s, ne) for s in tr["s_hat"]]),
             plan_gamma=np.asarray(self.ocp.gamma_traj(prm, w)), solver_status=ret)
 
-    def _fallback(self, x, reason, elapsed, iters) -> SolveResult:
-        """A safe input inside U: the shifted previous plan, else the terminal controller clipped."""
+    def _fallback(self, x, reason, elapsed, iters, prm=None) -> SolveResult:
+        """A safe input inside U: the shifted previous plan, else the terminal controller clipped;
+        after a failed solve (valid inputs ``prm``) projected onto the first-stage rows (pacgen.fallback)."""
         self.steps_since += 1
         u = self.ocp.shifted_input(self.w_prev, self.prm_prev, self.steps_since)
         if u is not None:
@@ -371,4 +380,6 @@ class ReferenceController:
             xv = xv if np.all(np.isfinite(xv)) else self.r_x
             u = np.clip(self.terminal.control(xv, self.r_x, self.r_u), self.problem.u_min, self.problem.u_max)
             code = st.fallback_code(reason, shifted=False)
+        if reason == st.SOLVER_FAILED and prm is not None:
+            u = fallback.project_input(self.stage1, u, prm, self.problem.u_min, self.problem.u_max)
         return SolveResult(u=u, status=code, iterations=iters, cost=float("nan"), solve_time_s=elapsed)

@@ -44,10 +44,16 @@ def message(code: int) -> str:
     if code >= 0:
         return REASONS.get(code, "unknown status")
     if code in REASONS:
-        return REASONS[code] + "; applied the shifted previous plan"
+        return REASONS[code] + "; applied the shifted previous plan" + _projected(code)
     if code - TERMINAL_OFFSET in REASONS and code - TERMINAL_OFFSET < 0:  # -11..-15 (not -10, -9)
-        return REASONS[code - TERMINAL_OFFSET] + "; applied the terminal controller, clipped to the input bounds"
+        return REASONS[code - TERMINAL_OFFSET] + "; applied the terminal controller, clipped to the input bounds" \
+            + _projected(code - TERMINAL_OFFSET)
     return "unknown status"
+
+
+def _projected(reason: int) -> str:
+    """After a failed solve the fallback input is projected onto the first-stage rows (pacgen.fallback)."""
+    return ", projected onto the first-stage constraints" if reason == SOLVER_FAILED else ""
 
 
 def check_inputs(x, mu, Sigma) -> int:

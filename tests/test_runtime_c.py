@@ -141,3 +141,30 @@ def test_status_codes_match_python():
         assert m and int(m.group(1)) == getattr(st, name), name
     assert float(re.search(r"#define PGRT_SYMMETRY_TOL (\S+)", text).group(1)) == st.SYMMETRY_TOL
     assert float(re.search(r"#define PGRT_PSD_TOL (\S+)", text).group(1)) == st.PSD_TOL
+
+
+def test_project_agrees_with_python(test_runtime):
+    """pgrt_project and pacgen.fallback.project: the same operations, so the same result (1e-14),
+    on random polytopes (start points inside and outside, some rows skipped, some contradictory)."""
+    from pacgen import fallback
+
+    rng = np.random.default_rng(11)
+    cases = []
+    for k in range(60):
+        n, m = int(rng.integers(1, 5)), int(rng.integers(0, 9))
+        G = rng.normal(size=(m, n))
+        h = G @ rng.normal(size=n) + rng.uniform(-0.5, 1.0, size=m)   # some cases infeasible
+        if m and k % 5 == 0:
+            h[0] = np.inf
+        if m > 1 and k % 7 == 0:
+            G[1] = 0.0
+        cases.append((rng.normal(scale=3.0, size=n), G, h))
+    text = f"{len(cases)}\n" + "".join(f"{G.shape[0]} {len(u)} " + pgbuild.numbers(u, G.T, h) for u, G, h in cases)
+    proc = pgbuild.run([test_runtime, "project"], input=text)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().split("\n")
+    assert len(lines) == len(cases)
+    for i, (line, (u, G, h)) in enumerate(zip(lines, cases)):
+        got = np.array([float(v) for v in line.split()])
+        want = fallback.project(u, G, h, sweeps=100)
+        np.testing.assert_allclose(got, want, rtol=1e-14, atol=1e-14, err_msg=f"case {i}")

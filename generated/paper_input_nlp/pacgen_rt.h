@@ -183,4 +183,43 @@ static inline void pgrt_clip_scalar(double *v, int n, double lo, double hi) {
     }
 }
 
+/* Euclidean projection of u (n) onto {v : G v <= h} (G: m x n, column-major) by Hildreth's dual
+ * coordinate ascent: lambda >= 0, u = u_in - G^T lambda, at most `sweeps` passes over the rows,
+ * stopping when a pass moves u by at most step_tol. Rows with a non-finite entry or a zero
+ * gradient are skipped; lam (m) is caller-owned scratch. Where the rows cannot all hold, the
+ * passes push u against the violated ones (the caller clips afterwards). pacgen.fallback.project
+ * performs the same operations in the same order. */
+static void pgrt_project(double *u, const double *G, const double *h, int m, int n, int sweeps,
+                         double step_tol, double *lam, double *norms) {
+    int i, j, s;
+    for (i = 0; i < m; ++i) {
+        double nrm = 0.0;
+        int usable = isfinite(h[i]);
+        for (j = 0; j < n; ++j) {
+            nrm += G[i + m * j] * G[i + m * j];
+            if (!isfinite(G[i + m * j])) usable = 0;
+        }
+        norms[i] = (usable && nrm > 0.0) ? nrm : 0.0; /* 0: skipped */
+        lam[i] = 0.0;
+    }
+    for (s = 0; s < sweeps; ++s) {
+        double moved = 0.0;
+        for (i = 0; i < m; ++i) {
+            double gu = 0.0, next, d;
+            if (!(norms[i] > 0.0)) continue;
+            for (j = 0; j < n; ++j) gu += G[i + m * j] * u[j];
+            next = lam[i] + (gu - h[i]) / norms[i];
+            next = next > 0.0 ? next : 0.0;
+            d = next - lam[i];
+            lam[i] = next;
+            for (j = 0; j < n; ++j) {
+                double step = G[i + m * j] * d;
+                u[j] -= step;
+                if (fabs(step) > moved) moved = fabs(step);
+            }
+        }
+        if (moved <= step_tol) break;
+    }
+}
+
 #endif /* PACGEN_RT_H */

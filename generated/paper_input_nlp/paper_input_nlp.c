@@ -21,6 +21,7 @@ int paper_input_nlp_cs_guess(const casadi_real **arg, casadi_real **res, casadi_
 int paper_input_nlp_cs_estimator(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 int paper_input_nlp_cs_sigma_ref(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 int paper_input_nlp_cs_sensing(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
+int paper_input_nlp_cs_stage1(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 extern casadi_int paper_input_nlp_casadi_sqp_iterations;
 
 enum { NX = paper_input_nlp_NX, NU = paper_input_nlp_NU, NE = paper_input_nlp_NE, NYE = paper_input_nlp_NYE, N = paper_input_nlp_N, NZ = 2,
@@ -53,6 +54,7 @@ static const int IO_nlp[] = {8, 6, 70, 14, 70, 70, 91, 91, 70, 91, 70, 1, 91, 70
 static const int IO_kkt[] = {4, 2, 70, 14, 70, 91, 70, 70};
 static const int IO_guess[] = {2, 1, 20, 14, 70};
 static const int IO_sigma_ref[] = {3, 1, 2, 2, 2, 4};
+static const int IO_stage1[] = {2, 2, 2, 14, 20, 10};
 
 /* Call a CasADi function on the double arrays in ws->arg / ws->res, copying them to and from
  * casadi_real (a no-op copy in double precision; float with `pacgen build --float`). */
@@ -117,17 +119,46 @@ API int paper_input_nlp_set_reference(paper_input_nlp_workspace *ws, const doubl
     return paper_input_nlp_OK;
 }
 
-/* A safe input after an error: the shifted previous plan, else the clipped terminal controller. */
+/* After a failed solve, the fallback input is projected onto the first-stage rows G u <= h:
+ * (8g) on x_1 with the tightening (9) and (12) on u_0 and x_1, linearized at the fallback input at
+ * the current parameters ws->p (generated `stage1`), then clipped to the input bounds; a result that
+ * overflowed is discarded.
+ * pacgen/fallback.py holds the derivation and the Python twin. */
+#define M1 10  /* first-stage rows */
+#define PROJECT_SWEEPS 100
+#define PROJECT_STEP_TOL 1e-14
+
+static void project_first_stage(paper_input_nlp_workspace *ws, double *u) {
+    double G[M1 > 0 ? M1 * NU : 1], h[M1 > 0 ? M1 : 1], lam[M1 > 0 ? M1 : 1], nrm[M1 > 0 ? M1 : 1];
+    double u_f[NU];
+    if (M1 == 0) return;
+    pgrt_copy(u, u_f, NU);
+    ws->arg[0] = u_f;
+    ws->arg[1] = ws->p;
+    ws->res[0] = G;
+    ws->res[1] = h;
+    if (call(paper_input_nlp_cs_stage1, IO_stage1, ws)) return;
+    pgrt_project(u, G, h, M1, NU, PROJECT_SWEEPS, PROJECT_STEP_TOL, lam, nrm);
+    if (!pgrt_all_finite(u, NU)) pgrt_copy(u_f, u, NU); /* overflow (a state near DBL_MAX) */
+    pgrt_clip(u, u_min, u_max, NU);
+}
+
+
+/* A safe input after an error: the shifted previous plan, else the clipped terminal controller;
+ * after a failed solve, projected onto the first-stage rows. */
 static int fallback(paper_input_nlp_workspace *ws, const double *x, int reason, double *u) {
+    int code = reason;
     ws->steps_since += 1;
     if (ws->has_plan && ws->steps_since < N) {
         pgrt_copy(ws->useq + ws->steps_since * NU, u, NU);
         pgrt_clip(u, u_min, u_max, NU);
-        return reason;
+    } else {
+        pgrt_terminal_control(K_f, F_f, (x && pgrt_all_finite(x, NX)) ? x : ws->r_x, ws->r_x, ws->r_u,
+                              NX, NU, u_min, u_max, u);
+        code = reason + paper_input_nlp_TERMINAL_OFFSET;
     }
-    pgrt_terminal_control(K_f, F_f, (x && pgrt_all_finite(x, NX)) ? x : ws->r_x, ws->r_x, ws->r_u,
-                          NX, NU, u_min, u_max, u);
-    return reason + paper_input_nlp_TERMINAL_OFFSET;
+    if (reason == paper_input_nlp_SOLVER_FAILED) project_first_stage(ws, u);
+    return code;
 }
 
 /* Initial guess (8i): previous plan shifted by one with the terminal controller appended, or the
@@ -330,12 +361,12 @@ API const char *paper_input_nlp_status_message(int status) {
     case -2: return "an input (x, mu_e or Sigma_e) is NaN or infinite; applied the shifted previous plan";
     case -3: return "Sigma_e is not symmetric; applied the shifted previous plan";
     case -4: return "Sigma_e is not positive semidefinite; applied the shifted previous plan";
-    case -5: return "the solver failed (infeasible or did not converge); applied the shifted previous plan";
+    case -5: return "the solver failed (infeasible or did not converge); applied the shifted previous plan, projected onto the first-stage constraints";
     case -11: return "a NULL pointer was passed; applied the terminal controller, clipped to the input bounds";
     case -12: return "an input (x, mu_e or Sigma_e) is NaN or infinite; applied the terminal controller, clipped to the input bounds";
     case -13: return "Sigma_e is not symmetric; applied the terminal controller, clipped to the input bounds";
     case -14: return "Sigma_e is not positive semidefinite; applied the terminal controller, clipped to the input bounds";
-    case -15: return "the solver failed (infeasible or did not converge); applied the terminal controller, clipped to the input bounds";
+    case -15: return "the solver failed (infeasible or did not converge); applied the terminal controller, clipped to the input bounds, projected onto the first-stage constraints";
     default: return "unknown status";
     }
 }

@@ -73,6 +73,7 @@ casadi_int paper_input_nlp_casadi_sqp_iterations = 0;
 #define casadi_f0_unused_stack_counter CASADI_PREFIX(f0_unused_stack_counter)
 #define casadi_f1 CASADI_PREFIX(f1)
 #define casadi_f10 CASADI_PREFIX(f10)
+#define casadi_f11 CASADI_PREFIX(f11)
 #define casadi_f2 CASADI_PREFIX(f2)
 #define casadi_f3 CASADI_PREFIX(f3)
 #define casadi_f4 CASADI_PREFIX(f4)
@@ -162,6 +163,8 @@ casadi_int paper_input_nlp_casadi_sqp_iterations = 0;
 #define casadi_s14 CASADI_PREFIX(s14)
 #define casadi_s15 CASADI_PREFIX(s15)
 #define casadi_s16 CASADI_PREFIX(s16)
+#define casadi_s17 CASADI_PREFIX(s17)
+#define casadi_s18 CASADI_PREFIX(s18)
 #define casadi_s2 CASADI_PREFIX(s2)
 #define casadi_s3 CASADI_PREFIX(s3)
 #define casadi_s4 CASADI_PREFIX(s4)
@@ -2812,6 +2815,8 @@ static const casadi_int casadi_s13[3] = {1, 1, 1};
 static const casadi_int casadi_s14[3] = {20, 1, 1};
 static const casadi_int casadi_s15[3] = {2, 1, 1};
 static const casadi_int casadi_s16[3] = {2, 2, 1};
+static const casadi_int casadi_s17[3] = {10, 2, 1};
+static const casadi_int casadi_s18[3] = {10, 1, 1};
 
 /* nlp_grad:(x[70],p[14],lam_f,lam_g[91])->(f,g[91],grad_gamma_x[70],grad_gamma_p[14]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
@@ -11470,6 +11475,201 @@ CASADI_SYMBOL_EXPORT int paper_input_nlp_cs_sensing_work(casadi_int *sz_arg, cas
 
 CASADI_SYMBOL_EXPORT int paper_input_nlp_cs_sensing_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 2*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* paper_input_nlp_cs_stage1:(u[2],p[14])->(G[10x2],h[10]) */
+static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13;
+  a00=5.0000000000000000e-01;
+  if (res[0]!=0) res[0][0]=a00;
+  a01=1.;
+  if (res[0]!=0) res[0][1]=a01;
+  if (res[0]!=0) res[0][2]=a01;
+  a02=0.;
+  if (res[0]!=0) res[0][3]=a02;
+  if (res[0]!=0) res[0][4]=a00;
+  if (res[0]!=0) res[0][5]=a01;
+  a03=-1.;
+  if (res[0]!=0) res[0][6]=a03;
+  if (res[0]!=0) res[0][7]=a02;
+  a04=-5.0000000000000000e-01;
+  if (res[0]!=0) res[0][8]=a04;
+  if (res[0]!=0) res[0][9]=a03;
+  a04=1.6448536269514722e+00;
+  a05=3.0250000000000005e-01;
+  a06=arg[1]? arg[1][4] : 0;
+  a06=(a05*a06);
+  a07=2.0250000000000001e-01;
+  a08=8.0000000000000004e-01;
+  a09=arg[0]? arg[0][1] : 0;
+  a10=(a08*a09);
+  a10=(a01-a10);
+  a11=(a00*a10);
+  a11=casadi_sq(a11);
+  a11=(a07*a11);
+  a06=(a06+a11);
+  a11=(a02<=a06);
+  a12=(a06<=a02);
+  a12=(a11+a12);
+  a11=(a11/a12);
+  a12=-8.1000000000000016e-02;
+  a10=(a12*a10);
+  a11=(a11*a10);
+  a06=casadi_fmax(a06,a02);
+  a10=9.9999999999999998e-13;
+  a06=(a06+a10);
+  a06=sqrt(a06);
+  a13=(2.*a06);
+  a11=(a11/a13);
+  a11=(a04*a11);
+  if (res[0]!=0) res[0][10]=a11;
+  a13=arg[1]? arg[1][6] : 0;
+  a05=(a05*a13);
+  a08=(a08*a09);
+  a08=(a01-a08);
+  a13=(a00*a08);
+  a13=casadi_sq(a13);
+  a07=(a07*a13);
+  a05=(a05+a07);
+  a07=(a02<=a05);
+  a13=(a05<=a02);
+  a13=(a07+a13);
+  a07=(a07/a13);
+  a12=(a12*a08);
+  a07=(a07*a12);
+  a05=casadi_fmax(a05,a02);
+  a05=(a05+a10);
+  a05=sqrt(a05);
+  a10=(2.*a05);
+  a07=(a07/a10);
+  a07=(a04*a07);
+  if (res[0]!=0) res[0][11]=a07;
+  if (res[0]!=0) res[0][12]=a02;
+  if (res[0]!=0) res[0][13]=a01;
+  if (res[0]!=0) res[0][14]=a02;
+  if (res[0]!=0) res[0][15]=a02;
+  if (res[0]!=0) res[0][16]=a02;
+  if (res[0]!=0) res[0][17]=a03;
+  if (res[0]!=0) res[0][18]=a02;
+  if (res[0]!=0) res[0][19]=a02;
+  a03=arg[1]? arg[1][0] : 0;
+  a10=arg[1]? arg[1][1] : 0;
+  a03=(a03+a10);
+  a12=arg[0]? arg[0][0] : 0;
+  a08=(a00*a12);
+  a08=(a03+a08);
+  a06=(a04*a06);
+  a13=arg[1]? arg[1][2] : 0;
+  a06=(a06-a13);
+  a08=(a08+a06);
+  a00=(a00*a12);
+  a11=(a11*a09);
+  a00=(a00+a11);
+  a08=(a08-a00);
+  a08=(-a08);
+  if (res[1]!=0) res[1][0]=a08;
+  a08=(a10+a12);
+  a04=(a04*a05);
+  a05=arg[1]? arg[1][3] : 0;
+  a04=(a04-a05);
+  a08=(a08+a04);
+  a07=(a07*a09);
+  a12=(a12+a07);
+  a08=(a08-a12);
+  a08=(-a08);
+  if (res[1]!=0) res[1][1]=a08;
+  a08=5.;
+  if (res[1]!=0) res[1][2]=a08;
+  if (res[1]!=0) res[1][3]=a01;
+  a01=10.;
+  a12=(a01-a03);
+  if (res[1]!=0) res[1][4]=a12;
+  a01=(a01-a10);
+  if (res[1]!=0) res[1][5]=a01;
+  if (res[1]!=0) res[1][6]=a08;
+  if (res[1]!=0) res[1][7]=a02;
+  a02=-10.;
+  a03=(a03-a02);
+  if (res[1]!=0) res[1][8]=a03;
+  a10=(a10-a02);
+  if (res[1]!=0) res[1][9]=a10;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_cs_stage1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f11(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_cs_stage1_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_cs_stage1_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_cs_stage1_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_cs_stage1_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_cs_stage1_n_in(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_cs_stage1_n_out(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_real paper_input_nlp_cs_stage1_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_cs_stage1_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "u";
+    case 1: return "p";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_cs_stage1_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "G";
+    case 1: return "h";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_cs_stage1_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s15;
+    case 1: return casadi_s11;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_cs_stage1_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s17;
+    case 1: return casadi_s18;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_cs_stage1_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
+  if (sz_res) *sz_res = 2;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_cs_stage1_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 2*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);

@@ -27,7 +27,10 @@ ${backend_defines}
 /* Status codes returned by ${P}_solve / ${P}_estimate (text: ${P}_status_message).
  * 0 success; > 0 usable result with a warning; < 0 error. On every error ${P}_solve still writes
  * a safe input inside the input bounds: codes -1..-9 applied the shifted previous plan,
- * codes -11..-19 (same reason - 10) the terminal controller (13) clipped to the bounds. */
+ * codes -11..-19 (same reason - 10) the terminal controller (13) clipped to the bounds. After
+ * ${P}_SOLVER_FAILED (inputs valid, no solution) that input is also projected onto the first-stage
+ * constraints: the chance constraints (8g) on x_1 with the current estimate and the state and input
+ * constraints (12), linearized at the fallback input; the input bounds always hold. */
 #define ${P}_OK 0
 #define ${P}_ITERATION_LIMIT 1        /* solver stopped early; constraints hold, plan used */
 #define ${P}_TERMINAL_RELAXED 2       /* (8h) infeasible: solved without the terminal set, plan used */

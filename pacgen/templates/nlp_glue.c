@@ -21,6 +21,7 @@ int ${prefix}_cs_guess(const casadi_real **arg, casadi_real **res, casadi_int *i
 int ${prefix}_cs_estimator(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 int ${prefix}_cs_sigma_ref(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 int ${prefix}_cs_sensing(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
+int ${prefix}_cs_stage1(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 extern casadi_int ${prefix}_casadi_sqp_iterations;
 
 enum { NX = ${P}_NX, NU = ${P}_NU, NE = ${P}_NE, NYE = ${P}_NYE, N = ${P}_N, NZ = ${nzeta},
@@ -114,17 +115,23 @@ API int ${P}_set_reference(${P}_workspace *ws, const double r_x[${P}_NX], const 
     return ${P}_OK;
 }
 
-/* A safe input after an error: the shifted previous plan, else the clipped terminal controller. */
+${fallback_projection}
+
+/* A safe input after an error: the shifted previous plan, else the clipped terminal controller;
+ * after a failed solve, projected onto the first-stage rows. */
 static int fallback(${P}_workspace *ws, const double *x, int reason, double *u) {
+    int code = reason;
     ws->steps_since += 1;
     if (ws->has_plan && ws->steps_since < N) {
         pgrt_copy(ws->useq + ws->steps_since * NU, u, NU);
         pgrt_clip(u, u_min, u_max, NU);
-        return reason;
+    } else {
+        pgrt_terminal_control(K_f, F_f, (x && pgrt_all_finite(x, NX)) ? x : ws->r_x, ws->r_x, ws->r_u,
+                              NX, NU, u_min, u_max, u);
+        code = reason + ${P}_TERMINAL_OFFSET;
     }
-    pgrt_terminal_control(K_f, F_f, (x && pgrt_all_finite(x, NX)) ? x : ws->r_x, ws->r_x, ws->r_u,
-                          NX, NU, u_min, u_max, u);
-    return reason + ${P}_TERMINAL_OFFSET;
+    if (reason == ${P}_SOLVER_FAILED) project_first_stage(ws, u);
+    return code;
 }
 
 /* Initial guess (8i): previous plan shifted by one with the terminal controller appended, or the

@@ -7,6 +7,8 @@
  * ./test_runtime check    reads "count" then per case "ne x[1] mu[ne] Sigma[ne*ne]" from stdin
  *                         and prints pgrt_check_inputs per case (cross-checked against
  *                         pacgen.status.check_inputs by the Python test).
+ * ./test_runtime project  reads "count" then per case "m n u[n] G[m*n] h[m]" and prints the
+ *                         pgrt_project result (cross-checked against pacgen.fallback.project).
  */
 #include <stdio.h>
 #include <string.h>
@@ -278,6 +280,61 @@ static void test_status_codes(void) {
     CHECK(PGRT_SOLVER_FAILED == -5 && PGRT_TERMINAL_OFFSET == -10);
 }
 
+static void test_project(void) {
+    double lam[4], nrm[4];
+    /* one halfspace u1 + u2 <= 1 from (1, 1): (0.5, 0.5) */
+    double G1[2] = {1.0, 1.0}, h1[1] = {1.0}, u1[2] = {1.0, 1.0}, e1[2] = {0.5, 0.5};
+    /* the cone u1 + u2 <= 0, u1 - u2 <= 0 (column-major rows) from (2, 0): the apex (0, 0) */
+    double G2[4] = {1.0, 1.0, 1.0, -1.0}, h2[2] = {0.0, 0.0}, u2[2] = {2.0, 0.0}, e2[2] = {0.0, 0.0};
+    /* box rows u <= 1, -u <= 1 in 2D from (3, -4): (1, -1) */
+    double G3[8] = {1.0, 0.0, -1.0, 0.0, 0.0, 1.0, 0.0, -1.0}, h3[4] = {1.0, 1.0, 1.0, 1.0};
+    double u3[2] = {3.0, -4.0}, e3[2] = {1.0, -1.0};
+    /* feasible point: untouched */
+    double u4[2] = {-0.25, 0.5}, e4[2] = {-0.25, 0.5};
+    /* rows with an infinite bound, a NaN entry or a zero gradient are skipped */
+    double G5[6] = {1.0, NAN, 0.0, 0.0, 1.0, 0.0}, h5[3] = {INFINITY, -5.0, -1.0}, u5[2] = {2.0, 2.0};
+    double e5[2] = {2.0, 2.0};
+    /* contradictory rows u1 <= -1, -u1 <= -1 (no solution): finite after the passes */
+    double G6[4] = {1.0, -1.0, 0.0, 0.0}, h6[2] = {-1.0, -1.0}, u6[2] = {0.0, 3.0};
+    pgrt_project(u1, G1, h1, 1, 2, 100, 1e-14, lam, nrm);
+    CHECK(all_near(u1, e1, 2));
+    pgrt_project(u2, G2, h2, 2, 2, 100, 1e-14, lam, nrm);
+    CHECK(all_near(u2, e2, 2));
+    pgrt_project(u3, G3, h3, 4, 2, 100, 1e-14, lam, nrm);
+    CHECK(all_near(u3, e3, 2));
+    CHECK(lam[0] == 2.0 && lam[1] == 0.0 && lam[2] == 0.0 && lam[3] == 3.0); /* the multipliers */
+    pgrt_project(u4, G3, h3, 4, 2, 100, 1e-14, lam, nrm);
+    CHECK(u4[0] == e4[0] && u4[1] == e4[1]);
+    pgrt_project(u5, G5, h5, 3, 2, 100, 1e-14, lam, nrm);
+    CHECK(u5[0] == e5[0] && u5[1] == e5[1]);
+    CHECK(nrm[0] == 0.0 && nrm[1] == 0.0 && nrm[2] == 0.0);
+    pgrt_project(u6, G6, h6, 2, 2, 100, 1e-14, lam, nrm);
+    CHECK(isfinite(u6[0]) && u6[1] == 3.0);
+    CHECK(fabs(u6[0]) <= 1.0 + 1e-12); /* it alternates between the two rows' boundaries */
+}
+
+/* "project" mode: per case "m n u[n] G[m*n] (column-major) h[m]" -> the projected u (%.17g). */
+static int project_mode(void) {
+    int count, c, i, m, n;
+    double u[8], G[64], h[16], lam[16], nrm[16];
+    if (scanf("%d", &count) != 1) return 2;
+    for (c = 0; c < count; ++c) {
+        if (scanf("%d %d", &m, &n) != 2 || m < 0 || m > 16 || n < 1 || n > 8 || m * n > 64) return 2;
+        for (i = 0; i < n; ++i) {
+            if (scanf("%lf", &u[i]) != 1) return 2;
+        }
+        for (i = 0; i < m * n; ++i) {
+            if (scanf("%lf", &G[i]) != 1) return 2;
+        }
+        for (i = 0; i < m; ++i) {
+            if (scanf("%lf", &h[i]) != 1) return 2;
+        }
+        pgrt_project(u, G, h, m, n, 100, 1e-14, lam, nrm);
+        for (i = 0; i < n; ++i) printf("%.17g%c", u[i], i + 1 < n ? ' ' : '\n');
+    }
+    return 0;
+}
+
 static int check_mode(void) {
     int count, c, i, ne;
     double x[1], mu[PGRT_MAX_NE], S[PGRT_MAX_NE * PGRT_MAX_NE];
@@ -298,6 +355,7 @@ static int check_mode(void) {
 
 int main(int argc, char **argv) {
     if (argc > 1 && strcmp(argv[1], "check") == 0) return check_mode();
+    if (argc > 1 && strcmp(argv[1], "project") == 0) return project_mode();
     test_now();
     test_all_finite();
     test_max_abs();
@@ -313,6 +371,7 @@ int main(int argc, char **argv) {
     test_gather();
     test_clip_scalar();
     test_status_codes();
+    test_project();
     if (failures) {
         printf("%d of %d checks failed\n", failures, checks);
         return 1;

@@ -1,0 +1,150 @@
+"""The projection of fallback inputs onto the first-stage constraints (pacgen/fallback.py).
+
+Hildreth's projection against OSQP and the KKT conditions (independent), the first-stage
+rows against the tightening (9) written out by hand and against finite differences of the OCP's
+own constraints, and the reference controller's fallback: projected only after a failed solve.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import osqp
+import scipy.sparse as sp
+from scipy.optimize import nnls
+
+from pacgen import fallback, spec
+from pacgen import status as st
+from pacgen.design import terminal
+from pacgen.model import Model, unvech_np, vech_np
+from pacgen.ocp import OCP, ReferenceController
+
+
+def _random_polytope(rng, n, m):
+    """m rows G u <= h around an interior point, and a start point mostly outside."""
+    G = rng.normal(size=(m, n))
+    inner = rng.normal(size=n)
+    h = G @ inner + rng.uniform(0.1, 1.0, size=m)
+    u0 = inner + 3.0 * rng.normal(size=n)
+    return G, h, u0
+
+
+def _osqp_projection(u0, G, h):
+    solver = osqp.OSQP()
+    solver.setup(sp.eye(len(u0), format="csc"), -np.asarray(u0, float), sp.csc_matrix(G), np.full(len(h), -np.inf),
+                 np.asarray(h, float), eps_abs=1e-12, eps_rel=1e-12, polishing=True, max_iter=100000, verbose=False)
+    res = solver.solve(raise_error=True)
+    assert res.info.status == "solved", res.info.status
+    return res.x
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_project_matches_osqp_and_kkt(seed):
+    rng = np.random.default_rng(seed)
+    n, m = int(rng.integers(1, 5)), int(rng.integers(1, 9))
+    G, h, u0 = _random_polytope(rng, n, m)
+    u = fallback.project(u0, G, h, sweeps=5000)
+    # independent: OSQP (polished) on min 1/2 ||u - u0||^2 s.t. G u <= h
+    ref = _osqp_projection(u0, G, h)
+    np.testing.assert_allclose(u, ref, atol=1e-7)
+    # KKT: feasible, u0 - u = G_A^T lam with lam >= 0 on the active rows
+    assert np.max(G @ u - h) <= 1e-9
+    active = G @ u - h > -1e-7
+    if active.any():
+        lam, resid = nnls(G[active].T, u0 - u)
+        assert resid <= 1e-7
+    else:
+        np.testing.assert_allclose(u, u0, atol=1e-12)
+
+
+def test_project_keeps_feasible_points_and_skips_unusable_rows():
+    G = np.array([[1.0, 0.0], [np.nan, 1.0], [0.0, 0.0], [0.0, 1.0]])
+    h = np.array([1.0, -5.0, -1.0, np.inf])
+    u0 = np.array([0.5, 2.0])
+    np.testing.assert_array_equal(fallback.project(u0, G, h), u0)   # row 0 holds, rows 1-3 skipped
+    np.testing.assert_allclose(fallback.project(np.array([4.0, 2.0]), G, h), [1.0, 2.0], atol=1e-15)
+
+
+def test_project_is_finite_on_contradictory_rows():
+    G = np.array([[1.0], [-1.0]])
+    h = np.array([-1.0, -1.0])   # u <= -1 and u >= 1
+    u = fallback.project(np.array([0.0]), G, h)
+    assert np.all(np.isfinite(u)) and abs(u[0]) <= 1.0 + 1e-12
+
+
+@pytest.fixture(scope="module", params=["causal", "predicted"])
+def setup(request):
+    p = spec.load("paper_input")
+    p = p.replace(options={**p.options, "tightening": request.param})
+    ocp = OCP(p, terminal(p))
+    m = Model(p)
+    x, mu, S = p.x0 + np.array([0.3, -0.2]), p.mu0 - 1.0, 0.5 * p.Sigma0
+    prm = ocp.pack_params(x, mu, S, p.r_x, p.r_u, m.sigma_ref(p.r_x, p.r_u, p.mu0))
+    return p, ocp, m, fallback.first_stage_function(ocp), x, mu, S, prm
+
+
+def test_first_stage_rows_are_the_tightening_and_bounds(setup):
+    """The chance rows (9) on x_1 = A x + B u and the boxes of (12), written out by hand."""
+    p, ocp, m, f, x, mu, S, prm = setup
+    u0 = np.array([0.4, 0.3])
+    G, h = (np.asarray(a) for a in f(u0, prm))
+    h = h.ravel()
+    if p.options["tightening"] == "causal":   # gamma of the current estimate: exactly linear in u
+        gam = m.gamma_np(mu, S)
+    else:                                      # gamma of Sigma-hat_1 ((8c), or (8d) without Sigma^y) at u0
+        step = m.predictor_step if ocp.separate_hat else m.covariance_step
+        s1 = np.asarray(step(x, u0, mu, vech_np(S))).ravel()
+        gam = m.gamma_np(np.asarray(m.mean_prediction(mu)).ravel(), unvech_np(s1, p.ne))
+    x1_at = p.A @ x + p.B @ u0
+    np.testing.assert_allclose(G[:p.nc] @ u0 - h[:p.nc], p.h_s @ x1_at + gam - p.h_b, atol=1e-12)
+    # the upper bounds of u and x_1, then the lower ones (all finite in paper_input)
+    want_G = np.vstack([p.h_s @ p.B, np.eye(p.nu), p.B, -np.eye(p.nu), -p.B])
+    want_h = np.r_[p.u_max, p.x_max - p.A @ x, -p.u_min, -p.x_min + p.A @ x]
+    np.testing.assert_allclose(G[p.nc:], want_G[p.nc:], atol=1e-14)
+    np.testing.assert_allclose(h[p.nc:], want_h, atol=1e-12)
+    if p.options["tightening"] == "causal":
+        np.testing.assert_allclose(G[:p.nc], p.h_s @ p.B, atol=1e-14)
+
+
+def test_first_stage_rows_linearize_the_ocp_constraints(setup):
+    """G is the u-Jacobian of the OCP's own first-stage rows along the rollout (finite differences)."""
+    p, ocp, _m, f, _x, _mu, _S, prm = setup
+    u0 = np.array([0.4, 0.3])
+    G = np.asarray(f(u0, prm)[0])
+
+    def rows(u):
+        w = ocp.rollout(np.r_[u, np.zeros((p.horizon - 1) * p.nu)], prm)
+        return np.asarray(ocp.g_function(w, prm)).ravel()[ocp.first_stage_rows]
+
+    d = 1e-6
+    fd = np.column_stack([(rows(u0 + d * e) - rows(u0 - d * e)) / (2 * d) for e in np.eye(p.nu)])
+    np.testing.assert_allclose(G[:len(ocp.first_stage_rows)], fd, atol=1e-6)
+    if p.options["tightening"] == "predicted":   # the perception input enters through Sigma-hat_1
+        assert np.max(np.abs(G[:p.nc, 1])) > 1e-3
+
+
+def test_reference_fallback_is_projected_after_a_failed_solve(setup):
+    """After a failed solve the fallback input is the nearest input that keeps x_1 admissible for
+    the current estimate; after an input error (estimate unusable) it is not projected."""
+    p, ocp, m, f, x, mu, S, prm = setup
+    ctrl = ReferenceController(p)
+    res = ctrl.solve(p.x0, p.mu0, p.Sigma0)
+    assert res.status >= 0
+    # the estimate moves: the environment is much closer than planned for
+    x1 = p.A @ p.x0 + p.B @ res.u
+    prm = ctrl.params(x1, p.mu0 - 1.5, p.Sigma0)
+    fb = ctrl._fallback(x1, st.SOLVER_FAILED, 0.0, 0, prm)
+    assert fb.status == st.SOLVER_FAILED
+    plan_u = ctrl.ocp.shifted_input(ctrl.w_prev, ctrl.prm_prev, 1)
+    G, h = (np.asarray(a) for a in ctrl.stage1(plan_u, prm))
+    h = h.ravel()
+    assert np.max(G @ plan_u - h) > 0.1            # the shifted plan would violate the first stage
+    assert np.max(G @ fb.u - h) <= 1e-9            # the applied input does not
+    np.testing.assert_allclose(fb.u, _osqp_projection(plan_u, G, h), atol=1e-7)
+    assert "projected" in st.message(fb.status)
+    # an input error: the shifted plan as it is
+    ctrl2 = ReferenceController(p)
+    ctrl2.solve(p.x0, p.mu0, p.Sigma0)
+    bad = ctrl2._fallback(x1, st.NONFINITE_INPUT, 0.0, 0)
+    np.testing.assert_allclose(bad.u, plan_u, atol=0)
+    assert "projected" not in st.message(bad.status)
