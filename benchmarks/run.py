@@ -21,6 +21,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 HERE = Path(__file__).resolve().parent
 
 
@@ -98,15 +100,12 @@ def first_steps(rec: dict, steps: int = 6) -> str:
 
 
 def agreement(a: dict, b: dict) -> str:
-    pa, pb = a["output"]["per_step"], b["output"]["per_step"]
-    disjoint = []
-    for k, (la, ua, lb, ub) in enumerate(zip(pa["lower"], pa["upper"], pb["lower"], pb["upper"])):
-        for i in range(len(la)):
-            if la[i] > ub[i] or lb[i] > ua[i]:
-                disjoint.append((k, i))
-    cells = len(pa["lower"]) * len(pa["lower"][0])
-    return (f"`{a['command']}` vs `{b['command']}`: the 95% intervals overlap in {cells - len(disjoint)} of "
-            f"{cells} (step, constraint) cells" + (f"; disjoint: {disjoint}" if disjoint else "") + ".")
+    """pacgen.montecarlo.agreement of two recorded runs (simultaneous and pointwise intervals)."""
+    from pacgen import montecarlo as mc
+
+    ca, cb = (mc.Counts(r["output"]["runs"], np.asarray(r["output"]["per_step"]["violations"]), r["output"]["backend"])
+              for r in (a, b))
+    return f"`{a['command']}` vs `{b['command']}`: " + mc.agreement_report(ca, cb, mc.agreement(ca, cb)) + "."
 
 
 def main(argv=None) -> int:

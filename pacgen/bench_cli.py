@@ -64,8 +64,10 @@ def cmd_montecarlo(args):
     if not args.quiet:
         _log(f"montecarlo: {args.runs} runs of {problem.name} with the {backend[0]} controller"
              + ("" if backend[0] == "reference" else " (building it once first)"))
+    other = montecarlo.load_counts(args.compare) if args.compare else None  # fail before the long run
     summary = montecarlo.run(problem, backend[0], runs=args.runs, steps=args.steps, jobs=args.jobs,
                              seed=args.seed, progress=not args.quiet, keep=args.fan)
+    agree = montecarlo.agreement(summary, other) if other is not None else None
     if args.plot:
         montecarlo.plot(problem, summary, args.plot)
     if args.json:
@@ -73,9 +75,13 @@ def cmd_montecarlo(args):
         out["spec"] = problem.name
         out["tightening"] = problem.options["tightening"]
         out["terminal_set"] = bool(problem.options["terminal_set"])
+        if agree is not None:
+            out["agreement"] = {"with": str(args.compare), "backend": other.backend, "runs": other.runs, **agree}
         print(json.dumps(out))
     else:
         print(montecarlo.text_report(problem, summary))
+        if agree is not None:
+            print(montecarlo.agreement_report(summary, other, agree))
         if args.plot:
             print(f"  plot written to {args.plot}")
     return 0 if summary.passed else 1
@@ -113,5 +119,7 @@ def register(sub):
     p.add_argument("--plot", metavar="FILE.png", help="violation rate over time against eps, and a fan of runs")
     p.add_argument("--json", action="store_true")
     p.add_argument("--no-per-step", action="store_true", help="leave the per-step tables out of --json")
+    p.add_argument("--compare", metavar="RUN.json",
+                   help="a previous `montecarlo --json` output (same steps): do the two agree within the intervals?")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_montecarlo)

@@ -475,13 +475,78 @@ def run(problem: Problem, backend: str = "nlp", runs: int = 1000, steps: int | N
     return summary
 
 
-def agreement(a: Summary, b: Summary) -> dict:
-    """Whether two Monte Carlo results agree: per (step, constraint) their 95% intervals overlap."""
-    if a.counts.shape != b.counts.shape:
-        raise ValueError(f"different shapes {a.counts.shape} and {b.counts.shape}: same steps and constraints needed")
-    overlap = (a.lower <= b.upper) & (b.lower <= a.upper)
-    bad = [(int(k), int(i)) for k, i in zip(*np.nonzero(~overlap))]
-    return {"cells": int(overlap.size), "disjoint": len(bad), "disjoint_cells": bad, "agree": not bad}
+def agreement(a, b, confidence: float = CONFIDENCE) -> dict:
+    """Whether two Monte Carlo results (``Summary`` or ``Counts``) agree, per cell (step k >= 1, constraint i).
+
+    Pointwise: the two ``confidence`` intervals of every cell overlap. With many cells (80 for 40
+    steps and 2 constraints) a disjoint pair or two are expected by chance alone even for one and
+    the same controller, so the verdict ``agree`` uses simultaneous intervals: Bonferroni, at
+    1 - (1 - confidence) / cells per cell, which hold for all cells of one result at once with
+    probability >= ``confidence``. Step 0 is left out (x_0 is given: it does not depend on the
+    controller)."""
+    ca_, cb = np.asarray(a.counts), np.asarray(b.counts)
+    if ca_.shape != cb.shape:
+        raise SpecError("--compare", f"the two runs have {ca_.shape[0] - 1} and {cb.shape[0] - 1} steps, "
+                        f"{ca_.shape[1]} and {cb.shape[1]} constraints: the same steps and constraints are needed")
+    cells = int(ca_[1:].size)
+
+    def disjoint(level):
+        la, ua = clopper_pearson(ca_[1:], a.runs, level)
+        lb, ub = clopper_pearson(cb[1:], b.runs, level)
+        apart = (la > ub) | (lb > ua)
+        return [(int(k) + 1, int(i)) for k, i in zip(*np.nonzero(apart))]
+
+    pointwise = disjoint(confidence)
+    level = 1.0 - (1.0 - confidence) / max(1, cells)
+    simultaneous = disjoint(level)
+    return {"cells": cells, "confidence": confidence,
+            "disjoint": len(pointwise), "disjoint_cells": pointwise,
+            "simultaneous_confidence": level, "disjoint_simultaneous": len(simultaneous),
+            "disjoint_simultaneous_cells": simultaneous, "agree": not simultaneous}
+
+
+@dataclasses.dataclass
+class Counts:
+    """Violation counts of a finished run (what ``agreement`` needs), e.g. read back from --json."""
+
+    runs: int
+    counts: np.ndarray   # (steps+1) x nc
+    backend: str = ""
+
+
+def load_counts(path: str | Path) -> Counts:
+    """A previous run's ``pacgen montecarlo --json`` output, for ``--compare``."""
+    import json
+
+    try:
+        d = json.loads(Path(path).read_text())
+        counts = np.asarray(d["per_step"]["violations"], int)
+        runs = int(d["runs"])
+    except FileNotFoundError:
+        raise SpecError("--compare", f"{path}: no such file") from None
+    except (OSError, ValueError, TypeError, KeyError) as exc:
+        raise SpecError("--compare", f"{path}: not a `pacgen montecarlo --json` output with per-step tables "
+                        f"(run without --no-per-step): {exc!r}") from None
+    if counts.ndim != 2 or runs < 1 or np.any(counts < 0) or np.any(counts > runs):
+        raise SpecError("--compare", f"{path}: per_step.violations must be a (steps+1) x constraints table of "
+                        f"counts between 0 and runs = {runs}")
+    return Counts(runs, counts, str(d.get("backend", "")))
+
+
+def agreement_report(a, b, result: dict) -> str:
+    """Text of ``agreement``: the verdict, the counts, and the pointwise-disjoint cells."""
+    lines = [f"agreement with {b.backend or 'the other run'} ({b.runs} runs): "
+             f"{'agree' if result['agree'] else 'DISAGREE'} (simultaneous {100 * result['confidence']:.0f}% "
+             f"intervals: {result['disjoint_simultaneous']} of {result['cells']} cells apart; pointwise "
+             f"{100 * result['confidence']:.0f}% intervals: {result['disjoint']} apart)"]
+    for k, i in result["disjoint_cells"]:
+        cells = []
+        for s in (a, b):
+            lo, hi = clopper_pearson(s.counts[k, i], s.runs, result["confidence"])
+            cells.append(f"{s.counts[k, i] / s.runs:.4f} [{float(lo):.4f}, {float(hi):.4f}]")
+        lines.append(f"  step {k}, constraint {i}: {cells[0]} vs {cells[1]}"
+                     + ("" if (k, i) in result["disjoint_simultaneous_cells"] else " (overlap simultaneously)"))
+    return "\n".join(lines)
 
 
 # ----------------------------------------------------------------------------- reporting

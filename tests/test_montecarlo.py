@@ -252,3 +252,77 @@ def _run_with_dir(real, directory):
 def test_rti_small_scale(problem, tmp_path):
     s = mc.run(problem, "rti", runs=8, steps=3, jobs=2, seed=0)
     assert s.counts.shape == (4, problem.nc) and s.runs == 8
+
+
+# ----------------------------------------------------------------------------- agreement of two runs
+
+def test_agreement_pointwise_and_simultaneous_against_scipy():
+    steps, nc = 40, 2
+    a = mc.Counts(10000, np.full((steps + 1, nc), 500), "rti")
+    same = mc.agreement(a, mc.Counts(200, np.full((steps + 1, nc), 10), "reference"))
+    assert same["agree"] and same["disjoint"] == 0 and same["cells"] == steps * nc
+    # one cell apart at 95% but not at the Bonferroni level 1 - 0.05/80 (the measured step-11 cell)
+    cb = np.full((steps + 1, nc), 10)
+    ca = np.full((steps + 1, nc), 500)
+    ca[11, 0], cb[11, 0] = 19, 3
+    r = mc.agreement(mc.Counts(10000, ca), mc.Counts(200, cb))
+    assert r["disjoint_cells"] == [(11, 0)] and r["disjoint_simultaneous"] == 0 and r["agree"]
+    level = 1 - 0.05 / 80
+    assert r["simultaneous_confidence"] == pytest.approx(level)
+    lo_b = binomtest(3, 200).proportion_ci(level, method="exact").low
+    hi_a = binomtest(19, 10000).proportion_ci(level, method="exact").high
+    lo_b95 = binomtest(3, 200).proportion_ci(0.95, method="exact").low
+    hi_a95 = binomtest(19, 10000).proportion_ci(0.95, method="exact").high
+    assert lo_b95 > hi_a95 and lo_b <= hi_a          # what makes the two verdicts differ
+    # clearly different controllers: apart at every level
+    cb[5, 1] = 60                                     # 30 % against 5 %
+    r = mc.agreement(mc.Counts(10000, ca), mc.Counts(200, cb))
+    assert not r["agree"] and (5, 1) in r["disjoint_simultaneous_cells"]
+    # step 0 (x_0 given) is never compared
+    cb[0, 0] = 200
+    assert (0, 0) not in mc.agreement(mc.Counts(10000, ca), mc.Counts(200, cb))["disjoint_cells"]
+    with pytest.raises(Exception, match="--compare"):
+        mc.agreement(mc.Counts(10, np.zeros((3, 2), int)), mc.Counts(10, np.zeros((4, 2), int)))
+
+
+def test_agreement_false_alarm_rate_of_one_controller_is_within_five_percent():
+    """Two runs of the same controller (same rates, 80 cells, 10,000 against 200 runs): the
+    simultaneous verdict disagrees in at most 5 % of the pairs, the pointwise one far more often."""
+    rng = np.random.default_rng(3)
+    p = rng.uniform(0.002, 0.2, size=(41, 2))
+    pairs, simultaneous, pointwise = 400, 0, 0
+    for _ in range(pairs):
+        r = mc.agreement(mc.Counts(10000, rng.binomial(10000, p)), mc.Counts(200, rng.binomial(200, p)))
+        simultaneous += not r["agree"]
+        pointwise += r["disjoint"] > 0
+    assert simultaneous / pairs <= 0.05
+    assert pointwise / pairs > 2 * simultaneous / pairs + 0.05
+
+
+def test_cli_montecarlo_compare(capsys, nlp_dir, monkeypatch, tmp_path):
+    monkeypatch.setattr(mc, "run", _run_with_dir(mc.run, nlp_dir))
+    args = ["montecarlo", "--backend", "nlp", "--runs", "12", "--steps", "3", "--jobs", "2", "--seed", "5", "--quiet"]
+    cli.main(args + ["--json"])
+    first = tmp_path / "first.json"
+    first.write_text(capsys.readouterr().out)
+    cli.main(args + ["--json", "--compare", str(first)])
+    out = json.loads(capsys.readouterr().out)
+    assert out["agreement"]["agree"] and out["agreement"]["disjoint"] == 0     # the very same runs
+    assert out["agreement"]["runs"] == 12 and out["agreement"]["cells"] == 3 * 2
+    cli.main(args + ["--compare", str(first)])
+    assert "agreement with nlp (12 runs): agree" in capsys.readouterr().out
+    # a bad file is named, before any run starts, without a traceback
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"runs": 12}')
+    assert cli.main(args + ["--compare", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "--compare" in err and "Traceback" not in err
+    assert cli.main(args + ["--compare", str(tmp_path / "missing.json")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    short = tmp_path / "short.json"
+    short.write_text(first.read_text().replace('"steps": 3', '"steps": 2'))
+    data = json.loads(first.read_text())
+    data["per_step"]["violations"] = data["per_step"]["violations"][:3]
+    short.write_text(json.dumps(data))
+    assert cli.main(args + ["--compare", str(short)]) == 2
+    assert "same steps" in capsys.readouterr().err
