@@ -129,10 +129,11 @@ def casadi_functions(ocp: OCP, prefix: str, real: str = "double") -> dict:
             "stage1": fallback.first_stage_function(ocp, f"{prefix}_cs_stage1")}
 
 
-def fallback_projection(stage1: ca.Function, prefix: str, call_stage1: str) -> str:
-    """The glue's projection of fallback inputs (templates/fallback_projection.c, pacgen.fallback)."""
-    return render("fallback_projection.c", P=prefix, m1=stage1.size1_out(0), project_sweeps=fallback.SWEEPS,
-                  project_step_tol="%.17g" % fallback.STEP_TOL, call_stage1=call_stage1)
+def fallback_source(stage1: ca.Function, prefix: str, call_stage1: str, lost_plan: str = "") -> str:
+    """The glue's fallback and its projection (templates/fallback.c, pacgen.fallback); ``lost_plan``:
+    a statement run when the plan is too old to shift."""
+    return render("fallback.c", P=prefix, m1=stage1.size1_out(0), project_sweeps=fallback.SWEEPS,
+                  project_step_tol="%.17g" % fallback.STEP_TOL, call_stage1=call_stage1, lost_plan=lost_plan)
 
 
 # ----------------------------------------------------------------------------- files
@@ -264,8 +265,7 @@ def generate_nlp(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
                 sensing_sz_arg=max(1, sens.sz_arg()), sensing_sz_res=max(1, sens.sz_res()),
                 sensing_sz_iw=max(1, sens.sz_iw()), sensing_sz_w=max(1, sens.sz_w()),
                 real=real, io_sizes=io_sizes({k: funcs[k] for k in ("nlp", "kkt", "guess", "sigma_ref", "stage1")}),
-                fallback_projection=fallback_projection(funcs["stage1"], prefix,
-                                                        f"call({prefix}_cs_stage1, IO_stage1, ws)"),
+                fallback=fallback_source(funcs["stage1"], prefix, f"call({prefix}_cs_stage1, IO_stage1, ws)"),
                 primal_tol="%g" % TOLERANCES[real]["primal"],
                 kkt_tol="%g" % TOLERANCES[real]["kkt"])
     files[f"{prefix}.c"] = glue_source("nlp_glue.c", glue)

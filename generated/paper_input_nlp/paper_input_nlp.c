@@ -119,10 +119,10 @@ API int paper_input_nlp_set_reference(paper_input_nlp_workspace *ws, const doubl
     return paper_input_nlp_OK;
 }
 
-/* After a failed solve, the fallback input is projected onto the first-stage rows G u <= h:
- * (8g) on x_1 with the tightening (9) and (12) on u_0 and x_1, linearized at the fallback input at
- * the current parameters ws->p (generated `stage1`), then clipped to the input bounds; a result that
- * overflowed is discarded.
+/* Fallback, shared by the backends: a safe input after an error. After a failed solve that input
+ * is projected onto the first-stage rows G u <= h ((8g) on x_1 with the tightening (9), and (12)
+ * on u_0 and x_1), linearized at the fallback input at the current parameters ws->p (generated
+ * `stage1`), then clipped to the input bounds; a result that overflowed is discarded.
  * pacgen/fallback.py holds the derivation and the Python twin. */
 #define M1 10  /* first-stage rows */
 #define PROJECT_SWEEPS 100
@@ -142,7 +142,6 @@ static void project_first_stage(paper_input_nlp_workspace *ws, double *u) {
     if (!pgrt_all_finite(u, NU)) pgrt_copy(u_f, u, NU); /* overflow (a state near DBL_MAX) */
     pgrt_clip(u, u_min, u_max, NU);
 }
-
 
 /* A safe input after an error: the shifted previous plan, else the clipped terminal controller;
  * after a failed solve, projected onto the first-stage rows. */

@@ -115,25 +115,7 @@ API int ${P}_set_reference(${P}_workspace *ws, const double r_x[${P}_NX], const 
     return ${P}_OK;
 }
 
-${fallback_projection}
-
-/* A safe input after an error: the shifted previous plan, else the clipped terminal controller;
- * after a failed solve, projected onto the first-stage rows. */
-static int fallback(${P}_workspace *ws, const double *x, int reason, double *u) {
-    int code = reason;
-    ws->steps_since += 1;
-    if (ws->has_plan && ws->steps_since < N) {
-        pgrt_copy(ws->useq + ws->steps_since * NU, u, NU);
-        pgrt_clip(u, u_min, u_max, NU);
-    } else {
-        pgrt_terminal_control(K_f, F_f, (x && pgrt_all_finite(x, NX)) ? x : ws->r_x, ws->r_x, ws->r_u,
-                              NX, NU, u_min, u_max, u);
-        code = reason + ${P}_TERMINAL_OFFSET;
-    }
-    if (reason == ${P}_SOLVER_FAILED) project_first_stage(ws, u);
-    return code;
-}
-
+${fallback}
 /* Initial guess (8i): previous plan shifted by one with the terminal controller appended, or the
  * terminal controller from x; both re-simulated through (8b)-(8d) by the generated `guess`. */
 static void initial_guess(${P}_workspace *ws, const double *x, int cold) {

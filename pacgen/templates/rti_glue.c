@@ -133,26 +133,7 @@ API int ${P}_set_reference(${P}_workspace *ws, const double r_x[${P}_NX], const 
     return ${P}_OK;
 }
 
-${fallback_projection}
-
-/* A safe input after an error: the shifted previous plan, else the clipped terminal controller;
- * after a failed solve, projected onto the first-stage rows. */
-static int fallback(${P}_workspace *ws, const double *x, int reason, double *u) {
-    int code = reason;
-    ws->steps_since += 1;
-    if (ws->has_plan && ws->steps_since < N) {
-        pgrt_copy(ws->useq + ws->steps_since * NU, u, NU);
-        pgrt_clip(u, u_min, u_max, NU);
-    } else {
-        ws->has_plan = 0;
-        pgrt_terminal_control(K_f, F_f, (x && pgrt_all_finite(x, NX)) ? x : ws->r_x, ws->r_x, ws->r_u,
-                              NX, NU, u_min, u_max, u);
-        code = reason + ${P}_TERMINAL_OFFSET;
-    }
-    if (reason == ${P}_SOLVER_FAILED) project_first_stage(ws, u);
-    return code;
-}
-
+${fallback}
 /* Linearization point z_bar: the plan shifted by its age (terminal controller (13) appended at the
  * predicted x_N, duals shifted alike), or the terminal controller from x (duals zero); both are
  * re-simulated through (8b)-(8d) from the measured x by the generated `guess`. */

@@ -1,0 +1,40 @@
+/* Fallback, shared by the backends: a safe input after an error. After a failed solve that input
+ * is projected onto the first-stage rows G u <= h ((8g) on x_1 with the tightening (9), and (12)
+ * on u_0 and x_1), linearized at the fallback input at the current parameters ws->p (generated
+ * `stage1`), then clipped to the input bounds; a result that overflowed is discarded.
+ * pacgen/fallback.py holds the derivation and the Python twin. */
+#define M1 ${m1}  /* first-stage rows */
+#define PROJECT_SWEEPS ${project_sweeps}
+#define PROJECT_STEP_TOL ${project_step_tol}
+
+static void project_first_stage(${P}_workspace *ws, double *u) {
+    double G[M1 > 0 ? M1 * NU : 1], h[M1 > 0 ? M1 : 1], lam[M1 > 0 ? M1 : 1], nrm[M1 > 0 ? M1 : 1];
+    double u_f[NU];
+    if (M1 == 0) return;
+    pgrt_copy(u, u_f, NU);
+    ws->arg[0] = u_f;
+    ws->arg[1] = ws->p;
+    ws->res[0] = G;
+    ws->res[1] = h;
+    if (${call_stage1}) return;
+    pgrt_project(u, G, h, M1, NU, PROJECT_SWEEPS, PROJECT_STEP_TOL, lam, nrm);
+    if (!pgrt_all_finite(u, NU)) pgrt_copy(u_f, u, NU); /* overflow (a state near DBL_MAX) */
+    pgrt_clip(u, u_min, u_max, NU);
+}
+
+/* A safe input after an error: the shifted previous plan, else the clipped terminal controller;
+ * after a failed solve, projected onto the first-stage rows. */
+static int fallback(${P}_workspace *ws, const double *x, int reason, double *u) {
+    int code = reason;
+    ws->steps_since += 1;
+    if (ws->has_plan && ws->steps_since < N) {
+        pgrt_copy(ws->useq + ws->steps_since * NU, u, NU);
+        pgrt_clip(u, u_min, u_max, NU);
+    } else {
+${lost_plan}        pgrt_terminal_control(K_f, F_f, (x && pgrt_all_finite(x, NX)) ? x : ws->r_x, ws->r_x, ws->r_u,
+                              NX, NU, u_min, u_max, u);
+        code = reason + ${P}_TERMINAL_OFFSET;
+    }
+    if (reason == ${P}_SOLVER_FAILED) project_first_stage(ws, u);
+    return code;
+}
