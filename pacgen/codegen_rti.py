@@ -48,11 +48,13 @@ DEFAULTS = {
     "iterations": 1,            # RTI iterations (QPs) per sampling time
     "startup_iterations": 30,   # QPs of the first solve after init / set_reference
     "rho_prox": 0.3,            # proximal (Levenberg) weight rho_prox of the QP Hessian
-    "rti_max_iter": 100,
+    "rti_max_iter": 100,        # ADMM iteration cap of a QP at a warm-started RTI step (bounds the step time)
+    "rti_step_budget": 100,     # ADMM iterations one RTI step may spend per QP across all its attempts
+    "rti_first_attempt_budget": 60,  # of which the first attempt (with (8h)) may use this many
     "rti_accept_prim_res": 1e-4,  # a QP stopped by its cap is used when its primal residual is below this
     "rti_first_pass": 5,        # ADMM iterations of the first pass (termination tested every iteration)
     "tangent": "point",         # where the sqrt of (9) is linearized: "point" z_bar, "boundary" (RtiQP._tangent_rows)
-    "slack_penalty": 0.0,       # exact L1 penalty on slacks of (9) and (8h); 0: hard rows (docs/rti.md)        # ADMM iteration cap of a QP at a warm-started RTI step (bounds the step time)
+    "slack_penalty": 0.0,       # exact L1 penalty on slacks of (9) and (8h); 0: hard rows (docs/rti.md)
 }
 OSQP_SETTINGS = {
     "rho": 1.0,                 # ADMM step; fixed (adaptive rho would refactorize inside solves)
@@ -359,6 +361,8 @@ def generate_rti(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
     iterations, startup = int(_opt("iterations")), int(_opt("startup_iterations"))
     if iterations < 1 or startup < 1:
         raise SolverError("rti iterations and startup iterations must be >= 1")
+    if not 1 <= int(_opt("rti_first_attempt_budget")) <= int(_opt("rti_step_budget")):
+        raise SolverError("the rti ADMM budgets need 1 <= rti_first_attempt_budget <= rti_step_budget")
     qp = RtiQP(ocp, prefix, _opt("rho_prox"), _opt("slack_penalty"), _opt("tangent"))
     model = ocp.model
     useq = ca.SX.sym("useq", p.horizon * p.nu)
@@ -412,7 +416,8 @@ def generate_rti(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
                                             lost_plan="        ws->has_plan = 0;\n"),
                 iterations=iterations, startup_iterations=startup,
                 max_iter_startup=int(_opt("max_iter")), max_iter_rti=int(_opt("rti_max_iter")),
-                first_pass=int(_opt("rti_first_pass")), accept_prim_res="%.17g" % float(_opt("rti_accept_prim_res")), check_termination=int(_opt("check_termination")),
+                first_pass=int(_opt("rti_first_pass")), step_budget=int(_opt("rti_step_budget")),
+                first_attempt_budget=int(_opt("rti_first_attempt_budget")), accept_prim_res="%.17g" % float(_opt("rti_accept_prim_res")), check_termination=int(_opt("check_termination")),
                 sensing_sz_arg=max(1, sensing.sz_arg()), sensing_sz_res=max(1, sensing.sz_res()),
                 sensing_sz_iw=max(1, sensing.sz_iw()), sensing_sz_w=max(1, sensing.sz_w()))
     files[f"{prefix}.c"] = cg.glue_source("rti_glue.c", glue)
@@ -432,6 +437,8 @@ def generate_rti(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
                                                                "rho_prox": float(_opt("rho_prox")),
                                                                "rti_max_iter": int(_opt("rti_max_iter")),
                                                                "rti_first_pass": int(_opt("rti_first_pass")),
+                                                               "rti_step_budget": int(_opt("rti_step_budget")),
+                                                               "rti_first_attempt_budget": int(_opt("rti_first_attempt_budget")),
                                                                "tangent": str(_opt("tangent"))},
         "osqp_settings": {k: _opt(k) for k in OSQP_SETTINGS},
         "sigma_r_uses_mu": bool(model.sensing_uses_xe)})
@@ -462,8 +469,9 @@ def _backend_defines(P: str, qp: RtiQP, iterations: int, startup: int) -> str:
  * OSQP {_osqp_version()} settings, chosen by measurement (docs/rti.md): rho = {s['rho']:g} (fixed,
  * adaptive_rho = {int(bool(s['adaptive_rho']))}: no refactorization inside a solve), sigma = {s['sigma']:g},
  * alpha = {s['alpha']:g}, eps_abs = {s['eps_abs']:g}, eps_rel = {s['eps_rel']:g}, at most {s['max_iter']} ADMM
- * iterations per start-up QP and {int(_opt('rti_max_iter'))} per QP of a warm-started RTI step (this caps the
- * step time), termination tested after every iteration for the first {int(_opt('rti_first_pass'))} ADMM
+ * iterations per start-up QP and {int(_opt('rti_max_iter'))} per QP of a warm-started RTI step, and
+ * {int(_opt('rti_step_budget'))} per QP for all attempts of one step together ({int(_opt('rti_first_attempt_budget'))} for the first, with (8h)):
+ * this bounds the step time. Termination tested after every iteration for the first {int(_opt('rti_first_pass'))} ADMM
  * iterations of an RTI QP, then every {s['check_termination']}; check_dualgap = 0, scaling = {s['scaling']}
  * (no re-equilibration at each matrix update), warm start from the shifted previous primal/dual.
 {soft} * Statuses of the rti backend: {P}_OK when every QP of the step was solved to these tolerances (the

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from pacgen import cli, codegen, codegen_rti, runtime, spec
+from pacgen.errors import SolverError
 from pacgen.simulate import simulate
 
 EXAMPLES = ("paper_input", "paper_state", "paper_kalman")
@@ -368,3 +369,30 @@ def test_two_backends_and_two_rti_controllers_in_one_program(tmp_path_factory, t
     ua, ub = np.array(first[3:5], float), np.array(first[5:7], float)
     assert np.max(np.abs(ua - ub)) < 1e-4               # rti start-up converges to the NLP solution
     assert rows[-1][0] == "again" and np.allclose(np.array(rows[-1][1:], float), ub, atol=1e-12)
+
+
+@pytest.mark.parametrize("key, value", [("rti_step_budget", 90), ("rti_first_attempt_budget", 50),
+                                        ("rti_max_iter", 80), ("rti_first_pass", 3), ("rho_prox", 0.5)])
+def test_every_budget_option_changes_the_generated_sources(tmp_path, key, value):
+    """An option that did not reach the generated C would be a silent no-op."""
+    p = spec.load("paper_input")
+    base = codegen.build(p, "rti", tmp_path / "base", compile=False)
+    with codegen_rti.options(**{key: value}):
+        changed = codegen.build(p, "rti", tmp_path / "changed", compile=False)
+    differ = [f for f in base.files if (base.directory / f).read_bytes() != (changed.directory / f).read_bytes()]
+    assert "paper_input_rti.c" in differ or "osqp/paper_input_rti_osqp_workspace.c" in differ, (key, differ)
+    info = json.loads((changed.directory / "problem.json").read_text())["rti"]
+    assert info[key] == value
+
+
+def test_budgets_are_checked(tmp_path):
+    p = spec.load("paper_input")
+    glue = (codegen.build(p, "rti", tmp_path / "d", compile=False).directory / "paper_input_rti.c").read_text()
+    assert f"#define STEP_ADMM_BUDGET {codegen_rti.DEFAULTS['rti_step_budget']}\n" in glue
+    assert f"#define FIRST_ATTEMPT_BUDGET {codegen_rti.DEFAULTS['rti_first_attempt_budget']}\n" in glue
+    with codegen_rti.options(rti_step_budget=50, rti_first_attempt_budget=60):
+        with pytest.raises(SolverError, match="rti_first_attempt_budget <= rti_step_budget"):
+            codegen.build(p, "rti", tmp_path / "e", compile=False)
+    with pytest.raises(KeyError, match="unknown rti options"):
+        with codegen_rti.options(rti_budget=10):
+            pass

@@ -65,8 +65,8 @@ static const int sigma_r_uses_mu = ${sigma_r_uses_mu};  /* C^e/D^e involve xe: S
 #define RECOVERY_QPS 5
 /* ADMM iterations that one RTI step (per QP of the step) may spend in all, across its attempts
  * (with and without (8h), recovery): this bounds the step time (measured: about 3.5 us each). */
-#define STEP_ADMM_BUDGET 120
-#define FIRST_ATTEMPT_BUDGET 70
+#define STEP_ADMM_BUDGET ${step_budget}
+#define FIRST_ATTEMPT_BUDGET ${first_attempt_budget}
 
 static int call(int (*f)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *, int),
                 ${P}_workspace *ws) {
