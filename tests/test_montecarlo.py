@@ -207,7 +207,7 @@ def test_without_terminal_set_causal_is_consistent_at_every_step_and_predicted_i
     assert {(0, 2), (0, 3)} <= {e[:2] for e in results["predicted"].exceeding}
 
 
-@pytest.mark.xfail(strict=False, reason=(
+@pytest.mark.xfail(strict=True, reason=(
     "the issue's `passed` needs every upper bound <= eps, but where a chance constraint binds the causal "
     "tightening is exact: the rate equals eps (step 1: 0.0523 [0.0480, 0.0568] over 10,000 runs), so its "
     "upper bound exceeds eps for any number of runs (docs/benchmarks.md)"))
