@@ -131,7 +131,7 @@ def casadi_functions(ocp: OCP, prefix: str, real: str = "double") -> dict:
 
 def fallback_source(stage1: ca.Function, prefix: str, call_stage1: str, lost_plan: str = "") -> str:
     """The glue's fallback and its projection (templates/fallback.c, pacgen.fallback); ``lost_plan``:
-    a statement run when the plan is too old to shift."""
+    statements run when the plan is too old to shift."""
     return render("fallback.c", P=prefix, m1=stage1.size1_out(0), project_sweeps=fallback.SWEEPS,
                   project_step_tol="%.17g" % fallback.STEP_TOL, call_stage1=call_stage1, lost_plan=lost_plan)
 

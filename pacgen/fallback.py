@@ -16,7 +16,10 @@ rows come from the OCP's own constraint function (``OCP.g_sym`` with x_1, Sigma_
 small, allocation-free and deterministic, the same arithmetic as ``pgrt_project`` in
 ``c_runtime/pacgen_rt.h``, so the reference and the C backends apply the same input. Where the rows
 cannot all hold (no input keeps x_1 admissible), the passes push u against the violated rows and
-the result is clipped to the input bounds, which always hold.
+the result is clipped to the input bounds, which always hold. When the projection moved the input,
+the plan no longer describes the trajectory and is dropped: the next solve starts from the
+terminal controller's rollout (measured: keeping the shifted plan as the RTI linearization point
+made paper_state's rti loop fail at every later step of one seed), and a next fallback is (13).
 """
 
 from __future__ import annotations

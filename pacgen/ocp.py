@@ -381,5 +381,8 @@ class ReferenceController:
             u = np.clip(self.terminal.control(xv, self.r_x, self.r_u), self.problem.u_min, self.problem.u_max)
             code = st.fallback_code(reason, shifted=False)
         if reason == st.SOLVER_FAILED and prm is not None:
-            u = fallback.project_input(self.stage1, u, prm, self.problem.u_min, self.problem.u_max)
+            projected = fallback.project_input(self.stage1, u, prm, self.problem.u_min, self.problem.u_max)
+            if np.any(projected != u):  # not the plan's input: drop the stale plan (as the C backends)
+                self.w_prev = None
+            u = projected
         return SolveResult(u=u, status=code, iterations=iters, cost=float("nan"), solve_time_s=elapsed)

@@ -106,11 +106,21 @@ def test_first_stage_rows_are_the_tightening_and_bounds(setup):
         np.testing.assert_allclose(G[:p.nc], p.h_s @ p.B, atol=1e-14)
 
 
-def test_first_stage_rows_linearize_the_ocp_constraints(setup):
-    """G is the u-Jacobian of the OCP's own first-stage rows along the rollout (finite differences)."""
-    p, ocp, _m, f, _x, _mu, _S, prm = setup
-    u0 = np.array([0.4, 0.3])
-    G = np.asarray(f(u0, prm)[0])
+@pytest.mark.parametrize("name, tightening", [("paper_input", "causal"), ("paper_input", "predicted"),
+                                              ("paper_state", "predicted"), ("paper_kalman", "predicted")])
+def test_first_stage_rows_linearize_the_ocp_constraints(name, tightening):
+    """G is the u-Jacobian of the OCP's own first-stage rows along the rollout (finite differences),
+    h makes the linearization exact at u_f; for every sensing model of the built-in examples."""
+    p = spec.load(name)
+    p = p.replace(options={**p.options, "tightening": tightening})
+    ocp = OCP(p, terminal(p))
+    m = Model(p)
+    x, mu, S = p.x0 + 0.3, p.mu0 - 1.0, 0.5 * p.Sigma0
+    prm = ocp.pack_params(x, mu, S, p.r_x, p.r_u, m.sigma_ref(p.r_x, p.r_u, p.mu0))
+    f = fallback.first_stage_function(ocp)
+    u0 = np.clip(np.full(p.nu, 0.3), p.u_min, p.u_max)
+    G, h = (np.asarray(a) for a in f(u0, prm))
+    h = h.ravel()
 
     def rows(u):
         w = ocp.rollout(np.r_[u, np.zeros((p.horizon - 1) * p.nu)], prm)
@@ -118,9 +128,17 @@ def test_first_stage_rows_linearize_the_ocp_constraints(setup):
 
     d = 1e-6
     fd = np.column_stack([(rows(u0 + d * e) - rows(u0 - d * e)) / (2 * d) for e in np.eye(p.nu)])
-    np.testing.assert_allclose(G[:len(ocp.first_stage_rows)], fd, atol=1e-6)
-    if p.options["tightening"] == "predicted":   # the perception input enters through Sigma-hat_1
+    n_rows = len(ocp.first_stage_rows)
+    finite_ub = np.isfinite(ocp.ubg[ocp.first_stage_rows])
+    k = int(finite_ub.sum())                      # the upper rows of g come first in (G, h)
+    np.testing.assert_allclose(G[:k], fd[finite_ub], atol=1e-6)
+    np.testing.assert_allclose(G[:k] @ u0 - h[:k], rows(u0)[finite_ub] - ocp.ubg[ocp.first_stage_rows][finite_ub],
+                               atol=1e-12)
+    assert n_rows >= p.nc
+    if name == "paper_input" and tightening == "predicted":   # the perception input u2 enters via Sigma-hat_1
         assert np.max(np.abs(G[:p.nc, 1])) > 1e-3
+    if name == "paper_state":   # Sigma-hat_1 comes from the sensing at x_0, which u_0 does not move
+        np.testing.assert_allclose(G[:p.nc], p.h_s @ p.B, atol=1e-12)
 
 
 def test_reference_fallback_is_projected_after_a_failed_solve(setup):
@@ -133,18 +151,58 @@ def test_reference_fallback_is_projected_after_a_failed_solve(setup):
     # the estimate moves: the environment is much closer than planned for
     x1 = p.A @ p.x0 + p.B @ res.u
     prm = ctrl.params(x1, p.mu0 - 1.5, p.Sigma0)
+    plan_u = ctrl.ocp.shifted_input(ctrl.w_prev, ctrl.prm_prev, 1)
     fb = ctrl._fallback(x1, st.SOLVER_FAILED, 0.0, 0, prm)
     assert fb.status == st.SOLVER_FAILED
-    plan_u = ctrl.ocp.shifted_input(ctrl.w_prev, ctrl.prm_prev, 1)
     G, h = (np.asarray(a) for a in ctrl.stage1(plan_u, prm))
     h = h.ravel()
     assert np.max(G @ plan_u - h) > 0.1            # the shifted plan would violate the first stage
     assert np.max(G @ fb.u - h) <= 1e-9            # the applied input does not
     np.testing.assert_allclose(fb.u, _osqp_projection(plan_u, G, h), atol=1e-7)
     assert "projected" in st.message(fb.status)
+    assert ctrl.w_prev is None                      # the stale plan is dropped: the next fallback is (13)
+    fb2 = ctrl._fallback(x1, st.SOLVER_FAILED, 0.0, 0, prm)
+    assert fb2.status == st.SOLVER_FAILED + st.TERMINAL_OFFSET
     # an input error: the shifted plan as it is
     ctrl2 = ReferenceController(p)
     ctrl2.solve(p.x0, p.mu0, p.Sigma0)
     bad = ctrl2._fallback(x1, st.NONFINITE_INPUT, 0.0, 0)
     np.testing.assert_allclose(bad.u, plan_u, atol=0)
     assert "projected" not in st.message(bad.status)
+
+
+def test_rti_fallbacks_in_closed_loop_keep_the_first_step_admissible(tmp_path):
+    """Every failed solve of the rti controller in 40 Monte Carlo runs (causal tightening, where the
+    first-stage rows are exactly linear in u): wherever some input keeps x_1 admissible (an LP
+    says so), the applied input does, i.e. h_s x_{k+1} + gamma(M_k) <= h_b and (12) hold. (The nlp
+    backend did not fail in these runs; its fallback inputs equal the reference's in
+    tests/test_c_api.py.)"""
+    from scipy.optimize import linprog
+
+    from pacgen import codegen
+    from pacgen import montecarlo as mc
+    from pacgen.runtime import load
+
+    p = spec.load("paper_input")
+    p = p.replace(options={**p.options, "tightening": "causal"})
+    ctrl = load(codegen.build(p, "rti", tmp_path).directory)
+    loop = mc.CLoop(p, ctrl)
+    ref = ReferenceController(p)
+    checked = infeasible = 0
+    for i in range(40):
+        data = loop.run(mc.draw_noise(p, 40, 0, i), 40)
+        for k in np.flatnonzero(np.isin(data.status, [st.SOLVER_FAILED, st.SOLVER_FAILED + st.TERMINAL_OFFSET])):
+            prm = ref.params(data.x[k], data.mu[k], data.Sigma[k])
+            u = data.u[k]
+            G, h = (np.asarray(a) for a in ref.stage1(u, prm))
+            h = h.ravel()
+            lp = linprog(np.zeros(p.nu), A_ub=G, b_ub=h, bounds=[(None, None)] * p.nu, method="highs")
+            if lp.status != 0:
+                infeasible += 1
+                continue
+            checked += 1
+            assert np.max(G @ u - h) <= 1e-7, (i, k, u, G @ u - h)
+            x1 = p.A @ data.x[k] + p.B @ u                      # (8g) written out: causal gamma(M_k)
+            gam = Model(p).gamma_np(data.mu[k], data.Sigma[k])
+            assert np.all(p.h_s @ x1 + gam <= p.h_b + 1e-7)
+    assert checked >= 5, (checked, infeasible)

@@ -32,7 +32,8 @@ extern "C" {
  * codes -11..-19 (same reason - 10) the terminal controller (13) clipped to the bounds. After
  * paper_input_nlp_SOLVER_FAILED (inputs valid, no solution) that input is also projected onto the first-stage
  * constraints: the chance constraints (8g) on x_1 with the current estimate and the state and input
- * constraints (12), linearized at the fallback input; the input bounds always hold. */
+ * constraints (12), linearized at the fallback input; the input bounds always hold. A projected
+ * input drops the plan (the next fallback is then the terminal controller). */
 #define paper_input_nlp_OK 0
 #define paper_input_nlp_ITERATION_LIMIT 1        /* solver stopped early; constraints hold, plan used */
 #define paper_input_nlp_TERMINAL_RELAXED 2       /* (8h) infeasible: solved without the terminal set, plan used */

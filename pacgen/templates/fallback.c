@@ -7,19 +7,25 @@
 #define PROJECT_SWEEPS ${project_sweeps}
 #define PROJECT_STEP_TOL ${project_step_tol}
 
-static void project_first_stage(${P}_workspace *ws, double *u) {
+/* Returns 1 when the projection moved the input, else 0. */
+static int project_first_stage(${P}_workspace *ws, double *u) {
     double G[M1 > 0 ? M1 * NU : 1], h[M1 > 0 ? M1 : 1], lam[M1 > 0 ? M1 : 1], nrm[M1 > 0 ? M1 : 1];
     double u_f[NU];
-    if (M1 == 0) return;
+    int i, moved = 0;
+    if (M1 == 0) return 0;
     pgrt_copy(u, u_f, NU);
     ws->arg[0] = u_f;
     ws->arg[1] = ws->p;
     ws->res[0] = G;
     ws->res[1] = h;
-    if (${call_stage1}) return;
+    if (${call_stage1}) return 0;
     pgrt_project(u, G, h, M1, NU, PROJECT_SWEEPS, PROJECT_STEP_TOL, lam, nrm);
     if (!pgrt_all_finite(u, NU)) pgrt_copy(u_f, u, NU); /* overflow (a state near DBL_MAX) */
     pgrt_clip(u, u_min, u_max, NU);
+    for (i = 0; i < NU; ++i) {
+        if (u[i] != u_f[i]) moved = 1;
+    }
+    return moved;
 }
 
 /* A safe input after an error: the shifted previous plan, else the clipped terminal controller;
@@ -35,6 +41,8 @@ ${lost_plan}        pgrt_terminal_control(K_f, F_f, (x && pgrt_all_finite(x, NX)
                               NX, NU, u_min, u_max, u);
         code = reason + ${P}_TERMINAL_OFFSET;
     }
-    if (reason == ${P}_SOLVER_FAILED) project_first_stage(ws, u);
+    /* a projected input is not the plan's: the stale plan is dropped, so the next solve starts from
+     * the terminal controller's rollout and the next fallback is the terminal controller */
+    if (reason == ${P}_SOLVER_FAILED && project_first_stage(ws, u)) ws->has_plan = 0;
     return code;
 }

@@ -30,7 +30,8 @@ ${backend_defines}
  * codes -11..-19 (same reason - 10) the terminal controller (13) clipped to the bounds. After
  * ${P}_SOLVER_FAILED (inputs valid, no solution) that input is also projected onto the first-stage
  * constraints: the chance constraints (8g) on x_1 with the current estimate and the state and input
- * constraints (12), linearized at the fallback input; the input bounds always hold. */
+ * constraints (12), linearized at the fallback input; the input bounds always hold. A projected
+ * input drops the plan (the next fallback is then the terminal controller). */
 #define ${P}_OK 0
 #define ${P}_ITERATION_LIMIT 1        /* solver stopped early; constraints hold, plan used */
 #define ${P}_TERMINAL_RELAXED 2       /* (8h) infeasible: solved without the terminal set, plan used */
