@@ -158,7 +158,8 @@ def main(argv=None) -> int:
                        "--json",
                        "--quiet", "--no-per-step"], out, "montecarlo_predicted_nlp")
             md += ["", mc_rows([rec]), ""]
-    (out / "results.md").write_text("\n".join(md) + "\n")
+    # a partial run (--only) keeps the full run's summary
+    (out / ("results.md" if args.only is None else f"results_{args.only}.md")).write_text("\n".join(md) + "\n")
     print("\n".join(md))
     return 0
 
