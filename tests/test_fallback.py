@@ -206,3 +206,21 @@ def test_rti_fallbacks_in_closed_loop_keep_the_first_step_admissible(tmp_path):
             gam = Model(p).gamma_np(data.mu[k], data.Sigma[k])
             assert np.all(p.h_s @ x1 + gam <= p.h_b + 1e-7)
     assert checked >= 5, (checked, infeasible)
+
+
+def test_nlp_last_attempt_starts_from_the_projected_input(tmp_path):
+    """paper_state, noise seed 1, step 1: IPOPT needs the (8h) relaxation; CasADi's SQP stalls
+    from the shifted plan and from the terminal controller's rollout, strict and relaxed, and
+    reaches IPOPT's solution only from the projected fallback input (its last attempt)."""
+    from pacgen import codegen
+    from pacgen.runtime import load
+    from pacgen.simulate import Noise, simulate
+
+    p = spec.load("paper_state")
+    ref = simulate(p, ReferenceController(p), noise=Noise.draw(p, p.steps, p.seed + 1), steps=2)
+    assert list(ref.status) == [st.OK, st.TERMINAL_RELAXED]
+    c = load(codegen.build(p, "nlp", tmp_path).directory)
+    assert c.solve(ref.x[0], ref.mu[0], ref.Sigma[0]).status == st.OK
+    r = c.solve(ref.x[1], ref.mu[1], ref.Sigma[1])
+    assert r.status == st.TERMINAL_RELAXED
+    np.testing.assert_allclose(r.u, ref.u[1], atol=1e-5)

@@ -116,19 +116,37 @@ API int ${P}_set_reference(${P}_workspace *ws, const double r_x[${P}_NX], const 
 }
 
 ${fallback}
-/* Initial guess (8i): previous plan shifted by one with the terminal controller appended, or the
- * terminal controller from x; both re-simulated through (8b)-(8d) by the generated `guess`. */
-static void initial_guess(${P}_workspace *ws, const double *x, int cold) {
-    int k;
+/* Initial guess (8i), re-simulated through (8b)-(8d) by the generated `guess`. GUESS_SHIFTED: the
+ * previous plan shifted by one with the terminal controller appended (the terminal controller from
+ * x when there is no plan); GUESS_TERMINAL: the terminal controller from x; GUESS_PROJECTED: the
+ * input the fallback would apply (projected onto the first-step rows), then the terminal
+ * controller: a last start for the SQP, which can stall from an infeasible guess (measured:
+ * paper_state, seed 1, step 1, where this start reaches IPOPT's solution). */
+enum { GUESS_SHIFTED, GUESS_TERMINAL, GUESS_PROJECTED };
+
+static void initial_guess(${P}_workspace *ws, const double *x, int mode) {
+    int k = 0;
     double ug[N * NU]; /* the guess's inputs: ws->useq keeps the last plan for the fallback */
-    if (ws->has_plan && !cold) {
+    if (ws->has_plan && mode == GUESS_SHIFTED) {
         pgrt_copy(ws->useq, ug, N * NU);
         pgrt_shift_inputs(ug, N, NU);
         pgrt_terminal_control(K_f, F_f, ws->x_end, ws->r_x, ws->r_u, NX, NU, u_min, u_max, ug + (N - 1) * NU);
     } else {
         double xk[NX], xn[NX];
         pgrt_copy(x, xk, NX);
-        for (k = 0; k < N; ++k) {
+        if (mode == GUESS_PROJECTED) {
+            if (ws->has_plan && ws->steps_since + 1 < N) {
+                pgrt_copy(ws->useq + (ws->steps_since + 1) * NU, ug, NU);
+                pgrt_clip(ug, u_min, u_max, NU);
+            } else {
+                pgrt_terminal_control(K_f, F_f, x, ws->r_x, ws->r_u, NX, NU, u_min, u_max, ug);
+            }
+            project_first_stage(ws, ug);
+            pgrt_linear_step(A_sys, B_sys, xk, ug, NX, NU, xn);
+            pgrt_copy(xn, xk, NX);
+            k = 1;
+        }
+        for (; k < N; ++k) {
             pgrt_terminal_control(K_f, F_f, xk, ws->r_x, ws->r_u, NX, NU, u_min, u_max, ug + k * NU);
             pgrt_linear_step(A_sys, B_sys, xk, ug + k * NU, NX, NU, xn);
             pgrt_copy(xn, xk, NX);
@@ -206,15 +224,16 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
     pgrt_copy(ws->r_u, ws->p + 2 * NX + NE + NS, NU);
     pgrt_vech(ws->sigma_r, NE, ws->p + 2 * NX + NE + NS + NU);
     /* attempts: the shifted plan (8i) with and without the terminal rows (8h), then the same from the
-     * terminal controller's rollout. Dropping (8h) (e.g. the reference is not admissible for this
-     * estimate) keeps (8b)-(8g) but gives no recursive-feasibility guarantee at this step. */
+     * terminal controller's rollout, then from the projected fallback input. Dropping (8h) (e.g. the
+     * reference is not admissible for this estimate) keeps (8b)-(8g) but gives no
+     * recursive-feasibility guarantee at this step. */
     relaxed = -1;
-    for (k = 0; k < 4 && relaxed < 0; ++k) {
-        int cold = k >= 2, without = k % 2;
-        if (cold && !ws->has_plan) break;
+    for (k = 0; k < 6 && relaxed < 0; ++k) {
+        int mode = k / 2, without = k % 2;
+        if (mode == GUESS_TERMINAL && !ws->has_plan) continue; /* the first guess was this one */
         if (without && NT == 0) continue;
         if (k % 2 == 0) {
-            initial_guess(ws, x, cold);
+            initial_guess(ws, x, mode);
             pgrt_copy(ws->z, ws->z0, NW);
         }
         if (run_sqp(ws, without ? ubg_relaxed : ubg)) relaxed = without;
