@@ -78,6 +78,7 @@ class Summary:
     seed: int
     jobs: int
     failing: list               # [(constraint, step, rate, upper)] with upper > eps, steps >= 1
+    after_fallback: dict = dataclasses.field(default_factory=dict)  # violations at k+1 after a fallback at k
     trajectories: dict = dataclasses.field(default_factory=dict)  # a few runs for the fan plot
     violated: np.ndarray | None = None    # runs x (steps+1) x nc, when run() produced it
     iterations: np.ndarray | None = None  # runs x steps
@@ -127,6 +128,7 @@ class Summary:
             "constraints": self.constraint_rows(),
             "fallbacks": self.fallback_runs,
             "fallback_steps": self.fallback_steps,
+            "after_fallback": self.after_fallback,
             "iteration_limit_runs": self.iteration_limit_runs,
             "feasible_runs": self.feasible_runs,
             "terminal_relaxed_runs": self.status_runs.get(TERMINAL_RELAXED, 0),
@@ -169,7 +171,20 @@ def summarize(violated: np.ndarray, epsilon, status: np.ndarray | None = None, c
         status_runs={int(c): int(np.sum(np.any(status == c, axis=1))) for c in np.unique(status)},
         mean_cost=float(np.mean(cost)) if runs else float("nan"),
         std_cost=float(np.std(cost)) if runs else float("nan"),
-        wall_s=wall_s, seed=seed, jobs=jobs, failing=failing)
+        wall_s=wall_s, seed=seed, jobs=jobs, failing=failing, after_fallback=after_fallback(violated, status))
+
+
+def after_fallback(violated: np.ndarray, status: np.ndarray) -> dict:
+    """How safe the fallback inputs were: over all (run, step k) with status_k < 0, the share with
+    a violation at step k+1 (the step that input decides), per constraint, with its exact interval.
+    (Steps are pooled here on purpose: this rates the fallback input, not a time step.)"""
+    mask = np.asarray(status) < 0
+    n = int(mask.sum())
+    counts = [int(violated[:, 1:, i][mask].sum()) for i in range(violated.shape[2])]
+    lo, hi = clopper_pearson(np.array(counts), max(n, 1))
+    return {"steps": n, "violations": counts,
+            "rate": [c / n if n else 0.0 for c in counts],
+            "interval": [[float(a), float(b)] if n else [0.0, 1.0] for a, b in zip(lo, hi)]}
 
 
 # ----------------------------------------------------------------------------- one run
@@ -571,6 +586,11 @@ def text_report(problem: Problem, s: Summary) -> str:
                  f"({s.fallback_steps} steps), {s.iteration_limit_runs} hit an iteration limit, "
                  f"{s.status_runs.get(TERMINAL_RELAXED, 0)} dropped the terminal set at some step; "
                  f"mean closed-loop cost {s.mean_cost:.4f} (sd {s.std_cost:.4f})")
+    af = s.after_fallback
+    if af.get("steps"):
+        lines.append("  after a fallback step, the next step was violated: " + ", ".join(
+            f"constraint {i} {v}/{af['steps']} = {r:.4f} [{lo:.4f}, {hi:.4f}]"
+            for i, (v, r, (lo, hi)) in enumerate(zip(af["violations"], af["rate"], af["interval"]))))
     if s.exceeding:
         worst = max(s.exceeding, key=lambda f: f[3] - s.epsilon[f[0]])
         lines.append(f"  {len(s.exceeding)} (constraint, step) pair(s) are significantly above epsilon (lower "

@@ -326,3 +326,25 @@ def test_cli_montecarlo_compare(capsys, nlp_dir, monkeypatch, tmp_path):
     short.write_text(json.dumps(data))
     assert cli.main(args + ["--compare", str(short)]) == 2
     assert "same steps" in capsys.readouterr().err
+
+
+def test_after_fallback_counts_the_step_each_fallback_input_decides():
+    """Violations at k+1 after status_k < 0, pooled over runs and steps, against scipy."""
+    violated = np.zeros((3, 5, 2), bool)
+    status = np.zeros((3, 4), int)
+    status[0, 1] = -5          # decides step 2 of run 0: violated for constraint 0
+    violated[0, 2, 0] = True
+    status[1, 3] = -15         # decides step 4 of run 1: not violated
+    status[2, 0] = -5          # decides step 1 of run 2: violated for constraint 1
+    violated[2, 1, 1] = True
+    violated[2, 0, :] = True   # step 0 is never decided by a fallback
+    violated[1, 3, 0] = True   # a violation not after a fallback
+    s = mc.summarize(violated, 0.05, status)
+    af = s.after_fallback
+    assert af["steps"] == 3 and af["violations"] == [1, 1]
+    assert af["rate"] == pytest.approx([1 / 3, 1 / 3])
+    ci = binomtest(1, 3).proportion_ci(0.95, method="exact")
+    assert af["interval"][0] == pytest.approx([ci.low, ci.high])
+    assert "after_fallback" in s.to_dict(per_step=False)
+    none = mc.summarize(violated, 0.05, np.zeros((3, 4), int)).after_fallback
+    assert none["steps"] == 0 and none["rate"] == [0.0, 0.0]
