@@ -149,17 +149,26 @@ static int project_first_stage(paper_input_nlp_workspace *ws, double *u) {
     return moved;
 }
 
+/* The input a fallback applies `age` steps after the last plan: that plan's input, else the
+ * terminal controller from x (from r^x when x is missing or not finite), clipped to the input
+ * bounds. Returns 1 when it is the plan's input. */
+static int fallback_input(paper_input_nlp_workspace *ws, const double *x, int age, double *u) {
+    if (ws->has_plan && age < N) {
+        pgrt_copy(ws->useq + age * NU, u, NU);
+        pgrt_clip(u, u_min, u_max, NU);
+        return 1;
+    }
+    pgrt_terminal_control(K_f, F_f, (x && pgrt_all_finite(x, NX)) ? x : ws->r_x, ws->r_x, ws->r_u,
+                          NX, NU, u_min, u_max, u);
+    return 0;
+}
+
 /* A safe input after an error: the shifted previous plan, else the clipped terminal controller;
  * after a failed solve, projected onto the first-stage rows. */
 static int fallback(paper_input_nlp_workspace *ws, const double *x, int reason, double *u) {
     int code = reason;
     ws->steps_since += 1;
-    if (ws->has_plan && ws->steps_since < N) {
-        pgrt_copy(ws->useq + ws->steps_since * NU, u, NU);
-        pgrt_clip(u, u_min, u_max, NU);
-    } else {
-        pgrt_terminal_control(K_f, F_f, (x && pgrt_all_finite(x, NX)) ? x : ws->r_x, ws->r_x, ws->r_u,
-                              NX, NU, u_min, u_max, u);
+    if (!fallback_input(ws, x, ws->steps_since, u)) {
         code = reason + paper_input_nlp_TERMINAL_OFFSET;
     }
     /* a projected input is not the plan's: the stale plan is dropped, so the next solve starts from
@@ -187,12 +196,7 @@ static void initial_guess(paper_input_nlp_workspace *ws, const double *x, int mo
         double xk[NX], xn[NX];
         pgrt_copy(x, xk, NX);
         if (mode == GUESS_PROJECTED) {
-            if (ws->has_plan && ws->steps_since + 1 < N) {
-                pgrt_copy(ws->useq + (ws->steps_since + 1) * NU, ug, NU);
-                pgrt_clip(ug, u_min, u_max, NU);
-            } else {
-                pgrt_terminal_control(K_f, F_f, x, ws->r_x, ws->r_u, NX, NU, u_min, u_max, ug);
-            }
+            fallback_input(ws, x, ws->steps_since + 1, ug);
             project_first_stage(ws, ug);
             pgrt_linear_step(A_sys, B_sys, xk, ug, NX, NU, xn);
             pgrt_copy(xn, xk, NX);

@@ -28,18 +28,27 @@ static int project_first_stage(${P}_workspace *ws, double *u) {
     return moved;
 }
 
+/* The input a fallback applies `age` steps after the last plan: that plan's input, else the
+ * terminal controller from x (from r^x when x is missing or not finite), clipped to the input
+ * bounds. Returns 1 when it is the plan's input. */
+static int fallback_input(${P}_workspace *ws, const double *x, int age, double *u) {
+    if (ws->has_plan && age < N) {
+        pgrt_copy(ws->useq + age * NU, u, NU);
+        pgrt_clip(u, u_min, u_max, NU);
+        return 1;
+    }
+    pgrt_terminal_control(K_f, F_f, (x && pgrt_all_finite(x, NX)) ? x : ws->r_x, ws->r_x, ws->r_u,
+                          NX, NU, u_min, u_max, u);
+    return 0;
+}
+
 /* A safe input after an error: the shifted previous plan, else the clipped terminal controller;
  * after a failed solve, projected onto the first-stage rows. */
 static int fallback(${P}_workspace *ws, const double *x, int reason, double *u) {
     int code = reason;
     ws->steps_since += 1;
-    if (ws->has_plan && ws->steps_since < N) {
-        pgrt_copy(ws->useq + ws->steps_since * NU, u, NU);
-        pgrt_clip(u, u_min, u_max, NU);
-    } else {
-${lost_plan}        pgrt_terminal_control(K_f, F_f, (x && pgrt_all_finite(x, NX)) ? x : ws->r_x, ws->r_x, ws->r_u,
-                              NX, NU, u_min, u_max, u);
-        code = reason + ${P}_TERMINAL_OFFSET;
+    if (!fallback_input(ws, x, ws->steps_since, u)) {
+${lost_plan}        code = reason + ${P}_TERMINAL_OFFSET;
     }
     /* a projected input is not the plan's: the stale plan is dropped, so the next solve starts from
      * the terminal controller's rollout and the next fallback is the terminal controller */

@@ -135,12 +135,7 @@ static void initial_guess(${P}_workspace *ws, const double *x, int mode) {
         double xk[NX], xn[NX];
         pgrt_copy(x, xk, NX);
         if (mode == GUESS_PROJECTED) {
-            if (ws->has_plan && ws->steps_since + 1 < N) {
-                pgrt_copy(ws->useq + (ws->steps_since + 1) * NU, ug, NU);
-                pgrt_clip(ug, u_min, u_max, NU);
-            } else {
-                pgrt_terminal_control(K_f, F_f, x, ws->r_x, ws->r_u, NX, NU, u_min, u_max, ug);
-            }
+            fallback_input(ws, x, ws->steps_since + 1, ug);
             project_first_stage(ws, ug);
             pgrt_linear_step(A_sys, B_sys, xk, ug, NX, NU, xn);
             pgrt_copy(xn, xk, NX);
