@@ -168,6 +168,19 @@ static void pgrt_copy(const double *src, double *dst, size_t n) {
     for (i = 0; i < n; ++i) dst[i] = src[i];
 }
 
+/* The OCP parameters (8i) in pacgen.ocp.OCP.pack_params order: x_0, mu_0, vech Sigma_0, r^x, r^u,
+ * vech Sigma^r (Sigma_0 and Sigma^r ne x ne, row-major). */
+static void pgrt_pack_params(const double *x, int nx, const double *mu, int ne, const double *Sigma,
+                             const double *r_x, const double *r_u, int nu, const double *Sigma_r, double *p) {
+    int ns = ne * (ne + 1) / 2;
+    pgrt_copy(x, p, (size_t)nx);
+    pgrt_copy(mu, p + nx, (size_t)ne);
+    pgrt_vech(Sigma, ne, p + nx + ne);
+    pgrt_copy(r_x, p + nx + ne + ns, (size_t)nx);
+    pgrt_copy(r_u, p + 2 * nx + ne + ns, (size_t)nu);
+    pgrt_vech(Sigma_r, ne, p + 2 * nx + ne + ns + nu);
+}
+
 /* out[i] = v[src[i]], i < n (a permutation or selection; used to shift duals by one stage). */
 static inline void pgrt_gather(const double *v, const int *src, int n, double *out) {
     int i;

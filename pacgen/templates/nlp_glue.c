@@ -212,12 +212,7 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
     if (reason) return finish(ws, t0, fallback(ws, x, reason, u), u);
     if (sigma_r_uses_mu) compute_sigma_ref(ws, mu_e);
     /* parameters (8i): x_0, mu_0, vech Sigma_0, r^x, r^u, vech Sigma^r */
-    pgrt_copy(x, ws->p, NX);
-    pgrt_copy(mu_e, ws->p + NX, NE);
-    pgrt_vech(Sigma_e, NE, ws->p + NX + NE);
-    pgrt_copy(ws->r_x, ws->p + NX + NE + NS, NX);
-    pgrt_copy(ws->r_u, ws->p + 2 * NX + NE + NS, NU);
-    pgrt_vech(ws->sigma_r, NE, ws->p + 2 * NX + NE + NS + NU);
+    pgrt_pack_params(x, NX, mu_e, NE, Sigma_e, ws->r_x, ws->r_u, NU, ws->sigma_r, ws->p);
     /* attempts: the shifted plan (8i) with and without the terminal rows (8h), then the same from the
      * terminal controller's rollout, then from the projected fallback input. Dropping (8h) (e.g. the
      * reference is not admissible for this estimate) keeps (8b)-(8g) but gives no

@@ -286,12 +286,7 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
     if (reason) return finish(ws, t0, fallback(ws, x, reason, u));
     if (sigma_r_uses_mu) compute_sigma_ref(ws, mu_e);
     /* parameters (8i): x_0, mu_0, vech Sigma_0, r^x, r^u, vech Sigma^r */
-    pgrt_copy(x, ws->p, NX);
-    pgrt_copy(mu_e, ws->p + NX, NE);
-    pgrt_vech(Sigma_e, NE, ws->p + NX + NE);
-    pgrt_copy(ws->r_x, ws->p + NX + NE + NS, NX);
-    pgrt_copy(ws->r_u, ws->p + 2 * NX + NE + NS, NU);
-    pgrt_vech(ws->sigma_r, NE, ws->p + 2 * NX + NE + NS + NU);
+    pgrt_pack_params(x, NX, mu_e, NE, Sigma_e, ws->r_x, ws->r_u, NU, ws->sigma_r, ws->p);
     /* start-up QPs only on the first solve after init/set_reference; after a lost plan (N
      * failures in a row) the usual QP count from the terminal controller keeps the step bounded */
     startup = !ws->has_plan && ws->fresh;

@@ -280,6 +280,15 @@ static void test_status_codes(void) {
     CHECK(PGRT_SOLVER_FAILED == -5 && PGRT_TERMINAL_OFFSET == -10);
 }
 
+static void test_pack_params(void) {
+    /* nx = 2, ne = 2 (ns = 3), nu = 1: x, mu, vech Sigma (lower triangle by columns), r_x, r_u, vech Sigma_r */
+    double x[2] = {1.0, 2.0}, mu[2] = {3.0, 4.0}, S[4] = {5.0, 6.0, 6.0, 7.0}, rx[2] = {8.0, 9.0};
+    double ru[1] = {10.0}, Sr[4] = {11.0, 12.0, 12.0, 13.0}, p[13];
+    double expect[13] = {1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0, 13.0};
+    pgrt_pack_params(x, 2, mu, 2, S, rx, ru, 1, Sr, p);
+    CHECK(all_near(p, expect, 13));
+}
+
 static void test_project(void) {
     double lam[4], nrm[4];
     /* one halfspace u1 + u2 <= 1 from (1, 1): (0.5, 0.5) */
@@ -372,6 +381,7 @@ int main(int argc, char **argv) {
     test_clip_scalar();
     test_status_codes();
     test_project();
+    test_pack_params();
     if (failures) {
         printf("%d of %d checks failed\n", failures, checks);
         return 1;
