@@ -26,8 +26,11 @@ from pathlib import Path
 import cffi
 import numpy as np
 
-from pacgen import codegen, codegen_rti, runtime, spec
-from pacgen.simulate import Noise, simulate
+from pacgen import backends
+from pacgen.analysis.simulate import Noise, simulate
+from pacgen.backends import common as codegen
+from pacgen.controllers import cffi_loader as runtime
+from pacgen.problem import spec
 
 
 class Timed:
@@ -54,11 +57,10 @@ class Timed:
 
 
 def run(name: str, seeds: int, steps: int, iterations: int | None, out: Path, **settings) -> dict:
-    """Build and time; ``settings`` override codegen_rti.DEFAULTS / OSQP_SETTINGS (the tuning sweeps)."""
+    """Build and time; ``settings`` override pacgen.backends.rti.DEFAULTS / OSQP_SETTINGS (the tuning sweeps)."""
     problem = spec.load(name)
-    with codegen_rti.options(iterations=iterations, **settings):
-        built = codegen.build(problem, "rti", out)
-    ctrl = runtime.load(built.directory)
+    built = backends.build(problem, "rti", out, options={"iterations": iterations, **settings})
+    ctrl = runtime.load_controller(built.directory)
     ctrl.directory = built.directory
     timed = Timed(ctrl)
     for seed in range(seeds):
@@ -125,7 +127,7 @@ def main(argv=None):
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--c-loop", type=int, metavar="STEPS", help="also time STEPS steps of the C example loop")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override an rti build/OSQP setting (codegen_rti.DEFAULTS, OSQP_SETTINGS)")
+                    help="override an rti build/OSQP setting (pacgen.backends.rti.DEFAULTS, OSQP_SETTINGS)")
     a = ap.parse_args(argv)
     settings = {}
     for kv in a.set:

@@ -43,7 +43,7 @@ def run(args: list, out: Path, name: str) -> dict:
         raise SystemExit(f"{shown} failed with exit code {proc.returncode}")
     data = json.loads(proc.stdout)
     record = {"command": shown, "exit_code": proc.returncode, "process_wall_s": wall,
-              "date_utc": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+              "date_utc": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
               "output": data}
     (out / f"{name}.json").write_text(json.dumps(record, indent=1))
     print(f"  {wall:.1f} s, exit code {proc.returncode}", file=sys.stderr, flush=True)
@@ -100,12 +100,13 @@ def first_steps(rec: dict, steps: int = 6) -> str:
 
 
 def agreement(a: dict, b: dict) -> str:
-    """pacgen.montecarlo.agreement of two recorded runs (simultaneous and pointwise intervals)."""
-    from pacgen import montecarlo as mc
+    """pacgen.analysis.statistics.agreement of two recorded runs (simultaneous and pointwise intervals)."""
+    from pacgen.analysis import mc_report
+    from pacgen.analysis import statistics as mc_stats
 
-    ca, cb = (mc.Counts(r["output"]["runs"], np.asarray(r["output"]["per_step"]["violations"]), r["output"]["backend"])
+    ca, cb = (mc_stats.Counts(r["output"]["runs"], np.asarray(r["output"]["per_step"]["violations"]), r["output"]["backend"])
               for r in (a, b))
-    return f"`{a['command']}` vs `{b['command']}`: " + mc.agreement_report(ca, cb, mc.agreement(ca, cb)) + "."
+    return f"`{a['command']}` vs `{b['command']}`: " + mc_report.agreement_report(ca, cb, mc_stats.agreement(ca, cb)) + "."
 
 
 def main(argv=None) -> int:
@@ -118,7 +119,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     q = args.quick
-    md = [f"# pacgen benchmark results ({datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC)", ""]
+    md = [f"# pacgen benchmark results ({datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC)", ""]
     if args.only in (None, "bench"):
         rec = run(["bench", "--backend", "all", "--json", "--steps", "40", "--repeat", "2" if q else "5"],
                   out, "bench_all")

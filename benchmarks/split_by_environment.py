@@ -14,8 +14,9 @@ import sys
 
 import numpy as np
 
-from pacgen import montecarlo as mc
-from pacgen import spec
+from pacgen.analysis import montecarlo as mc
+from pacgen.analysis import statistics as mc_stats
+from pacgen.problem import spec
 
 
 def main(argv=None) -> int:
@@ -40,7 +41,7 @@ def main(argv=None) -> int:
         for name, m in groups.items():
             n = int(m.sum())
             c = s.violated[m].sum(axis=0)
-            _, hi = mc.clopper_pearson(c, n)
+            _, hi = mc_stats.clopper_pearson(c, n)
             row = {"n": n, "max_rate_steps1+": (c[1:] / n).max(axis=0).tolist(),
                    "max_upper_steps1+": hi[1:].max(axis=0).tolist(),
                    "rate_steps_1_to_4": (c[1:5] / n).tolist()}

@@ -15,9 +15,9 @@ import numpy as np
 import scipy.linalg
 from scipy.stats import norm
 
-from pacgen import expr
 from pacgen.errors import SpecError
-from pacgen.spec import Problem
+from pacgen.problem import expr
+from pacgen.problem.spec import Problem
 
 # Under-root offset that keeps the tightening (9) differentiable at Sigma = 0; it makes gamma
 # larger by at most sqrt(SQRT_SMOOTHING) = 1e-6, i.e. conservative.

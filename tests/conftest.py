@@ -12,9 +12,9 @@ import tomllib
 import numpy as np
 import pytest
 
-from pacgen import spec
-from pacgen.ocp import ReferenceController
-from pacgen.simulate import simulate
+from pacgen.analysis.simulate import simulate
+from pacgen.controllers.reference import ReferenceController
+from pacgen.problem import spec
 
 
 def base_dict(name: str = "paper_input") -> dict:

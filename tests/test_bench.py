@@ -6,13 +6,14 @@ are asserted; the figures themselves are in docs/benchmarks.md.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 
 import pytest
 
-from pacgen import bench, cli, spec
+from pacgen import cli
+from pacgen.analysis import bench
+from pacgen.problem import spec
 
 ROW_KEYS = {"backend", "horizon", "median_us", "p90_us", "p99_us", "max_us", "samples",
             "iterations_median", "ratio_to_reference"}
@@ -79,7 +80,6 @@ def test_bad_core_is_a_clear_error(capsys):
     assert "--cores" in capsys.readouterr().err
 
 
-@pytest.mark.skipif(importlib.util.find_spec("pacgen.codegen_rti") is None, reason="rti backend not available")
 def test_bench_all_includes_rti():
     report = bench.run(spec.load("paper_input"), "all", steps=3, repeat=1)
     assert [r["backend"] for r in report["results"]] == ["reference", "nlp", "rti"]

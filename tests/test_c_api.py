@@ -7,13 +7,12 @@
   huge states, with guard bytes around every output; normally, under AddressSanitizer + UBSan and
   under valgrind (when on PATH). Statuses and fallback inputs are compared with the reference's.
 * tests/c/alloc_count.c: a malloc/calloc/realloc counter (-Wl,--wrap) shows no heap allocation.
-* pacgen.load(DIR): the cffi controller agrees with IPOPT (pacgen.validate) and with the model.
+* pacgen.load_controller(DIR): the cffi controller agrees with IPOPT (pacgen.validate) and with the model.
 """
 
 from __future__ import annotations
 
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
@@ -24,10 +23,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent / "c"))
 import pgbuild  # noqa: E402
 
 import pacgen  # noqa: E402
-from pacgen import status as st  # noqa: E402
+from pacgen.analysis.validate import TIGHT_IPOPT, validate_backend  # noqa: E402
+from pacgen.controllers import status as st  # noqa: E402
+from pacgen.controllers.reference import ReferenceController  # noqa: E402
 from pacgen.model import Model  # noqa: E402
-from pacgen.ocp import ReferenceController  # noqa: E402
-from pacgen.validate import TIGHT_IPOPT, validate_backend  # noqa: E402
 
 TOL = 1e-5
 
@@ -145,14 +144,14 @@ def test_two_controllers_in_one_program(built_input, built_kalman, tmp_path):
     for tag, built, prob, dx in (("A", built_input, pa, dxa), ("B", built_kalman, pb, dxb)):
         rows = pgbuild.parse_lines(proc.stdout, tag)
         assert len(rows) == calls
-        alone = pacgen.load(built.directory)
+        alone = pacgen.load_controller(built.directory)
         for j, row in enumerate(rows):
             res = alone.solve(prob.x0 + j * dx, prob.mu0, prob.Sigma0)
             assert int(row[2]) == res.status == st.OK
             np.testing.assert_allclose([float(v) for v in row[3:3 + prob.nu]], res.u, rtol=0, atol=1e-12)
     sizes = proc.stdout.split("\n")[0].split()
-    assert int(sizes[1]) == pacgen.load(built_input.directory).workspace_size
-    assert int(sizes[2]) == pacgen.load(built_kalman.directory).workspace_size
+    assert int(sizes[1]) == pacgen.load_controller(built_input.directory).workspace_size
+    assert int(sizes[2]) == pacgen.load_controller(built_kalman.directory).workspace_size
 
 
 # ----------------------------------------------------------------------------- bad inputs
@@ -314,12 +313,12 @@ def test_no_heap_allocation(built_input, tmp_path):
 
 @pytest.mark.parametrize("name", ["paper_input", "paper_kalman"])
 def test_loaded_controller_agrees_with_ipopt(name, tmp_path_factory):
-    """pacgen.load(DIR) through pacgen.validate: replayed states (max |du|) and the C
+    """pacgen.load_controller(DIR) through pacgen.validate: replayed states (max |du|) and the C
     controller's own closed loop (max |dx|) over 40 steps. paper_state: test_codegen's
     `pacgen validate --json` test."""
     built = pgbuild.build(tmp_path_factory, name)
     p = pgbuild.problem(name)
-    ctrl = pacgen.load(built.directory)
+    ctrl = pacgen.load_controller(built.directory)
     rep = validate_backend(p, ctrl, [pgbuild.reference_run(name)])
     assert rep.steps == pgbuild.STEPS
     assert rep.statuses == {"0": pgbuild.STEPS}
@@ -333,7 +332,7 @@ def test_loaded_controller_interface(built_input):
     pacgen.status; set_reference is a run-time parameter (Sigma^r recomputed in C)."""
     p = pgbuild.problem("paper_input")
     m = Model(p)
-    c = pacgen.load(built_input.directory)
+    c = pacgen.load_controller(built_input.directory)
     assert c.backend == "nlp" and c.prefix == built_input.prefix
     x, u, xe = np.array([0.5, -0.2]), np.array([1.0, 0.3]), np.array([3.1, 3.4])
     code, C, D = c.sensing(x, u, xe)

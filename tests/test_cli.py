@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from pacgen import spec
+from pacgen.problem import spec
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import re
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
@@ -22,7 +21,12 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent / "c"))
 import pgbuild  # noqa: E402
 
-from pacgen import cli, codegen  # noqa: E402
+from pacgen import (
+    backends,  # noqa: E402
+    cli,  # noqa: E402
+)
+from pacgen.backends import common as codegen  # noqa: E402
+from pacgen.backends import nlp  # noqa: E402
 from pacgen.design import terminal as design_terminal  # noqa: E402
 from pacgen.ocp import OCP  # noqa: E402
 
@@ -137,20 +141,20 @@ def test_build_error_shows_compiler_stderr(built_input, tmp_path, monkeypatch, c
                                         + (pgbuild.RUNTIME / "pacgen_rt.h").read_text())
     monkeypatch.setattr(codegen, "RUNTIME_DIR", broken)
 
-    def generate_from_fixture(problem, out_dir, prefix, terminal=None, single=False):
+    def generate_from_fixture(problem, out_dir, prefix, terminal=None, precision="double"):
         # the sources of the session build (CasADi objects up to date: only the glue recompiles)
         shutil.copytree(built_input.directory, out_dir)
         shutil.copyfile(codegen.runtime_header(), out_dir / "pacgen_rt.h")
         return list(built_input.files)
 
-    monkeypatch.setattr(codegen, "generate_nlp", generate_from_fixture)
+    monkeypatch.setattr(nlp, "generate", generate_from_fixture)
     rc = cli.main(["build", "paper_input", "--out", str(tmp_path / "out"), "--no-validate"])
     err = capsys.readouterr().err
     assert rc == 1, err
     assert "deliberately broken runtime" in err and "error" in err, err
     assert "paper_input_nlp.c" in err, err  # gcc names the file it failed on
     with pytest.raises(codegen.SolverError, match=r"(?s)compiling .* failed:.*error: #error.*deliberately broken"):
-        codegen.build(pgbuild.problem("paper_input"), "nlp", tmp_path / "out2")
+        backends.build(pgbuild.problem("paper_input"), "nlp", tmp_path / "out2")
 
 
 @pytest.mark.parametrize("name", ["Bad-Prefix", "9lives", "with space", "UPPER"])
@@ -164,7 +168,7 @@ def test_build_bad_name_exits_2(name, tmp_path, capsys):
 
 def test_custom_prefix_renames_everything(tmp_path):
     """--name a_nlp: every file and symbol carries the new prefix, none the default one."""
-    res = codegen.build(pgbuild.problem("paper_input"), "nlp", tmp_path, "a_nlp", compile=False)
+    res = backends.build(pgbuild.problem("paper_input"), "nlp", tmp_path, "a_nlp", compile=False)
     d = tmp_path / "a_nlp"
     assert res.directory == d and {"a_nlp.h", "a_nlp.c", "a_nlp_casadi.c"} <= set(res.files)
     for name in res.files:
@@ -194,7 +198,7 @@ def test_header_documents_every_public_function(built_input):
     text = "\n".join(lines)
     for macro in ("NX", "NU", "NE", "NYE", "N", "NC"):
         assert re.search(rf"#define {P}_{macro} .*/\*", text), f"{P}_{macro} missing or undocumented"
-    from pacgen import status as st
+    from pacgen.controllers import status as st
 
     for macro in ("OK", "ITERATION_LIMIT", "NULL_POINTER", "NONFINITE_INPUT", "SIGMA_NOT_SYMMETRIC",
                   "SIGMA_INDEFINITE", "SOLVER_FAILED", "TERMINAL_OFFSET"):
@@ -312,10 +316,10 @@ def test_validate_json_paper_state(capsys):
 
 def test_validate_exit_code_reflects_failure(built_input, monkeypatch, capsys):
     """A tolerance no controller can meet makes `pacgen validate` exit 1 (built once, reused)."""
-    from pacgen import validate
+    from pacgen.analysis import validate
 
     monkeypatch.setitem(validate.DU_TOLERANCE, "nlp", -1.0)
-    monkeypatch.setattr(codegen, "build", lambda *a, **k: built_input)
+    monkeypatch.setattr(backends, "build", lambda *a, **k: built_input)
     rc = cli.main(["validate", "paper_input", "--steps", "3"])
     out = capsys.readouterr().out
     assert rc == 1 and "FAIL" in out, out

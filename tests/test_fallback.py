@@ -8,16 +8,18 @@ own constraints, and the reference controller's fallback: projected only after a
 from __future__ import annotations
 
 import numpy as np
-import pytest
 import osqp
+import pytest
 import scipy.sparse as sp
 from scipy.optimize import nnls
 
-from pacgen import fallback, spec
-from pacgen import status as st
+from pacgen.controllers import fallback
+from pacgen.controllers import status as st
+from pacgen.controllers.reference import ReferenceController
 from pacgen.design import terminal
 from pacgen.model import Model, unvech_np, vech_np
-from pacgen.ocp import OCP, ReferenceController
+from pacgen.ocp import OCP
+from pacgen.problem import spec
 
 
 def _random_polytope(rng, n, m):
@@ -179,13 +181,13 @@ def test_rti_fallbacks_in_closed_loop_keep_the_first_step_admissible(tmp_path):
     tests/test_c_api.py.)"""
     from scipy.optimize import linprog
 
-    from pacgen import codegen
-    from pacgen import montecarlo as mc
-    from pacgen.runtime import load
+    from pacgen import backends
+    from pacgen.analysis import montecarlo as mc
+    from pacgen.controllers.cffi_loader import load_controller
 
     p = spec.load("paper_input")
     p = p.replace(options={**p.options, "tightening": "causal"})
-    ctrl = load(codegen.build(p, "rti", tmp_path).directory)
+    ctrl = load_controller(backends.build(p, "rti", tmp_path).directory)
     loop = mc.CLoop(p, ctrl)
     ref = ReferenceController(p)
     checked = infeasible = 0
@@ -212,14 +214,14 @@ def test_nlp_last_attempt_starts_from_the_projected_input(tmp_path):
     """paper_state, noise seed 1, step 1: IPOPT needs the (8h) relaxation; CasADi's SQP stalls
     from the shifted plan and from the terminal controller's rollout, strict and relaxed, and
     reaches IPOPT's solution only from the projected fallback input (its last attempt)."""
-    from pacgen import codegen
-    from pacgen.runtime import load
-    from pacgen.simulate import Noise, simulate
+    from pacgen import backends
+    from pacgen.analysis.simulate import Noise, simulate
+    from pacgen.controllers.cffi_loader import load_controller
 
     p = spec.load("paper_state")
     ref = simulate(p, ReferenceController(p), noise=Noise.draw(p, p.steps, p.seed + 1), steps=2)
     assert list(ref.status) == [st.OK, st.TERMINAL_RELAXED]
-    c = load(codegen.build(p, "nlp", tmp_path).directory)
+    c = load_controller(backends.build(p, "nlp", tmp_path).directory)
     assert c.solve(ref.x[0], ref.mu[0], ref.Sigma[0]).status == st.OK
     r = c.solve(ref.x[1], ref.mu[1], ref.Sigma[1])
     assert r.status == st.TERMINAL_RELAXED

@@ -6,29 +6,32 @@ import sys
 import pytest
 
 import pacgen
-from pacgen import codegen, spec, validate
+from pacgen import backends
+from pacgen.analysis import validate
+from pacgen.backends import nlp
+from pacgen.problem import spec
 
 
 @pytest.fixture(scope="module")
 def float_build(tmp_path_factory):
     problem = spec.load("paper_input")
-    return problem, codegen.build(problem, "nlp", tmp_path_factory.mktemp("float"), single=True)
+    return problem, backends.build(problem, "nlp", tmp_path_factory.mktemp("float"), precision="float")
 
 
 def test_float_changes_the_generated_code(float_build, tmp_path):
     problem, built = float_build
     double_dir = tmp_path / "double"
-    codegen.generate_nlp(problem, double_dir, built.prefix)
+    nlp.generate(problem, double_dir, built.prefix)
     f_src = (built.directory / f"{built.prefix}_casadi.c").read_text()
     d_src = (double_dir / f"{built.prefix}_casadi.c").read_text()
     assert "#define casadi_real float" in f_src and "#define casadi_real double" in d_src
     assert "float w[" in (built.directory / f"{built.prefix}.h").read_text()
-    assert pacgen.load(built.directory).meta["real"] == "float"
+    assert pacgen.load_controller(built.directory).meta["real"] == "float"
 
 
 def test_float_controller_agrees_with_ipopt(float_build):
     problem, built = float_build
-    controller = pacgen.load(built.directory)
+    controller = pacgen.load_controller(built.directory)
     report = validate.validate_backend(problem, controller, validate.reference_runs(problem, 40, 1))
     assert report.extra["tolerance_du"] == validate.FLOAT_DU_TOLERANCE
     assert report.passed
@@ -38,7 +41,7 @@ def test_float_controller_agrees_with_ipopt(float_build):
 
 def test_float_workspace_is_smaller(float_build, tmp_path):
     problem, built = float_build
-    double = codegen.build(problem, "nlp", tmp_path, single=False)
+    double = backends.build(problem, "nlp", tmp_path, precision="double")
     assert built.workspace_bytes < double.workspace_bytes
 
 

@@ -7,13 +7,13 @@ import casadi as ca
 import numpy as np
 import pytest
 import scipy.linalg
+from conftest import base_dict, kalman_dict, np_sensing, rich_dict
 from scipy.stats import norm
 
-from conftest import base_dict, kalman_dict, np_sensing, rich_dict
-from pacgen import spec
+from pacgen.controllers.reference import ReferenceController
 from pacgen.errors import SpecError
 from pacgen.model import Model, frobenius_sq_vech, unvech, unvech_np, vech, vech_np
-from pacgen.ocp import ReferenceController
+from pacgen.problem import spec
 
 
 @pytest.fixture(scope="module")
@@ -136,7 +136,7 @@ def test_kalman_mode_matches_textbook_filter(which, request):
     mu, Sigma = p.mu0.copy(), p.Sigma0.copy()
     mu_ref, Sigma_ref = mu.copy(), Sigma.copy()
     xe = p.xe.copy()
-    for k in range(12):   # a run of steps with changing perception quality
+    for _k in range(12):   # a run of steps with changing perception quality
         x, u = rng.standard_normal(2), np.array([rng.standard_normal(), rng.uniform(0, 1)])
         C, D = (np_sensing(x, u) if which == "rich_kalman"
                 else (np.eye(2), 0.5 * (1 - 0.8 * u[1]) * np.eye(2)))

@@ -3,17 +3,18 @@ that tells a tightened controller from a broken one. Self-contained (no shared f
 
 from __future__ import annotations
 
-import importlib.util
 import json
 
 import numpy as np
 import pytest
 from scipy.stats import binomtest
 
-from pacgen import cli, spec
-from pacgen import montecarlo as mc
-from pacgen.ocp import SolveResult
-from pacgen.simulate import simulate
+from pacgen import cli
+from pacgen.analysis import montecarlo as mc
+from pacgen.analysis import statistics as mc_stats
+from pacgen.analysis.simulate import simulate
+from pacgen.controllers.result import SolveResult
+from pacgen.problem import spec
 
 
 @pytest.fixture(scope="module")
@@ -23,17 +24,17 @@ def problem():
 
 @pytest.fixture(scope="module")
 def nlp_dir(problem, tmp_path_factory):
-    from pacgen import codegen
+    from pacgen import backends
 
-    return str(codegen.build(problem, "nlp", tmp_path_factory.mktemp("mc_nlp")).directory)
+    return str(backends.build(problem, "nlp", tmp_path_factory.mktemp("mc_nlp")).directory)
 
 
 @pytest.fixture(scope="module")
 def causal_dir(problem, tmp_path_factory):
-    from pacgen import codegen
+    from pacgen import backends
 
     causal = problem.replace(options={**problem.options, "tightening": "causal"})
-    return causal, str(codegen.build(causal, "nlp", tmp_path_factory.mktemp("mc_causal")).directory)
+    return causal, str(backends.build(causal, "nlp", tmp_path_factory.mktemp("mc_causal")).directory)
 
 
 # ----------------------------------------------------------------------------- statistics
@@ -41,7 +42,7 @@ def causal_dir(problem, tmp_path_factory):
 def test_clopper_pearson_equals_scipy_exact_interval():
     for n in (1, 7, 50, 300, 10000):
         for k in sorted({0, 1, n // 20, n // 3, n - 1, n}):
-            lo, hi = mc.clopper_pearson(k, n)
+            lo, hi = mc_stats.clopper_pearson(k, n)
             ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="exact")
             assert lo == pytest.approx(ci.low, abs=1e-12) and hi == pytest.approx(ci.high, abs=1e-12), (k, n)
 
@@ -63,7 +64,7 @@ def test_summarize_counts_per_step_and_constraint_against_scipy():
     status[6, :] = -15         # one run falls back every step
     status[7, 2] = 1           # one run hits the iteration limit
     status[8, 0] = status[9, 2] = 2   # two runs drop the terminal set once
-    s = mc.summarize(violated, [0.05, 0.05], status, cost=np.arange(runs, dtype=float))
+    s = mc_stats.summarize(violated, [0.05, 0.05], status, cost=np.arange(runs, dtype=float))
     assert np.array_equal(s.counts, counts)
     for k in range(steps + 1):
         for i in range(2):
@@ -88,7 +89,7 @@ def test_summarize_counts_per_step_and_constraint_against_scipy():
 def test_step_zero_is_reported_apart_and_never_fails_the_check():
     violated = np.zeros((100, 3, 1), bool)
     violated[:60, 0, 0] = True                           # 60 % at step 0
-    s = mc.summarize(violated, [0.05])
+    s = mc_stats.summarize(violated, [0.05])
     assert s.passed and s.consistent                      # 0/100 at steps 1, 2: upper 0.036 <= 0.05
     assert s.constraint_rows()[0]["step0_rate"] == 0.6
 
@@ -146,9 +147,9 @@ def test_runs_are_reproducible_and_independent_of_the_number_of_jobs(problem):
 
 def test_c_loop_replays_simulate_exactly(problem, nlp_dir):
     """The fast loop (P_solve, P_sensing, P_estimate through cffi) is pacgen.simulate's closed loop."""
-    from pacgen.runtime import load
+    from pacgen.controllers.cffi_loader import load_controller
 
-    ctrl = load(nlp_dir)
+    ctrl = load_controller(nlp_dir)
     loop = mc.CLoop(problem, ctrl)
     worker = mc.Worker(mc.ControllerRecipe("nlp", problem, nlp_dir), 12, 0, 0)
     for i in (0, 5):
@@ -173,7 +174,7 @@ def test_small_scale_reference_and_nlp_agree(problem, nlp_dir):
         assert np.isfinite(s.mean_cost)
     # same draws: identical step-0 counts; the controllers agree within the intervals afterwards
     assert np.array_equal(ref.counts[0], nlp.counts[0])
-    assert mc.agreement(ref, nlp)["agree"]
+    assert mc_stats.agreement(ref, nlp)["agree"]
     # and mostly the very same runs violate
     assert np.mean(ref.violated == nlp.violated) > 0.9
 
@@ -248,7 +249,6 @@ def _run_with_dir(real, directory):
     return run
 
 
-@pytest.mark.skipif(importlib.util.find_spec("pacgen.codegen_rti") is None, reason="rti backend not available")
 def test_rti_small_scale(problem, tmp_path):
     s = mc.run(problem, "rti", runs=8, steps=3, jobs=2, seed=0)
     assert s.counts.shape == (4, problem.nc) and s.runs == 8
@@ -258,14 +258,14 @@ def test_rti_small_scale(problem, tmp_path):
 
 def test_agreement_pointwise_and_simultaneous_against_scipy():
     steps, nc = 40, 2
-    a = mc.Counts(10000, np.full((steps + 1, nc), 500), "rti")
-    same = mc.agreement(a, mc.Counts(200, np.full((steps + 1, nc), 10), "reference"))
+    a = mc_stats.Counts(10000, np.full((steps + 1, nc), 500), "rti")
+    same = mc_stats.agreement(a, mc_stats.Counts(200, np.full((steps + 1, nc), 10), "reference"))
     assert same["agree"] and same["disjoint"] == 0 and same["cells"] == steps * nc
     # one cell apart at 95% but not at the Bonferroni level 1 - 0.05/80 (the measured step-11 cell)
     cb = np.full((steps + 1, nc), 10)
     ca = np.full((steps + 1, nc), 500)
     ca[11, 0], cb[11, 0] = 19, 3
-    r = mc.agreement(mc.Counts(10000, ca), mc.Counts(200, cb))
+    r = mc_stats.agreement(mc_stats.Counts(10000, ca), mc_stats.Counts(200, cb))
     assert r["disjoint_cells"] == [(11, 0)] and r["disjoint_simultaneous"] == 0 and r["agree"]
     level = 1 - 0.05 / 80
     assert r["simultaneous_confidence"] == pytest.approx(level)
@@ -276,13 +276,13 @@ def test_agreement_pointwise_and_simultaneous_against_scipy():
     assert lo_b95 > hi_a95 and lo_b <= hi_a          # what makes the two verdicts differ
     # clearly different controllers: apart at every level
     cb[5, 1] = 60                                     # 30 % against 5 %
-    r = mc.agreement(mc.Counts(10000, ca), mc.Counts(200, cb))
+    r = mc_stats.agreement(mc_stats.Counts(10000, ca), mc_stats.Counts(200, cb))
     assert not r["agree"] and (5, 1) in r["disjoint_simultaneous_cells"]
     # step 0 (x_0 given) is never compared
     cb[0, 0] = 200
-    assert (0, 0) not in mc.agreement(mc.Counts(10000, ca), mc.Counts(200, cb))["disjoint_cells"]
+    assert (0, 0) not in mc_stats.agreement(mc_stats.Counts(10000, ca), mc_stats.Counts(200, cb))["disjoint_cells"]
     with pytest.raises(Exception, match="--compare"):
-        mc.agreement(mc.Counts(10, np.zeros((3, 2), int)), mc.Counts(10, np.zeros((4, 2), int)))
+        mc_stats.agreement(mc_stats.Counts(10, np.zeros((3, 2), int)), mc_stats.Counts(10, np.zeros((4, 2), int)))
 
 
 def test_agreement_false_alarm_rate_of_one_controller_is_within_five_percent():
@@ -292,7 +292,7 @@ def test_agreement_false_alarm_rate_of_one_controller_is_within_five_percent():
     p = rng.uniform(0.002, 0.2, size=(41, 2))
     pairs, simultaneous, pointwise = 400, 0, 0
     for _ in range(pairs):
-        r = mc.agreement(mc.Counts(10000, rng.binomial(10000, p)), mc.Counts(200, rng.binomial(200, p)))
+        r = mc_stats.agreement(mc_stats.Counts(10000, rng.binomial(10000, p)), mc_stats.Counts(200, rng.binomial(200, p)))
         simultaneous += not r["agree"]
         pointwise += r["disjoint"] > 0
     assert simultaneous / pairs <= 0.05
@@ -339,12 +339,12 @@ def test_after_fallback_counts_the_step_each_fallback_input_decides():
     violated[2, 1, 1] = True
     violated[2, 0, :] = True   # step 0 is never decided by a fallback
     violated[1, 3, 0] = True   # a violation not after a fallback
-    s = mc.summarize(violated, 0.05, status)
+    s = mc_stats.summarize(violated, 0.05, status)
     af = s.after_fallback
     assert af["steps"] == 3 and af["violations"] == [1, 1]
     assert af["rate"] == pytest.approx([1 / 3, 1 / 3])
     ci = binomtest(1, 3).proportion_ci(0.95, method="exact")
     assert af["interval"][0] == pytest.approx([ci.low, ci.high])
     assert "after_fallback" in s.to_dict(per_step=False)
-    none = mc.summarize(violated, 0.05, np.zeros((3, 4), int)).after_fallback
+    none = mc_stats.summarize(violated, 0.05, np.zeros((3, 4), int)).after_fallback
     assert none["steps"] == 0 and none["rate"] == [0.0, 0.0]

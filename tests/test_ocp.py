@@ -7,12 +7,15 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
+from conftest import rich_dict
 from scipy.stats import norm
 
-from conftest import rich_dict
-from pacgen import spec, status as st
+from pacgen.controllers import status as st
+from pacgen.controllers.reference import ReferenceController
+from pacgen.controllers.result import SolveResult
 from pacgen.model import unvech_np
-from pacgen.ocp import OCP, ReferenceController, SolveResult
+from pacgen.ocp import OCP
+from pacgen.problem import spec
 
 
 def solve_raw(ctrl, x, mu, Sigma):

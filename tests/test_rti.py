@@ -18,9 +18,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pacgen import cli, codegen, codegen_rti, runtime, spec
-from pacgen.errors import SolverError
-from pacgen.simulate import simulate
+from pacgen import backends, cli
+from pacgen.analysis.simulate import simulate
+from pacgen.backends import rti as codegen_rti
+from pacgen.controllers import cffi_loader as runtime
+from pacgen.errors import SpecError
+from pacgen.problem import spec
 
 EXAMPLES = ("paper_input", "paper_state", "paper_kalman")
 CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-D_POSIX_C_SOURCE=199309L"]
@@ -91,9 +94,8 @@ def test_validate_twenty_iterations_matches_ipopt(tmp_path, monkeypatch, capsys)
 
 def test_generated_sources_deterministic(tmp_path):
     p = spec.load("paper_input")
-    with codegen_rti.options(iterations=3):
-        a = codegen.build(p, "rti", tmp_path / "a", compile=False)
-        b = codegen.build(p, "rti", tmp_path / "b", compile=False)
+    a = backends.build(p, "rti", tmp_path / "a", compile=False, options={"iterations": 3})
+    b = backends.build(p, "rti", tmp_path / "b", compile=False, options={"iterations": 3})
     assert a.files == b.files
     for f in a.files:
         assert (a.directory / f).read_bytes() == (b.directory / f).read_bytes(), f
@@ -141,7 +143,7 @@ def test_qp_never_sees_infinity():
 def test_load_runs_closed_loop(tmp_path_factory):
     d = rti_build(tmp_path_factory, "paper_input")
     p = spec.load("paper_input")
-    c = runtime.load(d)
+    c = runtime.load_controller(d)
     assert c.backend == "rti"
     tr = simulate(p, c, steps=p.steps)
     assert np.all(tr.status >= 0)
@@ -352,7 +354,7 @@ def test_bad_inputs_under_sanitizer(tmp_path_factory, tmp_path):
 def test_two_backends_and_two_rti_controllers_in_one_program(tmp_path_factory, tmp_path):
     rti_a = rti_build(tmp_path_factory, "paper_input")
     rti_b = rti_build(tmp_path_factory, "paper_kalman")
-    nlp = codegen.build(spec.load("paper_input"), "nlp", tmp_path_factory.mktemp("nlp"))
+    nlp = backends.build(spec.load("paper_input"), "nlp", tmp_path_factory.mktemp("nlp"))
     inc = tmp_path / "include"
     inc.mkdir()
     for dd, pf in ((nlp.directory, "paper_input_nlp"), (rti_a, "paper_input_rti"), (rti_b, "paper_kalman_rti")):
@@ -376,9 +378,8 @@ def test_two_backends_and_two_rti_controllers_in_one_program(tmp_path_factory, t
 def test_every_budget_option_changes_the_generated_sources(tmp_path, key, value):
     """An option that did not reach the generated C would be a silent no-op."""
     p = spec.load("paper_input")
-    base = codegen.build(p, "rti", tmp_path / "base", compile=False)
-    with codegen_rti.options(**{key: value}):
-        changed = codegen.build(p, "rti", tmp_path / "changed", compile=False)
+    base = backends.build(p, "rti", tmp_path / "base", compile=False)
+    changed = backends.build(p, "rti", tmp_path / "changed", compile=False, options={key: value})
     differ = [f for f in base.files if (base.directory / f).read_bytes() != (changed.directory / f).read_bytes()]
     assert "paper_input_rti.c" in differ or "osqp/paper_input_rti_osqp_workspace.c" in differ, (key, differ)
     info = json.loads((changed.directory / "problem.json").read_text())["rti"]
@@ -387,12 +388,11 @@ def test_every_budget_option_changes_the_generated_sources(tmp_path, key, value)
 
 def test_budgets_are_checked(tmp_path):
     p = spec.load("paper_input")
-    glue = (codegen.build(p, "rti", tmp_path / "d", compile=False).directory / "paper_input_rti.c").read_text()
+    glue = (backends.build(p, "rti", tmp_path / "d", compile=False).directory / "paper_input_rti.c").read_text()
     assert f"#define STEP_ADMM_BUDGET {codegen_rti.DEFAULTS['rti_step_budget']}\n" in glue
     assert f"#define FIRST_ATTEMPT_BUDGET {codegen_rti.DEFAULTS['rti_first_attempt_budget']}\n" in glue
-    with codegen_rti.options(rti_step_budget=50, rti_first_attempt_budget=60):
-        with pytest.raises(SolverError, match="rti_first_attempt_budget <= rti_step_budget"):
-            codegen.build(p, "rti", tmp_path / "e", compile=False)
-    with pytest.raises(KeyError, match="unknown rti options"):
-        with codegen_rti.options(rti_budget=10):
-            pass
+    with pytest.raises(SpecError, match="rti_first_attempt_budget <= rti_step_budget"):
+        backends.build(p, "rti", tmp_path / "e", compile=False,
+                       options={"rti_step_budget": 50, "rti_first_attempt_budget": 60})
+    with pytest.raises(SpecError, match="unknown rti option"):
+        codegen_rti.RtiOptions.make(rti_budget=10)

@@ -1,4 +1,4 @@
-"""Unit tests of c_runtime/pacgen_rt.h, the problem-independent C core (issue 4).
+"""Unit tests of pacgen/backends/c_runtime/pacgen_rt.h, the problem-independent C core.
 
 tests/c/test_runtime.c exercises every function of the header; it is compiled with
 gcc -std=c99 -Wall -Wextra -Werror in both clock configurations and under AddressSanitizer +
@@ -18,7 +18,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent / "c"))
 import pgbuild  # noqa: E402
 
-from pacgen import status as st  # noqa: E402
+from pacgen.controllers import status as st  # noqa: E402
 
 SOURCE = pgbuild.HERE / "test_runtime.c"
 HEADER = pgbuild.RUNTIME / "pacgen_rt.h"
@@ -146,7 +146,7 @@ def test_status_codes_match_python():
 def test_project_agrees_with_python(test_runtime):
     """pgrt_project and pacgen.fallback.project: the same operations, so the same result (1e-14),
     on random polytopes (start points inside and outside, some rows skipped, some contradictory)."""
-    from pacgen import fallback
+    from pacgen.controllers import fallback
 
     rng = np.random.default_rng(11)
     cases = []

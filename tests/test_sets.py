@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from pacgen import design, sets, spec
+from pacgen import design
+from pacgen.design import sets
+from pacgen.problem import spec
 
 EXAMPLES = ("paper_input", "paper_state")
 

@@ -9,12 +9,11 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import pytest
-
 from conftest import base_dict
-from pacgen import expr, spec
+
 from pacgen.errors import SpecError
 from pacgen.model import Model
-
+from pacgen.problem import expr, spec
 
 # ----------------------------------------------------------------------------- loading
 

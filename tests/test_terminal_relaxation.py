@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 
 import pacgen
-from pacgen import codegen, spec
-from pacgen import status as st
-from pacgen.ocp import ReferenceController
-from pacgen.simulate import Noise, simulate
+from pacgen import backends
+from pacgen.analysis.simulate import Noise, simulate
+from pacgen.controllers import status as st
+from pacgen.controllers.reference import ReferenceController
+from pacgen.problem import spec
 
 
 @pytest.fixture(scope="module")
@@ -31,8 +32,8 @@ def test_reference_relaxes_terminal_set_and_keeps_constraints(scenario):
 
 def test_nlp_backend_relaxes_like_the_reference(scenario, tmp_path):
     problem, noise, ref = scenario
-    built = codegen.build(problem, "nlp", tmp_path)
-    ctrl = pacgen.load(built.directory)
+    built = backends.build(problem, "nlp", tmp_path)
+    ctrl = pacgen.load_controller(built.directory)
     own = simulate(problem, ctrl, steps=40, noise=noise)
     assert np.array_equal(own.status, ref.status)
     assert np.max(np.abs(own.u - ref.u)) < 1e-5
@@ -41,8 +42,8 @@ def test_nlp_backend_relaxes_like_the_reference(scenario, tmp_path):
 
 def test_rti_backend_relaxes_and_keeps_constraints(scenario, tmp_path):
     problem, noise, ref = scenario
-    built = codegen.build(problem, "rti", tmp_path)
-    own = simulate(problem, pacgen.load(built.directory), steps=40, noise=noise)
+    built = backends.build(problem, "rti", tmp_path)
+    own = simulate(problem, pacgen.load_controller(built.directory), steps=40, noise=noise)
     assert st.TERMINAL_RELAXED in own.status
     assert np.mean(own.status >= 0) >= 0.9              # (8h) no longer forces fallbacks (measured: 3 of 40)
     assert own.violations == 0

@@ -13,12 +13,14 @@ from pathlib import Path
 
 import numpy as np
 
-from pacgen import codegen, spec
-from pacgen.validate import reference_runs
+from pacgen import backends
+from pacgen.analysis.validate import reference_runs
+from pacgen.backends import common as codegen
+from pacgen.problem import spec
 
 HERE = Path(__file__).resolve().parent          # tests/c
 REPO = HERE.parent.parent
-RUNTIME = REPO / "c_runtime"
+RUNTIME = REPO / "pacgen" / "backends" / "c_runtime"
 STEPS = 40
 CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-D_POSIX_C_SOURCE=199309L"]
 SANITIZE = ["-g", "-O0", "-fno-omit-frame-pointer", "-fsanitize=address,undefined", "-fno-sanitize-recover=all"]
@@ -41,7 +43,7 @@ def build(tmp_path_factory, name: str, prefix: str | None = None) -> codegen.Bui
     key = (name, prefix)
     if key not in _builds:
         root = tmp_path_factory.mktemp(f"build_{name}")
-        _builds[key] = codegen.build(problem(name), "nlp", root, prefix)
+        _builds[key] = backends.build(problem(name), "nlp", root, prefix)
     return _builds[key]
 
 

@@ -23,10 +23,9 @@ every backend) and the build files.
 
 from __future__ import annotations
 
-import contextlib
+import dataclasses
 import re
 import shutil
-import subprocess
 import tempfile
 from pathlib import Path
 
@@ -34,16 +33,17 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-from pacgen import codegen as cg
-from pacgen import fallback
+from pacgen.backends import common as cg
+from pacgen.controllers import fallback
+from pacgen.design import Terminal
 from pacgen.design import terminal as design_terminal
-from pacgen.errors import SolverError
-from pacgen.ocp import OCP, Terminal
-from pacgen.spec import Problem
+from pacgen.errors import SolverError, SpecError
+from pacgen.ocp import OCP
+from pacgen.problem.spec import Problem
 
 OSQP_INFTY = 1e30   # OSQP's infinity: bounds are clipped to +-1e30, never inf in C
 
-# Defaults, chosen by measurement (docs/rti.md); `options(...)` overrides them for one build.
+# Defaults, chosen by measurement (docs/rti.md); `RtiOptions.make(...)` overrides them for one build.
 DEFAULTS = {
     "iterations": 1,            # RTI iterations (QPs) per sampling time
     "startup_iterations": 30,   # QPs of the first solve after init / set_reference
@@ -74,7 +74,6 @@ OSQP_SETTINGS = {
     "polishing": False,         # not available in embedded mode
     "verbose": False,
 }
-_override: dict = {}
 
 # OSQP's generated sources warn under -Wextra; silenced for those files only (documented in the Makefile).
 OSQP_SILENCE = cg.GEN_SILENCE + ["-Wno-unused-const-variable", "-Wno-missing-field-initializers",
@@ -82,23 +81,38 @@ OSQP_SILENCE = cg.GEN_SILENCE + ["-Wno-unused-const-variable", "-Wno-missing-fie
                                  "-Wno-empty-body"]
 
 
-@contextlib.contextmanager
-def options(**kw):
-    """Override DEFAULTS / OSQP_SETTINGS (keys of either) for the builds inside the block."""
-    unknown = set(kw) - set(DEFAULTS) - set(OSQP_SETTINGS)
-    if unknown:
-        raise KeyError(f"unknown rti options {sorted(unknown)}")
-    old = dict(_override)
-    _override.update({k: v for k, v in kw.items() if v is not None})
-    try:
-        yield
-    finally:
-        _override.clear()
-        _override.update(old)
+@dataclasses.dataclass(frozen=True)
+class RtiOptions:
+    """The rti build options: DEFAULTS and OSQP_SETTINGS with some keys overridden.
 
+    Frozen and hashable so that one options object describes one build; ``opts[key]`` is the
+    overridden value, else the default.
+    """
 
-def _opt(key):
-    return _override.get(key, DEFAULTS.get(key, OSQP_SETTINGS.get(key)))
+    overrides: tuple = ()
+
+    @classmethod
+    def make(cls, **kw) -> "RtiOptions":
+        """Options with ``kw`` overriding the defaults (``None`` values are ignored).
+
+        Raises
+        ------
+        SpecError
+            For a key that is neither in DEFAULTS nor in OSQP_SETTINGS, or a budget out of range.
+        """
+        unknown = sorted(set(kw) - set(DEFAULTS) - set(OSQP_SETTINGS))
+        if unknown:
+            raise SpecError("rti option", f"unknown rti option(s) {unknown}; known: "
+                            f"{sorted(set(DEFAULTS) | set(OSQP_SETTINGS))}")
+        opts = cls(tuple(sorted((k, v) for k, v in kw.items() if v is not None)))
+        if int(opts["iterations"]) < 1 or int(opts["startup_iterations"]) < 1:
+            raise SpecError("rti option", "rti iterations and startup iterations must be >= 1")
+        if not 1 <= int(opts["rti_first_attempt_budget"]) <= int(opts["rti_step_budget"]):
+            raise SpecError("rti option", "the rti ADMM budgets need 1 <= rti_first_attempt_budget <= rti_step_budget")
+        return opts
+
+    def __getitem__(self, key):
+        return dict(self.overrides).get(key, DEFAULTS.get(key, OSQP_SETTINGS.get(key)))
 
 
 # ----------------------------------------------------------------------------- the QP
@@ -307,14 +321,15 @@ class RtiQP:
 
 # ----------------------------------------------------------------------------- OSQP code generation
 
-def _osqp_codegen(qp: RtiQP, out_dir: Path, prefix: str, prm0: np.ndarray, z0: np.ndarray) -> None:
+def _osqp_codegen(qp: RtiQP, out_dir: Path, prefix: str, prm0: np.ndarray, z0: np.ndarray,
+                  opts: RtiOptions) -> None:
     import osqp
 
     A = qp.A_matrix(z0, prm0)
     A.data[A.data == 0.0] = 1.0   # keep every structural entry in the pattern (values replaced at run time)
     l = np.concatenate([np.full(qp.ng, -1.0), qp.lb_bounds])
     u = np.concatenate([np.full(qp.ng, 1.0), qp.ub_bounds])
-    settings = {k: _opt(k) for k in OSQP_SETTINGS}
+    settings = {k: opts[k] for k in OSQP_SETTINGS}
     solver = osqp.OSQP()
     solver.setup(P=qp.P, q=np.zeros(qp.nz), A=A, l=l, u=u, **settings)
     with tempfile.TemporaryDirectory(prefix="pacgen-osqp-") as tmp:
@@ -353,17 +368,15 @@ def _osqp_sources(out_dir: Path) -> list:
 
 # ----------------------------------------------------------------------------- files
 
-def generate_rti(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal | None = None) -> list:
+def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal | None = None,
+             options: RtiOptions | None = None) -> list:
     """Write the rti backend's sources into ``out_dir``; returns the written file names."""
     terminal = terminal or design_terminal(problem)
     ocp = OCP(problem, terminal)
     p = problem
-    iterations, startup = int(_opt("iterations")), int(_opt("startup_iterations"))
-    if iterations < 1 or startup < 1:
-        raise SolverError("rti iterations and startup iterations must be >= 1")
-    if not 1 <= int(_opt("rti_first_attempt_budget")) <= int(_opt("rti_step_budget")):
-        raise SolverError("the rti ADMM budgets need 1 <= rti_first_attempt_budget <= rti_step_budget")
-    qp = RtiQP(ocp, prefix, _opt("rho_prox"), _opt("slack_penalty"), _opt("tangent"))
+    opts = options if options is not None else RtiOptions.make()
+    iterations, startup = int(opts["iterations"]), int(opts["startup_iterations"])
+    qp = RtiQP(ocp, prefix, opts["rho_prox"], opts["slack_penalty"], opts["tangent"])
     model = ocp.model
     useq = ca.SX.sym("useq", p.horizon * p.nu)
     guess = ca.Function(f"{prefix}_cs_guess", [useq, ocp.p_sym], [ocp.rollout_expr(useq, ocp.p_sym)])
@@ -373,7 +386,7 @@ def generate_rti(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
     xe = ca.SX.sym("xe", p.ne)
     sensing = ca.Function(f"{prefix}_cs_sensing", [x, u, xe], model.sensing(x, u, xe))
     sigma_ref = cg.sigma_ref_function(model, f"{prefix}_cs_sigma_ref")
-    cg._check_sigma_ref(model, sigma_ref)
+    cg.check_sigma_ref(model, sigma_ref)
     funcs = {"qpdata": qp.qpdata, "guess": guess, "cost": qp.cost, "term": qp.terminal_rows, "estimator": estimator,
              "sigma_ref": sigma_ref, "sensing": sensing,
              "stage1": fallback.first_stage_function(ocp, f"{prefix}_cs_stage1")}
@@ -386,7 +399,7 @@ def generate_rti(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
     gen.generate(str(out_dir) + "/")
     # OSQP workspace generated at the problem's default scenario (values are replaced at run time)
     prm0 = ocp.pack_params(p.x0, p.mu0, p.Sigma0, p.r_x, p.r_u, model.sigma_ref(p.r_x, p.r_u, p.mu0))
-    _osqp_codegen(qp, out_dir, prefix, prm0, np.r_[ocp.forward_guess(prm0), np.zeros(qp.nsl)])
+    _osqp_codegen(qp, out_dir, prefix, prm0, np.r_[ocp.forward_guess(prm0), np.zeros(qp.nsl)], opts)
 
     sizes = {k: max(1, max(int(getattr(f, f"sz_{k}")()) for f in funcs.values())) for k in ("arg", "res", "iw", "w")}
     nav = len(qp.var_idx)
@@ -398,7 +411,7 @@ def generate_rti(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
                     "is static storage of the library, shared by all workspaces; every solve reloads it "
                     "completely, so several workspaces may be used in turn but never concurrently: call the "
                     "functions of one library from one thread at a time.",
-        backend_defines=_backend_defines(prefix, qp, iterations, startup),
+        backend_defines=_backend_defines(prefix, qp, iterations, startup, opts),
         workspace_members=_workspace_members(sizes, qp, ocp, prefix))
     files = {f"{prefix}.h": cg.render("header.h", **values)}
     var_idx = np.array(qp.var_idx, dtype=int)
@@ -415,9 +428,9 @@ def generate_rti(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
                 fallback=cg.fallback_source(funcs["stage1"], prefix, f"call({prefix}_cs_stage1, ws)",
                                             lost_plan="        ws->has_plan = 0;\n"),
                 iterations=iterations, startup_iterations=startup,
-                max_iter_startup=int(_opt("max_iter")), max_iter_rti=int(_opt("rti_max_iter")),
-                first_pass=int(_opt("rti_first_pass")), step_budget=int(_opt("rti_step_budget")),
-                first_attempt_budget=int(_opt("rti_first_attempt_budget")), accept_prim_res="%.17g" % float(_opt("rti_accept_prim_res")), check_termination=int(_opt("check_termination")),
+                max_iter_startup=int(opts["max_iter"]), max_iter_rti=int(opts["rti_max_iter"]),
+                first_pass=int(opts["rti_first_pass"]), step_budget=int(opts["rti_step_budget"]),
+                first_attempt_budget=int(opts["rti_first_attempt_budget"]), accept_prim_res="%.17g" % float(opts["rti_accept_prim_res"]), check_termination=int(opts["check_termination"]),
                 sensing_sz_arg=max(1, sensing.sz_arg()), sensing_sz_res=max(1, sensing.sz_res()),
                 sensing_sz_iw=max(1, sensing.sz_iw()), sensing_sz_w=max(1, sensing.sz_w()))
     files[f"{prefix}.c"] = cg.glue_source("rti_glue.c", glue)
@@ -434,13 +447,13 @@ def generate_rti(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
         "prefix": prefix, "nw": qp.nw, "qp_variables": qp.nz, "slacks": qp.nsl, "ng": qp.ng, "np": ocp.np_, "qp_rows": qp.m, "nnz_A": qp.nnzA,
         "nnz_A_varying": nav, "nnz_P": int(qp.P.nnz), "rti": {"iterations": iterations,
                                                                "startup_iterations": startup,
-                                                               "rho_prox": float(_opt("rho_prox")),
-                                                               "rti_max_iter": int(_opt("rti_max_iter")),
-                                                               "rti_first_pass": int(_opt("rti_first_pass")),
-                                                               "rti_step_budget": int(_opt("rti_step_budget")),
-                                                               "rti_first_attempt_budget": int(_opt("rti_first_attempt_budget")),
-                                                               "tangent": str(_opt("tangent"))},
-        "osqp_settings": {k: _opt(k) for k in OSQP_SETTINGS},
+                                                               "rho_prox": float(opts["rho_prox"]),
+                                                               "rti_max_iter": int(opts["rti_max_iter"]),
+                                                               "rti_first_pass": int(opts["rti_first_pass"]),
+                                                               "rti_step_budget": int(opts["rti_step_budget"]),
+                                                               "rti_first_attempt_budget": int(opts["rti_first_attempt_budget"]),
+                                                               "tangent": str(opts["tangent"])},
+        "osqp_settings": {k: opts[k] for k in OSQP_SETTINGS},
         "sigma_r_uses_mu": bool(model.sensing_uses_xe)})
     for name, text in files.items():
         (out_dir / name).write_text(text)
@@ -454,8 +467,8 @@ def _ifmt(a) -> str:
     return ", ".join(str(int(v)) for v in a) if a.size else "0"
 
 
-def _backend_defines(P: str, qp: RtiQP, iterations: int, startup: int) -> str:
-    s = {k: _opt(k) for k in OSQP_SETTINGS}
+def _backend_defines(P: str, qp: RtiQP, iterations: int, startup: int, opts: RtiOptions) -> str:
+    s = {k: opts[k] for k in OSQP_SETTINGS}
     soft = (f" * The rows of (9) and (8h) are softened with slacks s >= 0 and the exact penalty {qp.slack_penalty:g} sum(s);\n"
             f" * a step whose slacks exceed 1e-6 returns {P}_ITERATION_LIMIT.\n") if qp.nsl else ""
     return f"""#define {P}_NW {qp.nw}   /* decision vector of (8) */
@@ -465,19 +478,19 @@ def _backend_defines(P: str, qp: RtiQP, iterations: int, startup: int) -> str:
 #define {P}_RTI_STARTUP_ITERATIONS {startup}   /* default QPs of the first solve after init/set_reference */
 /* After a lost plan (N failed steps in a row) a step runs {P}_RTI_ITERATIONS QPs from the terminal
  * controller's rollout instead, so that its time stays bounded. */
-/* RTI QP (docs/rti.md): proximal weight rho_prox = {float(_opt('rho_prox')):g} on ||z - z_bar||^2.
+/* RTI QP (docs/rti.md): proximal weight rho_prox = {float(opts['rho_prox']):g} on ||z - z_bar||^2.
  * OSQP {_osqp_version()} settings, chosen by measurement (docs/rti.md): rho = {s['rho']:g} (fixed,
  * adaptive_rho = {int(bool(s['adaptive_rho']))}: no refactorization inside a solve), sigma = {s['sigma']:g},
  * alpha = {s['alpha']:g}, eps_abs = {s['eps_abs']:g}, eps_rel = {s['eps_rel']:g}, at most {s['max_iter']} ADMM
- * iterations per start-up QP and {int(_opt('rti_max_iter'))} per QP of a warm-started RTI step, and
- * {int(_opt('rti_step_budget'))} per QP for all attempts of one step together ({int(_opt('rti_first_attempt_budget'))} for the first, with (8h)):
- * this bounds the step time. Termination tested after every iteration for the first {int(_opt('rti_first_pass'))} ADMM
+ * iterations per start-up QP and {int(opts['rti_max_iter'])} per QP of a warm-started RTI step, and
+ * {int(opts['rti_step_budget'])} per QP for all attempts of one step together ({int(opts['rti_first_attempt_budget'])} for the first, with (8h)):
+ * this bounds the step time. Termination tested after every iteration for the first {int(opts['rti_first_pass'])} ADMM
  * iterations of an RTI QP, then every {s['check_termination']}; check_dualgap = 0, scaling = {s['scaling']}
  * (no re-equilibration at each matrix update), warm start from the shifted previous primal/dual.
 {soft} * Statuses of the rti backend: {P}_OK when every QP of the step was solved to these tolerances (the
  * plan is then one real-time iteration of (8), which converges over the sampling times, not necessarily
  * its exact solution); {P}_ITERATION_LIMIT when a QP stopped at its cap with a primal residual below
- * {float(_opt('rti_accept_prim_res')):g} (plan used); {P}_SOLVER_FAILED when a QP was infeasible or did not
+ * {float(opts['rti_accept_prim_res']):g} (plan used); {P}_SOLVER_FAILED when a QP was infeasible or did not
  * converge (e.g. a linearization of the tightening (9) that is infeasible although (8) is feasible,
  * docs/rti.md), with the fallback input of the table below. */
 struct {P}_workspace;

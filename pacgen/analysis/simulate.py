@@ -15,32 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from pacgen.model import Model
-from pacgen.spec import Problem
-
-
-def _sqrt_psd(S: np.ndarray) -> np.ndarray:
-    """A square root M with M M^T = S for a PSD S (eigen-based, so singular S is fine)."""
-    w, V = np.linalg.eigh(S)
-    return V * np.sqrt(np.clip(w, 0.0, None))
-
-
-@dataclasses.dataclass(frozen=True)
-class Noise:
-    """Every random draw of one closed-loop run, so a second controller can replay it exactly."""
-
-    xe0: np.ndarray      # true initial environment state
-    psi: np.ndarray      # steps x npsi process noise of (19a)
-    zeta: np.ndarray     # steps x nzeta measurement noise of (19b)
-
-    @classmethod
-    def draw(cls, problem: Problem, steps: int, seed: int, xe0=None) -> "Noise":
-        rng = np.random.default_rng(seed)
-        z0 = rng.standard_normal(problem.ne)
-        if xe0 is None:
-            xe0 = problem.xe if problem.xe is not None else problem.mu0 + _sqrt_psd(problem.Sigma0) @ z0
-        psi = problem.mu_psi + rng.standard_normal((steps, problem.npsi)) @ _sqrt_psd(problem.Sigma_psi).T
-        zeta = problem.mu_zeta + rng.standard_normal((steps, problem.nzeta)) @ _sqrt_psd(problem.Sigma_zeta).T
-        return cls(np.asarray(xe0, float), psi, zeta)
+from pacgen.problem.scenario import Noise
+from pacgen.problem.spec import Problem
 
 
 @dataclasses.dataclass
@@ -107,7 +83,8 @@ def simulate(problem: Problem, controller, steps: int | None = None, seed: int |
         u = np.asarray(res.u, float)
         C, D = model.sensing_np(x, u, xe)
         y = C @ xe + D @ noise.zeta[k]                       # (19b), true environment
-        Sigma_r = model.sigma_ref(r_x, r_u, mu) if model.sensing_uses_xe or k == 0 else Sigma_r
+        if model.sensing_uses_xe or k == 0:
+            Sigma_r = model.sigma_ref(r_x, r_u, mu)
         for key, val in (("x", x), ("u", u), ("mu", mu), ("Sigma", Sigma), ("xe", xe), ("y", y),
                          ("status", res.status), ("iterations", res.iterations),
                          ("solve_time_s", res.solve_time_s), ("cost", res.cost),

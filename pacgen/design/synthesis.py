@@ -39,11 +39,11 @@ import numpy as np
 import scipy.linalg
 from scipy.optimize import linprog, minimize
 
-from pacgen import sets
-from pacgen.errors import DesignError, SpecError
-from pacgen.model import Model, vech_np
-from pacgen.ocp import Terminal
-from pacgen.spec import Problem
+from pacgen.design import sets
+from pacgen.design.ingredients import Terminal
+from pacgen.errors import DesignError
+from pacgen.model import Model
+from pacgen.problem.spec import Problem
 
 TAU = 1e-2           # (23b) is met with slack TAU * S_c
 EPS_P = 1e-2         # (23c): P_c solves the Lyapunov equation with (1 + EPS_P)(Q + K^T R K + M_c)
@@ -64,7 +64,7 @@ def lqr_gain(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
     try:
         P = scipy.linalg.solve_discrete_are(A, B, Q, R)
     except (np.linalg.LinAlgError, ValueError) as exc:
-        raise DesignError(f"no LQR terminal controller: the DARE of (A, B, Q_c, R_c) has no solution ({exc})")
+        raise DesignError(f"no LQR terminal controller: the DARE of (A, B, Q_c, R_c) has no solution ({exc})") from exc
     K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
     K[np.abs(K) < 1e-14 * max(1.0, np.max(np.abs(K)))] = 0.0  # exact zeros for inputs without effect
     return K, P
@@ -215,7 +215,7 @@ class Domain:
 
 # ----------------------------------------------------------------------------- symbolic pieces
 
-def _eval_map(f: ca.Function, *args):
+def eval_map(f: ca.Function, *args):
     """Evaluate a CasADi function column-wise on n points (args: arrays n x dim)."""
     n = args[0].shape[0]
     out = f.map(n)(*[np.asarray(a, float).T for a in args])
@@ -224,7 +224,7 @@ def _eval_map(f: ca.Function, *args):
     return np.asarray(out)
 
 
-class _Sym:
+class Symbols:
     """Lambda(x, u) and R-bar(x, u) of (20), (23a) as CasADi functions."""
 
     def __init__(self, problem: Problem, K_f, F_f):
@@ -269,16 +269,16 @@ class _Sym:
             Sr = np.tile(self.sigma_r(r[0], mu[0]).T.ravel(), (n, 1))
         else:
             Sr = np.array([self.sigma_r(r[i], mu[i]).T.ravel() for i in range(n)])
-        out = _eval_map(self.rbar_sq, x, r, mu, Sr)
+        out = eval_map(self.rbar_sq, x, r, mu, Sr)
         return np.asarray(out).ravel()
 
     def lam(self, x, r, mu):
-        return np.asarray(_eval_map(self.lam_fro, x, r, mu)).ravel()
+        return np.asarray(eval_map(self.lam_fro, x, r, mu)).ravel()
 
 
 # ----------------------------------------------------------------------------- Corollary 3
 
-def _theta_lambda(sym: _Sym, dom: Domain, V) -> float:
+def _theta_lambda(sym: Symbols, dom: Domain, V) -> float:
     """theta_Lambda = max over Z_f of ||Lambda(x, kappa_f(x, r))||_F^2 (Corollary 3): exact when
     Lambda is constant, else the max over vertices and samples refined by a local optimization."""
     x, r, mu = dom.split(V[:1])
@@ -295,7 +295,7 @@ def _theta_lambda(sym: _Sym, dom: Domain, V) -> float:
     return best
 
 
-def _quadratic_bound(problem, sym: _Sym, dom: Domain, V_fit, seed=1):
+def _quadratic_bound(problem, sym: Symbols, dom: Domain, V_fit, seed=1):
     """m_unit >= 0 with (x - r^x)^T m_unit (x - r^x) >= ||R-bar||_F^2 on Z_f, for (23a).
 
     An LP over the entries of m_unit (minimizing tr(Y m_unit), Y = sum_k A_K^k A_K^k^T, i.e. the
@@ -303,7 +303,7 @@ def _quadratic_bound(problem, sym: _Sym, dom: Domain, V_fit, seed=1):
     of Z_f plus points close to r^x in many directions (the ratio's limit there is a squared
     directional derivative). Cutting planes enforce m_unit >= 0; the violation is then maximized
     over the polytope (SLSQP from the worst points) and any violating point added, and finally
-    m_unit is inflated by (1 + M_SAFETY) and verified by dense sampling in :func:`_verify_23a`.
+    m_unit is inflated by (1 + M_SAFETY) and verified by dense sampling in :func:`verify_23a`.
     """
     p = problem
     nx = p.nx
@@ -382,7 +382,7 @@ def _quadratic_bound(problem, sym: _Sym, dom: Domain, V_fit, seed=1):
     return (1.0 + M_SAFETY) * M, len(V)
 
 
-def _verify_23a(problem, sym: _Sym, dom: Domain, m_unit, V):
+def verify_23a(problem, sym: Symbols, dom: Domain, m_unit, V):
     """min over V of (x~^T M x~ - ||R-bar||^2) / ||x~||^2 (per unit W_c (1 + rho)), and the worst ratio."""
     x, r, mu = dom.split(V)
     F = sym.rbar(problem, x, r, mu)
@@ -445,7 +445,7 @@ def _synthesize(problem: Problem) -> Design:
     A_K = p.A + p.B @ K
     box = mu_box(p)
     dom = Domain(p, o, box)
-    sym = _Sym(p, K, F)
+    sym = Symbols(p, K, F)
     notes = [NOTE_PROBABILITY]
     if box is not None:
         notes.append("C^e/D^e involve xe (evaluated at mu^e): Corollary 3 is certified for estimates in "
@@ -478,214 +478,13 @@ def _synthesize(problem: Problem) -> Design:
                   sources=sources, m_unit=m_unit, terminal=term, notes=tuple(notes))
 
 
-def _fmt(v):
-    return ", ".join(f"{float(a):.4g}" for a in np.atleast_1d(v))
-
-
 # ----------------------------------------------------------------------------- Assumptions 2-3
-
-def _random_psd(rng, n, count, scale):
-    """count random PSD matrices with eigenvalues uniform in [0, scale]."""
-    out = np.empty((count, n, n))
-    for k in range(count):
-        Qm, _ = np.linalg.qr(rng.standard_normal((n, n)))
-        out[k] = (Qm * rng.uniform(0.0, scale, n)) @ Qm.T
-    return out
-
-
-def _assumption_samples(problem: Problem, seed: int):
-    p = problem
-    rng = np.random.default_rng(seed)
-    box = mu_box(p)
-    xlo = np.where(np.isfinite(p.x_min), p.x_min, -10.0)
-    xhi = np.where(np.isfinite(p.x_max), p.x_max, 10.0)
-    ulo = np.where(np.isfinite(p.u_min), p.u_min, -10.0)
-    uhi = np.where(np.isfinite(p.u_max), p.u_max, 10.0)
-    n = N_ASSUME
-    x = rng.uniform(xlo, xhi, (n, p.nx))
-    u = rng.uniform(ulo, uhi, (n, p.nu))
-    if box is None:
-        mu = np.tile(p.mu0, (n, 1)) + rng.standard_normal((n, p.ne)) * np.sqrt(np.diag(p.Sigma0))
-    else:
-        mu = rng.uniform(box[0], box[1], (n, p.ne))
-    scale = 2.0 * max(float(np.max(np.linalg.eigvalsh(p.Sigma0))), 1e-6)
-    Sig = _random_psd(rng, p.ne, n, scale)
-    return rng, x, u, mu, Sig
-
-
-def _gamma_rows(m: Model, mu, S):
-    """gamma(M) of (9) at n points: S are n x ne x ne."""
-    s = np.array([vech_np(Si) for Si in S])
-    return np.asarray(_eval_map(m.gamma, mu, s)).T
-
-
-def _step(m: Model, f, x, u, mu, S):
-    from pacgen.model import unvech_np
-
-    s = np.array([vech_np(Si) for Si in S])
-    out = np.asarray(_eval_map(f, x, u, mu, s)).T
-    return np.array([unvech_np(o, m.problem.ne) for o in out])
-
-
-def assumption2_margin(problem: Problem, seed: int = 5) -> float:
-    """Assumption 2, covariance part: gamma(g-hat(M, x, u)) - gamma(g(M, y, x, u)) >= 0 over sampled
-    (x, u) in X x U, Sigma >= 0 and mu, with both means at the prediction (6a) (Assumption 1: the
-    estimator is unbiased; the innovation is what the probability prod(1 - eps_i) covers).
-    Returns the smallest difference over samples and constraints."""
-    p, m = problem, Model(problem)
-    _, x, u, mu, S = _assumption_samples(p, seed)
-    S_est = _step(m, m.covariance_step, x, u, mu, S)        # (20b)
-    S_hat = _step(m, m.predictor_step, x, u, mu, S)         # (6b) with Sigma^y
-    mu_n = mu @ p.Ae.T + p.Be @ p.mu_psi
-    return float(np.min(_gamma_rows(m, mu_n, S_hat) - _gamma_rows(m, mu_n, S_est)))
-
-
-def assumption3_margin(problem: Problem, seed: int = 6) -> float:
-    """Assumption 3 (monotonicity), in the form the proof of Theorem 1 uses it: for pairs
-    M1 = (mu, Sigma + Delta), M2 = (mu, Sigma) with Delta >= 0 (so gamma(M1) >= gamma(M2)),
-    gamma(g-hat(M1, x, u)) - gamma(g-hat(M2, x, u)) >= 0 over sampled (x, u, mu, Sigma, Delta).
-
-    The literal statement (any pair ordered by gamma) fails for every covariance-contracting
-    predictor (a pair with the larger mean offset and zero covariance against one with large
-    covariance), and the pairs the proof compares, (M_{k+1}, M-hat_{1|k}), have the same predicted
-    mean and Loewner-ordered covariances (Sigma_{k+1} <= Sigma-hat_{1|k} since L Sigma^y L^T >= 0).
-    Returns the smallest difference."""
-    p, m = problem, Model(problem)
-    rng, x, u, mu, S = _assumption_samples(p, seed)
-    scale = 2.0 * max(float(np.max(np.linalg.eigvalsh(p.Sigma0))), 1e-6)
-    Delta = _random_psd(rng, p.ne, len(S), scale)
-    g1 = _gamma_rows(m, mu, _step(m, m.predictor_step, x, u, mu, S + Delta))
-    g2 = _gamma_rows(m, mu, _step(m, m.predictor_step, x, u, mu, S))
-    return float(np.min(g1 - g2))
-
-
-def corollary2_margins(problem: Problem, d: Design, seed: int = 7):
-    """Informational: gamma(M) - gamma(g-hat(M, x, kappa_f(x, r))) on Z_f (Corollary 2's predictor
-    condition), (a) for Sigma >= Sigma-hat^r (the predictor's steady state at the reference) and
-    (b) for all sampled Sigma. (a) >= 0 means the tightening never grows under kappa_f from above
-    its steady state; (b) < 0 means that from below it grows back toward gamma(mu, Sigma-hat^r)."""
-    p, m = problem, Model(problem)
-    dom = Domain(p, d.o_inf, d.mu_box)
-    V = dom.sample(N_ASSUME, seed)
-    x, r, mu = dom.split(V)
-    u = x @ d.K_f.T + r @ d.F_f.T
-    rng = np.random.default_rng(seed)
-    scale = 2.0 * max(float(np.max(np.linalg.eigvalsh(p.Sigma0))), 1e-6)
-    Shr = _predictor_steady_state(p, m)
-    out = []
-    for base in (Shr, np.zeros((p.ne, p.ne))):
-        S = base + _random_psd(rng, p.ne, len(V), scale)
-        g0 = _gamma_rows(m, mu, S)
-        g1 = _gamma_rows(m, mu @ p.Ae.T + p.Be @ p.mu_psi, _step(m, m.predictor_step, x, u, mu, S))
-        out.append(float(np.min(g0 - g1)))
-    return out
-
-
-def _predictor_steady_state(p: Problem, m: Model):
-    """Sigma-hat^r: fixed point of the predictor (6b) at the reference (iterated from Sigma^r)."""
-    S = m.sigma_ref(p.r_x, p.r_u, p.mu0)
-    for _ in range(2000):
-        S_next = np.asarray(m.predictor_step(p.r_x, p.r_u, p.mu0, vech_np(S))).ravel()
-        from pacgen.model import unvech_np
-
-        S_next = unvech_np(S_next, p.ne)
-        if np.max(np.abs(S_next - S)) < 1e-14:
-            break
-        S = S_next
-    return S
 
 
 # ----------------------------------------------------------------------------- certificate
 
-@dataclasses.dataclass
-class Condition:
-    name: str
-    margin: float
-    passed: bool
-    detail: str = ""
-
-    def to_dict(self):
-        return {"name": self.name, "margin": self.margin, "passed": self.passed}
 
 
-def certificate(problem: Problem) -> tuple[Design, list[Condition], list[str]]:
-    """Every condition of the stabilizing design with its numerical margin (>= 0 passes)."""
-    p = problem
-    d = synthesize(p)
-    o, K = d.o_inf, d.K_f
-    A_K = p.A + p.B @ K
-    conds = []
 
-    def add(name, margin, detail="", passed=None):
-        margin = float(margin)
-        ok = (margin >= -CHECK_TOL) if passed is None else passed
-        conds.append(Condition(name, margin, bool(ok and np.isfinite(margin)), detail))
-
-    radius = max(abs(np.linalg.eigvals(A_K)))
-    add("(13) terminal controller: A + B K_f Schur stable (1 - spectral radius)", 1.0 - radius,
-        f"K_f {'given' if p.K_f is not None else 'LQR of (A, B, Q_c, R_c)'}")
-    res = steady_state_residual(p, K, d.F_f, o.ref)
-    add("(13) F_f: every admissible reference is the closed-loop steady state (-residual)", -res,
-        passed=res <= 1e-9)
-    adm = sets.admissibility_margins(p, K, o)
-    add("(14) O_inf admissible: X, U and chance rows (9) hold on O_inf (one LP per row)", adm.min(),
-        f"{len(adm)} rows")
-    inv = sets.invariance_margins(o)
-    add("(14) O_inf positively invariant under (11a), (13) (one LP per row)", inv.min(),
-        f"{o.n_rows} rows, determination index {o.index}")
-    cheb = sets.chebyshev_center(*d.o_inf.slice(o.eta_lo, np.concatenate([p.r_x, p.r_u])))[1]
-    add("(14) O_inf(eta) has an interior at the reference (Chebyshev radius, eta <= eta_lo)", cheb)
-    if d.applicable:
-        dom = Domain(p, o, d.mu_box)
-        V = np.vstack([dom.vertices(), dom.sample(N_VERIFY, seed=2024)])
-        rel, worst = _verify_23a(p, _Sym(p, K, d.F_f), dom, d.m_unit, V)
-        factor = d.W_c * (1.0 + d.rho)
-        lam_min = float(np.min(np.linalg.eigvalsh(d.M_c)))
-        add("(23a) x~' M_c x~ >= W_c (1 + rho) ||R-bar||_F^2 on Z_f (min slack / ||x~||^2, "
-            f"{len(V)} points) and M_c >= 0", min(factor * rel, lam_min + 0.0) if lam_min < 0 else factor * rel,
-            f"largest sampled ratio ||R-bar||^2 / bound = {worst:.4g}")
-        t = d.theta_Lambda ** 2
-        add("(23b) S_c <= W_c [1 - (1 + 1/rho) theta_Lambda^2]", d.W_c * (1.0 - (1.0 + 1.0 / d.rho) * t) - d.S_c,
-            d.reason)
-    else:
-        add("(23a) quadratic bound of the perception-cost increase", float("nan"), d.reason, passed=False)
-        add("(23b) S_c <= W_c [1 - (1 + 1/rho) theta_Lambda^2]", float("nan"), d.reason, passed=False)
-    Z = K.T @ p.R @ K + p.Q + d.M_c + A_K.T @ d.P_c @ A_K
-    add("(23c) P_c >= K_f' R_c K_f + Q_c + M_c + A_K' P_c A_K (min eigenvalue of the difference)",
-        float(np.min(np.linalg.eigvalsh(0.5 * ((d.P_c - Z) + (d.P_c - Z).T)))))
-    add("(23c) P_c > 0 (min eigenvalue)", float(np.min(np.linalg.eigvalsh(d.P_c))) - 0.0,
-        passed=bool(np.min(np.linalg.eigvalsh(d.P_c)) > 0))
-    add(f"Assumption 2 (sampled, {N_ASSUME}): gamma(g-hat) >= gamma(g), covariance part", assumption2_margin(p))
-    add(f"Assumption 3 (sampled, {N_ASSUME}): gamma(g-hat) monotone in Sigma (Loewner)", assumption3_margin(p))
-    notes = list(d.notes)
-    try:
-        a, b = corollary2_margins(p, d)
-        notes.append(f"Corollary 2 predictor condition gamma(g-hat(M, x, kappa_f)) <= gamma(M) on Z_f (info): "
-                     f"margin {a:.3g} for Sigma >= Sigma-hat^r, {b:.3g} over all sampled Sigma"
-                     + (" (below its steady state the tightening grows back toward gamma(mu, Sigma-hat^r) "
-                        "under kappa_f; Lemma 1 still applies wherever the shifted candidate is feasible)"
-                        if b < 0 else ""))
-    except (DesignError, SpecError) as exc:  # pragma: no cover - informational only
-        notes.append(f"Corollary 2 predictor condition: not evaluated ({exc})")
-    return d, conds, notes
-
-
-def to_json(d: Design, conds: list[Condition], notes: list[str]) -> dict:
-    def arr(a):
-        return np.asarray(a, float).tolist()
-
-    Hx, Hr, He, h = d.o_inf.terminal_rows()
-    return {
-        "conditions": [{**c.to_dict(), "margin": _num(c.margin)} for c in conds],
-        "K_f": arr(d.K_f), "F_f": arr(d.F_f), "P_c": arr(d.P_c), "M_c": arr(d.M_c),
-        "W_c": _num(d.W_c), "S_c": d.S_c, "rho": _num(d.rho), "theta_Lambda": _num(d.theta_Lambda),
-        "o_inf_rows": d.o_inf.n_rows, "o_inf_index": d.o_inf.index,
-        "terminal_rows": len(h), "eta_lo": arr(d.o_inf.eta_lo), "eta_hi": arr(d.o_inf.eta_hi),
-        "sources": d.sources, "notes": notes, "passed": all(c.passed for c in conds),
-    }
-
-
-def _num(v):
-    """JSON-safe float (NaN -> None)."""
-    v = float(v)
-    return v if np.isfinite(v) else None
+def _fmt(v):
+    return ", ".join(f"{float(a):.4g}" for a in np.atleast_1d(v))

@@ -12,8 +12,8 @@ from pathlib import Path
 import cffi
 import numpy as np
 
+from pacgen.controllers.result import SolveResult
 from pacgen.errors import SolverError
-from pacgen.ocp import SolveResult
 
 CDEF = """
 typedef struct {{ int status; int iterations; double cost; double solve_time_s; }} {P}_info;
@@ -118,6 +118,6 @@ class CController:
         return self.ffi.string(self._fn("status_message")(code)).decode()
 
 
-def load(directory: str | Path) -> CController:
-    """``pacgen.load(DIR)``: the controller compiled in DIR."""
+def load_controller(directory: str | Path) -> CController:
+    """``pacgen.load_controller(DIR)``: the controller compiled in DIR."""
     return CController(directory)

@@ -313,7 +313,7 @@ def output_rows(problem, K_f, ref: ReferenceSet):
     """The constraint set Y of (14) in deviation coordinates (x~, theta, eta): list of
     (row, rhs, original rhs, kind)."""
     p = problem
-    nx, nu, nc = p.nx, p.nu, p.nc
+    nx, _nu, nc = p.nx, p.nu, p.nc
     Gx, Gu = ref.G[:nx], ref.G[nx:]
     r0x, r0u = ref.r0[:nx], ref.r0[nx:]
     nth = ref.ntheta
@@ -362,7 +362,7 @@ def maximal_output_admissible_set(problem, K_f, F_f, ref: ReferenceSet) -> OInf:
     for a, b in constant:
         Hc.append(a)
         hc.append(b)
-    for a, b, orig, kind in varying:
+    for a, b, orig, _kind in varying:
         margin = SS_REL * max(abs(orig), np.linalg.norm(a))
         Hc.append(np.concatenate([np.zeros(nx), a[nx:]]))
         hc.append(b - margin)
@@ -456,7 +456,7 @@ def admissibility_margins(problem, K_f, o: OInf) -> np.ndarray:
     rows, nth = output_rows(p, K_f, ref)
     Gx, r0x = ref.G[:nx], ref.r0[:nx]
     out = []
-    for a, b, orig, kind in rows:
+    for a, b, _orig, _kind in rows:
         ax, ath, aeta = a[:nx], a[nx:nx + nth], a[nx + nth:]
         # plain coordinates: a x~ = a x - a r0x - a Gx theta
         c = np.concatenate([ax, ath - ax @ Gx, aeta])

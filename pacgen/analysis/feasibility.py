@@ -24,7 +24,7 @@ import weakref
 import casadi as ca
 import numpy as np
 
-from pacgen.spec import Problem
+from pacgen.problem.spec import Problem
 
 FEAS_TOL = 1e-6
 _SOLVERS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()

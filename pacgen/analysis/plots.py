@@ -8,7 +8,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from pacgen.spec import Problem  # noqa: E402
+from pacgen.problem.spec import Problem  # noqa: E402
 
 
 def closed_loop(problem: Problem, trajectories: list, path: str, region=None) -> None:

@@ -12,16 +12,17 @@ from collections import Counter
 
 import numpy as np
 
-from pacgen.ocp import ReferenceController
-from pacgen.simulate import Noise, simulate
-from pacgen.spec import Problem
+from pacgen import backends
+from pacgen.analysis.simulate import Noise, simulate
+from pacgen.controllers.reference import ReferenceController
+from pacgen.problem.spec import Problem
 
 TIGHT_IPOPT = {"ipopt.tol": 1e-12, "ipopt.bound_relax_factor": 0.0}
 # only where the tight solve fails (paper_state: P_c ~ 1e5 scales the cost badly) is the step
 # re-solved with IPOPT's acceptable level (1e-9): the other steps keep the tight optimum
 RETRY_IPOPT = {**TIGHT_IPOPT, "ipopt.acceptable_tol": 1e-9, "ipopt.acceptable_iter": 3}
-DU_TOLERANCE = {"nlp": 1e-5, "rti": 1e-3}
-FLOAT_DU_TOLERANCE = 1e-3     # `pacgen build --float`: ~7 significant digits through the SQP
+DU_TOLERANCE = {name: b.du_tolerance for name, b in backends.REGISTRY.items()}
+FLOAT_DU_TOLERANCE = backends.FLOAT_DU_TOLERANCE
 
 
 @dataclasses.dataclass

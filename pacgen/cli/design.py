@@ -11,8 +11,8 @@ import time
 
 import numpy as np
 
-from pacgen import spec
 from pacgen.errors import DesignError
+from pacgen.problem import spec
 
 
 def register(subparsers):

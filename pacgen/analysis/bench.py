@@ -25,33 +25,26 @@ from pathlib import Path
 
 import numpy as np
 
+from pacgen import backends
+from pacgen.analysis.simulate import Noise, simulate
 from pacgen.errors import SpecError
-from pacgen.simulate import Noise, simulate
-from pacgen.spec import Problem
-
-BACKENDS = ("reference", "nlp", "rti")
-
-
-def available_backends() -> list:
-    """The backends this installation can build ("rti" needs ``pacgen.codegen_rti``)."""
-    import importlib.util
-
-    return [b for b in BACKENDS if b != "rti" or importlib.util.find_spec("pacgen.codegen_rti") is not None]
+from pacgen.problem.spec import Problem
 
 
 def select_backends(choice) -> list:
-    """``--backend`` value(s) -> ordered list; "all" means every available backend."""
+    """``--backend`` value(s) -> ordered list of controller names; "all" means every one of the registry.
+
+    Raises
+    ------
+    SpecError
+        Naming ``--backend`` for an unknown name.
+    """
     names = [choice] if isinstance(choice, str) else list(choice)
-    if "all" in names:
-        return available_backends()
     out = []
     for n in names:
-        if n not in BACKENDS:
-            raise SpecError("--backend", f"unknown backend {n!r} (reference, nlp, rti, all)")
-        if n not in available_backends():
-            raise SpecError("--backend", f"backend {n!r} is not available in this version")
-        if n not in out:
-            out.append(n)
+        for b in backends.select(n, with_reference=True):
+            if b not in out:
+                out.append(b)
     return out
 
 
@@ -101,7 +94,7 @@ def machine_info(pinned=None) -> dict:
         "numpy": numpy.__version__,
         "casadi": casadi.__version__,
         "compiler": _compiler(),
-        "date_utc": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "date_utc": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
     }
     try:
         import osqp
@@ -149,7 +142,7 @@ class TimedReference:
     backend = name = "reference"
 
     def __init__(self, problem: Problem):
-        from pacgen.ocp import ReferenceController
+        from pacgen.controllers.reference import ReferenceController
 
         self.inner = ReferenceController(problem)
         self.r_x, self.r_u = self.inner.r_x, self.inner.r_u
@@ -211,12 +204,11 @@ def make_entry(problem: Problem, backend: str, build_dir: Path, cache: dict | No
     if backend == "reference":
         entry = Entry(backend, problem.horizon, TimedReference(problem))
     else:
-        from pacgen import codegen
-        from pacgen.runtime import load
+        from pacgen.controllers.cffi_loader import load_controller
 
-        built = codegen.build(problem, backend, build_dir / f"N{problem.horizon}")
+        built = backends.build(problem, backend, build_dir / f"N{problem.horizon}")
         lib_a = built.directory / f"lib{built.prefix}.a"
-        ctrl = load(built.directory)
+        ctrl = load_controller(built.directory)
         entry = Entry(backend, problem.horizon, ctrl, workspace_bytes=int(ctrl.workspace_size),
                       code_size=code_size(lib_a), library_bytes=built.library_bytes,
                       compile_time_s=built.compile_time_s)
@@ -267,7 +259,7 @@ def run(problem: Problem, backends, steps: int | None = None, repeat: int = 5, h
             if before is not None:
                 os.sched_setaffinity(0, before)
         results = []
-        for prob_n, entries in groups:
+        for _prob_n, entries in groups:
             ref = next((e for e in entries if e.backend == "reference"), None)
             ref_median = float(np.median(np.concatenate(ref.times))) * 1e6 if ref else None
             results.extend(e.row(ref_median) for e in entries)
@@ -331,8 +323,9 @@ def table(report: dict) -> str:
 
 def plot(report: dict, path: str) -> None:
     """Median (markers) and p90-p99 (bars) solve time against N, log-log, one line per backend."""
-    from pacgen import plots  # noqa: F401  (headless backend)
     import matplotlib.pyplot as plt
+
+    from pacgen.analysis import plots  # noqa: F401  (headless backend)
 
     fig, ax = plt.subplots(figsize=(6, 4.2))
     for b in dict.fromkeys(r["backend"] for r in report["results"]):

@@ -10,17 +10,17 @@ from __future__ import annotations
 import dataclasses
 import re
 import tomllib
+from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
-from typing import Callable, Union
 
 import numpy as np
 
 from pacgen.errors import SpecError
 
 NAME_RE = re.compile(r"^[a-z][a-z0-9_]*$")
-Entry = Union[float, str]
-Sensing = Union[tuple, Callable]  # tuple of tuples of Entry, or f(x, u, xe) -> CasADi matrix
+Entry = float | str
+Sensing = tuple | Callable  # tuple of tuples of Entry, or f(x, u, xe) -> CasADi matrix
 
 BUILTIN = ("paper_input", "paper_state", "paper_kalman")
 
@@ -46,6 +46,11 @@ def _frozen(a) -> np.ndarray:
     a = np.array(a, dtype=float)
     a.setflags(write=False)
     return a
+
+
+def _dimension(field: str, axis: int, what: str) -> property:
+    """A read-only dimension of the problem: ``getattr(problem, field).shape[axis]``."""
+    return property(lambda self: int(getattr(self, field).shape[axis]), doc=f"number of {what}")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -108,33 +113,14 @@ class Problem:
     steps: int
     seed: int
 
-    @property
-    def nx(self) -> int:
-        return self.A.shape[0]
-
-    @property
-    def nu(self) -> int:
-        return self.B.shape[1]
-
-    @property
-    def ne(self) -> int:
-        return self.Ae.shape[0]
-
-    @property
-    def nye(self) -> int:
-        return self.Sigma_y.shape[0]
-
-    @property
-    def nc(self) -> int:
-        return self.h_s.shape[0]
-
-    @property
-    def npsi(self) -> int:
-        return self.Be.shape[1]
-
-    @property
-    def nzeta(self) -> int:
-        return self.Sigma_zeta.shape[0]
+    # dimensions, read off the matrices that define them
+    nx = _dimension("A", 0, "states of (11)")
+    nu = _dimension("B", 1, "inputs of (11)")
+    ne = _dimension("Ae", 0, "environment states of (19)")
+    nye = _dimension("Sigma_y", 0, "environment measurements of (19b)")
+    nc = _dimension("h_s", 0, "chance constraints (4)")
+    npsi = _dimension("Be", 1, "process-noise entries psi of (19a)")
+    nzeta = _dimension("Sigma_zeta", 0, "measurement-noise entries zeta of (19b)")
 
     def replace(self, **changes) -> "Problem":
         """A new validated problem with some fields changed (e.g. horizon for a sweep)."""
@@ -170,7 +156,7 @@ def load(source: str | Path) -> Problem:
 
 
 def builtin_text(name: str) -> str:
-    return resources.files("pacgen.examples").joinpath(f"{name}.toml").read_text()
+    return resources.files("pacgen.problem.examples").joinpath(f"{name}.toml").read_text()
 
 
 def _read_source(source: str) -> tuple[str, str]:
@@ -366,7 +352,7 @@ def _parse_sensing(d, nx, nu, ne):
     """Parse every expression once so that a bad name or function fails at load time."""
     import casadi as ca
 
-    from pacgen import expr
+    from pacgen.problem import expr
 
     symbols = {"x": ca.SX.sym("x", nx), "u": ca.SX.sym("u", nu), "xe": ca.SX.sym("xe", ne)}
     for key in ("C", "D"):

@@ -1,0 +1,156 @@
+"""The backends stage: C code generation, one module per backend, and the one registry of them.
+
+Every consumer (the CLI, ``build``, ``validate``, ``bench``, ``montecarlo``, ``conformance``) reads
+``REGISTRY``; a new backend is one module with ``generate(problem, out_dir, prefix, terminal, ...)``
+and one entry here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+from pathlib import Path
+
+from pacgen.errors import SpecError
+
+
+@dataclasses.dataclass(frozen=True)
+class Backend:
+    """One code-generation backend.
+
+    ``du_tolerance`` is the largest |u_C - u_IPOPT| at which ``validate`` counts a step as agreeing;
+    ``float_capable`` whether ``precision="float"`` is supported; ``has_options`` whether the build
+    takes backend options (``options=`` of ``build``).
+    """
+
+    name: str
+    module: str
+    summary: str
+    du_tolerance: float
+    float_capable: bool
+    has_options: bool
+
+    def generator(self):
+        """The backend's ``generate`` function (its module is imported on first use)."""
+        return importlib.import_module(self.module).generate
+
+
+REGISTRY = {
+    "nlp": Backend("nlp", "pacgen.backends.nlp", "exact NLP: CasADi sqpmethod + qrqp, generated C",
+                   du_tolerance=1e-5, float_capable=True, has_options=False),
+    "rti": Backend("rti", "pacgen.backends.rti", "real-time iteration: one OSQP QP per step, generated C",
+                   du_tolerance=1e-3, float_capable=False, has_options=True),
+}
+NAMES = tuple(REGISTRY)
+REFERENCE = "reference"
+CONTROLLERS = (REFERENCE,) + NAMES   # what bench / montecarlo / validate can run
+FLOAT_DU_TOLERANCE = 1e-3            # precision="float": about 7 significant digits through the SQP
+
+
+def get(name: str, option: str = "--backend") -> Backend:
+    """The registered backend ``name``.
+
+    Raises
+    ------
+    SpecError
+        Naming ``option`` when ``name`` is not registered.
+    """
+    if name not in REGISTRY:
+        raise SpecError(option, f"unknown backend {name!r}; choose one of {', '.join(NAMES)}")
+    return REGISTRY[name]
+
+
+def select(choice: str, with_reference: bool = False, option: str = "--backend") -> list:
+    """The controller names that ``choice`` means: one name, or ``all``.
+
+    Parameters
+    ----------
+    choice : str
+        A backend name, ``reference`` (when ``with_reference``) or ``all``.
+    with_reference : bool
+        Whether the IPOPT reference counts as a choice (and is part of ``all``).
+
+    Returns
+    -------
+    list of str
+
+    Raises
+    ------
+    SpecError
+        For an unknown name, naming ``option``.
+    """
+    known = CONTROLLERS if with_reference else NAMES
+    if choice == "all":
+        return list(known)
+    if choice not in known:
+        raise SpecError(option, f"unknown backend {choice!r}; choose one of {', '.join(known)}, all")
+    return [choice]
+
+
+def build(problem, backend: str, out, prefix: str | None = None, compile: bool = True, terminal=None,
+          precision: str = "double", options=None):
+    """Generate (and compile) one backend into ``out/<prefix>/``.
+
+    Parameters
+    ----------
+    problem : Problem
+    backend : str
+        A name of ``REGISTRY``.
+    out : path-like
+        The parent folder; the controller goes to ``out/<prefix>/``.
+    prefix : str, optional
+        The C symbol prefix, ``<problem name>_<backend>`` by default.
+    compile : bool
+        Run the generated Makefile (static and shared library).
+    terminal : Terminal, optional
+        Terminal ingredients; designed from the problem when None.
+    precision : {"double", "float"}
+        Arithmetic of the generated solver (float only where the backend supports it).
+    options : RtiOptions or dict, optional
+        Backend options (rti only).
+
+    Returns
+    -------
+    BuildResult
+
+    Raises
+    ------
+    SpecError
+        Unknown backend, bad prefix, unsupported precision or options.
+    SolverError
+        Code generation or the compiler failed.
+    """
+    from pacgen.backends.common import (
+        BuildResult,
+        check_prefix,
+        compile_dir,
+        default_prefix,
+    )
+
+    spec = get(backend)
+    prefix = check_prefix(prefix or default_prefix(problem, backend))
+    if precision not in ("double", "float"):
+        raise SpecError("precision", f"{precision!r} is not one of double, float")
+    if precision == "float" and not spec.float_capable:
+        raise SpecError("--float", f"single precision is not available for the {backend} backend")
+    kwargs = {}
+    if spec.float_capable:
+        kwargs["precision"] = precision
+    if options is not None:
+        if not spec.has_options:
+            raise SpecError("options", f"the {backend} backend takes no build options")
+        if isinstance(options, dict):
+            from pacgen.backends.rti import RtiOptions
+
+            options = RtiOptions.make(**options)
+        kwargs["options"] = options
+    out_dir = Path(out) / prefix
+    files = spec.generator()(problem, out_dir, prefix, terminal, **kwargs)
+    seconds = compile_dir(out_dir, prefix) if compile else 0.0
+    lib = out_dir / f"lib{prefix}.a"
+    ws = 0
+    if compile:
+        from pacgen.controllers.cffi_loader import workspace_bytes
+
+        ws = workspace_bytes(out_dir)
+    return BuildResult(out_dir, prefix, files, seconds, lib.stat().st_size if lib.exists() else 0, ws)

@@ -1,0 +1,104 @@
+"""``pacgen build``: generate and compile the C controller(s), print the certificate, validate quickly."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from pacgen import backends
+from pacgen.cli.common import add_backend, add_spec
+from pacgen.errors import SpecError
+from pacgen.problem import spec
+
+
+def rti_options(args):
+    """The --rti-* options as a dict for ``backends.build`` (None when none is given).
+
+    Raises
+    ------
+    SpecError
+        Naming the flag of a value < 1.
+    """
+    values = {"iterations": getattr(args, "rti_iterations", None),
+              "startup_iterations": getattr(args, "rti_startup_iterations", None),
+              "rti_max_iter": getattr(args, "rti_admm_cap", None)}
+    flags = {"iterations": "--rti-iterations", "startup_iterations": "--rti-startup-iterations",
+             "rti_max_iter": "--rti-admm-cap"}
+    for key, v in values.items():
+        if v is not None and v < 1:
+            raise SpecError(flags[key], "must be a positive integer")
+    given = {k: v for k, v in values.items() if v is not None}
+    return given or None
+
+
+def build_options(backend: str, args):
+    """Backend options from the command line: the --rti-* flags for rti, none otherwise."""
+    return rti_options(args) if backends.get(backend).has_options else None
+
+
+def add_rti_arguments(p) -> None:
+    p.add_argument("--rti-iterations", type=int, metavar="K",
+                   help="rti backend: QP iterations per sampling time (default 1)")
+    p.add_argument("--rti-startup-iterations", type=int, metavar="K",
+                   help="rti backend: QP iterations at the first step (default 30)")
+    p.add_argument("--rti-admm-cap", type=int, metavar="N",
+                   help="rti backend: ADMM iterations per QP of an RTI step (default 100; bounds the step time)")
+
+
+def cmd_build(args) -> int:
+    from pacgen.analysis.validate import reference_runs, validate_backend
+    from pacgen.controllers.cffi_loader import load_controller
+
+    problem = spec.load(args.spec)
+    names = backends.select(args.backend)
+    if args.name and len(names) > 1:
+        raise SpecError("--name", "give --name only with a single --backend")
+    precision = "float" if args.float else "double"
+    out = Path(args.out)
+    results = []
+    for backend in names:
+        print(f"building {backend} backend of {problem.name} ...", file=sys.stderr, flush=True)
+        results.append(backends.build(problem, backend, out, args.name, precision=precision,
+                                      options=build_options(backend, args)))
+    for r in results:
+        print(f"{r.prefix}: {r.directory}/  ({len(r.files)} source files, lib{r.prefix}.a "
+              f"{r.library_bytes / 1024:.0f} KiB, workspace {r.workspace_bytes} B, "
+              f"compiled in {r.compile_time_s:.1f} s)")
+    _print_certificate(problem)
+    if not args.no_validate:
+        runs = reference_runs(problem, min(problem.steps, 15), 1)
+        for r in results:
+            rep = validate_backend(problem, load_controller(r.directory), runs)
+            print(f"quick validation of {r.prefix} ({rep.steps} steps vs IPOPT): max |du| = {rep.max_abs_du:.2e}, "
+                  f"closed-loop max |dx| = {rep.max_abs_dx_closed_loop:.2e}: "
+                  f"{'PASS' if rep.passed else 'FAIL'}")
+    return 0
+
+
+def _print_certificate(problem) -> None:
+    """One line of the Corollary 3 certificate (`pacgen design` prints it in full)."""
+    from pacgen.design import certificate
+    from pacgen.errors import DesignError
+
+    try:
+        _, conditions, _ = certificate(problem)
+    except DesignError as exc:
+        print(f"design certificate: no stabilizing design ({exc})")
+        return
+    failed = [c for c in conditions if not c.passed]
+    print(f"design certificate: {len(conditions) - len(failed)}/{len(conditions)} conditions pass"
+          + ("" if not failed else " (failing: " + "; ".join(c.name for c in failed) + ")")
+          + "; details: pacgen design")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("build", help="generate and compile the C controller(s)")
+    add_spec(p)
+    add_backend(p, "nlp")
+    p.add_argument("--out", default="generated", help="output directory (default generated/)")
+    p.add_argument("--name", help="C symbol prefix (default <name>_<backend>)")
+    p.add_argument("--float", action="store_true",
+                   help="nlp backend: compute in single precision (the API stays double)")
+    p.add_argument("--no-validate", action="store_true", help="skip the quick validation")
+    add_rti_arguments(p)
+    p.set_defaults(func=cmd_build)

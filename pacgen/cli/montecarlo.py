@@ -1,0 +1,72 @@
+"""``pacgen montecarlo``: the statistical check of the chance constraints (4) over many closed loops."""
+
+from __future__ import annotations
+
+import json
+
+from pacgen import backends
+from pacgen.analysis import mc_report
+from pacgen.analysis import statistics as mc_stats
+from pacgen.cli.common import add_backend, add_spec, log
+from pacgen.errors import SpecError
+from pacgen.problem import spec
+
+
+def cmd_montecarlo(args):
+    from pacgen.analysis import montecarlo
+
+    problem = spec.load(args.spec)
+    if args.tightening:
+        problem = problem.replace(options={**problem.options, "tightening": args.tightening})
+    if args.no_terminal_set:
+        problem = problem.replace(options={**problem.options, "terminal_set": False})
+    backend = backends.select(args.backend, with_reference=True)
+    if len(backend) != 1:
+        raise SpecError("--backend", "montecarlo checks one controller at a time: "
+                        + ", ".join(backends.CONTROLLERS))
+    if not args.quiet:
+        log(f"montecarlo: {args.runs} runs of {problem.name} with the {backend[0]} controller"
+             + ("" if backend[0] == "reference" else " (building it once first)"))
+    other = mc_stats.load_counts(args.compare) if args.compare else None  # fail before the long run
+    summary = montecarlo.run(problem, backend[0], runs=args.runs, steps=args.steps, jobs=args.jobs,
+                             seed=args.seed, progress=not args.quiet, keep=args.fan)
+    agree = mc_stats.agreement(summary, other) if other is not None else None
+    if args.plot:
+        mc_report.plot(problem, summary, args.plot)
+    if args.json:
+        out = summary.to_dict(per_step=not args.no_per_step)
+        out["spec"] = problem.name
+        out["tightening"] = problem.options["tightening"]
+        out["terminal_set"] = bool(problem.options["terminal_set"])
+        if agree is not None:
+            out["agreement"] = {"with": str(args.compare), "backend": other.backend, "runs": other.runs, **agree}
+        print(json.dumps(out))
+    else:
+        print(mc_report.text_report(problem, summary))
+        if agree is not None:
+            print(mc_report.agreement_report(summary, other, agree))
+        if args.plot:
+            print(f"  plot written to {args.plot}")
+    return 0 if summary.passed else 1
+
+
+def register(sub) -> None:
+    p = sub.add_parser("montecarlo", help="Monte Carlo check of the chance constraints with exact intervals")
+    add_spec(p)
+    add_backend(p, "nlp", with_reference=True)
+    p.add_argument("--runs", type=int, default=1000, help="independent closed-loop runs (default 1000)")
+    p.add_argument("--steps", type=int, help="steps per run (default simulation.steps)")
+    p.add_argument("--jobs", type=int, help="worker processes (default: all cores)")
+    p.add_argument("--seed", type=int, help="master seed (default simulation.seed); run i uses "
+                   "child i of numpy SeedSequence(seed)")
+    p.add_argument("--tightening", choices=["predicted", "causal"], help="override options.tightening")
+    p.add_argument("--no-terminal-set", action="store_true",
+                   help="override options.terminal_set = false (no terminal constraint (8h))")
+    p.add_argument("--fan", type=int, default=100, help="runs kept for the fan plot (default 100)")
+    p.add_argument("--plot", metavar="FILE.png", help="violation rate over time against eps, and a fan of runs")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--no-per-step", action="store_true", help="leave the per-step tables out of --json")
+    p.add_argument("--compare", metavar="RUN.json",
+                   help="a previous `montecarlo --json` output (same steps): do the two agree within the intervals?")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_montecarlo)

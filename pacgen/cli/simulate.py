@@ -1,0 +1,67 @@
+"""``pacgen simulate``: the closed loop with the IPOPT reference controller (Figs. 1-4)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from pacgen.cli.common import add_spec, progress
+from pacgen.problem import spec
+
+
+def cmd_simulate(args):
+    from pacgen.analysis.simulate import simulate
+    from pacgen.controllers import status as st
+    from pacgen.controllers.reference import ReferenceController
+
+    problem = spec.load(args.spec)
+    steps = args.steps if args.steps is not None else problem.steps
+    seed = args.seed if args.seed is not None else problem.seed
+    controller = ReferenceController(problem)
+    starts = [np.array(v, float) for v in args.x0] if args.x0 else [problem.x0]
+    for v in starts:
+        if v.shape != (problem.nx,):
+            raise spec.SpecError("--x0", f"needs {problem.nx} numbers, got {v.size}")
+    trajs = [simulate(problem, controller, steps=steps, seed=seed, x0=x0, progress=progress("simulate"))
+             for x0 in starts]
+    tr = trajs[0]
+    if args.save:
+        tr.save(args.save)
+    if args.plot:
+        from pacgen.analysis import plots
+
+        region = None
+        if problem.nx == 2 and not args.no_region:
+            from pacgen.analysis.feasibility import region_grid
+
+            region = region_grid(problem, controller)
+        plots.closed_loop(problem, trajs, args.plot, region=region)
+    failed = int(np.sum(tr.status < 0))
+    if args.json:
+        out = tr.to_dict()
+        out["status_messages"] = sorted({int(s) for s in tr.status})
+        print(json.dumps(out))
+    else:
+        print(f"{problem.name}: {steps} steps, seed {seed}, x_final = {np.round(tr.x[-1], 4).tolist()}")
+        print(f"  Sigma_final diag = {np.round(np.diag(tr.Sigma[-1]), 5).tolist()}, "
+              f"true constraint violations = {tr.violations}, closed-loop cost = {tr.stage_cost.sum():.4f}")
+        print(f"  median solve {1e3 * np.median(tr.solve_time_s):.2f} ms, max {1e3 * tr.solve_time_s.max():.2f} ms"
+              + ("" if not failed else f"; {failed} step(s) fell back: "
+                 + "; ".join(sorted({st.message(int(s)) for s in tr.status if s < 0}))))
+        if args.plot:
+            print(f"  plot written to {args.plot}")
+    return 1 if failed == steps else 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("simulate", help="run the closed loop with the IPOPT reference controller")
+    add_spec(p)
+    p.add_argument("--steps", type=int)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--x0", type=float, nargs="+", action="append", help="initial state (repeatable)")
+    p.add_argument("--plot", metavar="FILE.png")
+    p.add_argument("--no-region", action="store_true", help="skip the feasibility region in --plot")
+    p.add_argument("--save", metavar="FILE.npz|FILE.json", help="export the trajectory")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_simulate)

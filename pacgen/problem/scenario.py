@@ -1,0 +1,35 @@
+"""The random draws of one closed-loop scenario (true environment, process and measurement noise),
+kept apart from the controllers so that every controller can replay the same draws exactly."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from pacgen.problem.spec import Problem
+
+
+def sqrt_psd(S: np.ndarray) -> np.ndarray:
+    """A square root M with M M^T = S for a PSD S (eigen-based, so singular S is fine)."""
+    w, V = np.linalg.eigh(S)
+    return V * np.sqrt(np.clip(w, 0.0, None))
+
+
+@dataclasses.dataclass(frozen=True)
+class Noise:
+    """Every random draw of one closed-loop run, so a second controller can replay it exactly."""
+
+    xe0: np.ndarray      # true initial environment state
+    psi: np.ndarray      # steps x npsi process noise of (19a)
+    zeta: np.ndarray     # steps x nzeta measurement noise of (19b)
+
+    @classmethod
+    def draw(cls, problem: Problem, steps: int, seed: int, xe0=None) -> "Noise":
+        rng = np.random.default_rng(seed)
+        z0 = rng.standard_normal(problem.ne)
+        if xe0 is None:
+            xe0 = problem.xe if problem.xe is not None else problem.mu0 + sqrt_psd(problem.Sigma0) @ z0
+        psi = problem.mu_psi + rng.standard_normal((steps, problem.npsi)) @ sqrt_psd(problem.Sigma_psi).T
+        zeta = problem.mu_zeta + rng.standard_normal((steps, problem.nzeta)) @ sqrt_psd(problem.Sigma_zeta).T
+        return cls(np.asarray(xe0, float), psi, zeta)

@@ -1,0 +1,153 @@
+"""The package layout: one folder per stage, no import cycle, one backend registry, a complete wheel."""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from pacgen import backends, cli
+
+PACKAGE = Path(__file__).resolve().parent.parent / "pacgen"
+STAGES = ("problem", "design", "controllers", "backends", "analysis", "cli")
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _modules() -> dict:
+    return {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+
+
+def import_graph() -> dict:
+    """Edges module -> pacgen modules it imports anywhere in its body (function-level imports too).
+
+    ``from a.b import c`` is an edge to ``a.b.c`` when that is a module, else to ``a.b``; importing
+    ``a.b.c`` from outside ``a.b`` also runs ``a.b/__init__``, so that is an edge too.
+    """
+    mods = _modules()
+    graph = {m: set() for m in mods}
+    for m, path in mods.items():
+        pkg = m if path.name == "__init__.py" else m.rsplit(".", 1)[0]
+        for node in ast.walk(ast.parse(path.read_text())):
+            targets = []
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    base = ".".join(pkg.split(".")[: len(pkg.split(".")) - node.level + 1] + ([base] if base else []))
+                targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in mods else base for a in node.names]
+            for t in targets:
+                if t not in mods or t == m:
+                    continue
+                graph[m].add(t)
+                parent = t.rsplit(".", 1)[0]
+                if parent in mods and parent != "pacgen" and not m.startswith(parent + ".") and m != parent:
+                    graph[m].add(parent)
+    return graph
+
+
+def _cycles(graph: dict) -> list:
+    """Strongly connected components with more than one module (Tarjan)."""
+    index, low, stack, on, out, counter = {}, {}, [], set(), [], [0]
+
+    def visit(v):
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    sys.setrecursionlimit(10_000)
+    for v in graph:
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_import_cycle():
+    """The facade ``pacgen/__init__`` imports every stage lazily; no stage may import it back."""
+    graph = import_graph()
+    assert _cycles(graph) == []
+    assert [m for m, ts in graph.items() if "pacgen" in ts and m != "pacgen.__main__"] == []
+
+
+def test_the_cycle_check_finds_a_cycle():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+    assert _cycles(graph) == [["a", "b", "c"]]
+
+
+def test_each_stage_is_a_folder():
+    top = sorted(p.name for p in PACKAGE.iterdir() if p.suffix == ".py")
+    assert top == ["__init__.py", "__main__.py", "errors.py", "model.py", "ocp.py", "version.py"], top
+    for stage in STAGES:
+        assert (PACKAGE / stage / "__init__.py").is_file(), stage
+
+
+def test_lower_stages_do_not_import_higher_ones():
+    """spec -> model -> design -> ocp -> controllers / backends -> analysis -> cli."""
+    order = ["pacgen.problem", "pacgen.model", "pacgen.design", "pacgen.ocp", "pacgen.controllers",
+             "pacgen.backends", "pacgen.analysis", "pacgen.cli"]
+
+    def rank(m):
+        for i, prefix in enumerate(order):
+            if m == prefix or m.startswith(prefix + "."):
+                return i
+        return -1   # pacgen, pacgen.errors: shared
+
+    bad = [(m, t) for m, ts in import_graph().items() for t in ts
+           if rank(m) >= 0 and rank(t) > rank(m) and not (rank(m) == 4 and rank(t) == 5)]
+    # the backends use the controllers' status table and fallback; nothing may import analysis or cli
+    # from below, except that backends may import the cffi loader to measure the workspace
+    assert bad == [], bad
+
+
+def test_cli_backend_choices_come_from_the_registry():
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command").choices
+    for command, with_reference in (("build", False), ("validate", False), ("bench", True), ("montecarlo", True)):
+        action = next(a for a in sub[command]._actions if a.dest == "backend")
+        expected = list(backends.CONTROLLERS if with_reference else backends.NAMES) + ["all"]
+        assert list(action.choices) == expected, command
+
+
+def test_unknown_backend_is_a_spec_error():
+    from pacgen.errors import SpecError
+
+    with pytest.raises(SpecError, match="--backend.*unknown backend 'qp'"):
+        backends.get("qp")
+
+
+def test_wheel_holds_the_c_runtime_and_templates(tmp_path):
+    """The installed package must carry everything `pacgen build` copies or renders."""
+    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path),
+                           str(PACKAGE.parent)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    (wheel,) = tmp_path.glob("pacgen-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    needed = {"pacgen/backends/c_runtime/pacgen_rt.h", "pacgen/problem/examples/paper_input.toml"}
+    needed |= {f"pacgen/backends/templates/{p.name}" for p in (PACKAGE / "backends" / "templates").iterdir()
+               if p.name != "__pycache__"}
+    assert needed <= names, sorted(needed - names)
