@@ -14,6 +14,7 @@ import numpy as np
 
 from pacgen import backends
 from pacgen.analysis.simulate import Noise, simulate
+from pacgen.controllers import status as st
 from pacgen.controllers.reference import ReferenceController
 from pacgen.problem.spec import Problem
 
@@ -34,6 +35,10 @@ class BackendReport:
     statuses: dict
     passed: bool
     extra: dict = dataclasses.field(default_factory=dict)
+    # per replayed step (all runs, in order): reference status, backend status, |du|, detail text
+    replay: list = dataclasses.field(default_factory=list)
+    # per run: closed-loop cost of the backend's own loop over the reference loop's, minus 1
+    cost_increase: list = dataclasses.field(default_factory=list)
 
     def to_dict(self) -> dict:
         d = {k: getattr(self, k) for k in ("backend", "max_abs_du", "max_abs_dx_closed_loop", "steps",
@@ -56,16 +61,20 @@ def validate_backend(problem: Problem, controller, runs, tolerance: float | None
     """Compare one C controller with the reference runs."""
     du, dx, statuses, steps = 0.0, 0.0, Counter(), 0
     pairs = []
+    replay, cost_increase = [], []
     for noise, ref in runs:
         controller.reset()
         for k in range(ref.u.shape[0]):
             res = controller.solve(ref.x[k], ref.mu[k], ref.Sigma[k])
             statuses[int(res.status)] += 1
-            du = max(du, float(np.max(np.abs(res.u - ref.u[k]))))
+            step_du = float(np.max(np.abs(res.u - ref.u[k])))
+            du = max(du, step_du)
+            replay.append(ReplayStep(k, int(ref.status[k]), int(res.status), step_du, failure_reason(res)))
             steps += 1
         own = simulate(problem, controller, steps=ref.u.shape[0], noise=noise)
         dx = max(dx, float(np.max(np.abs(own.x - ref.x))))
         pairs.append((ref, own))
+        cost_increase.append(relative_increase(float(own.stage_cost.sum()), float(ref.stage_cost.sum())))
     if tolerance is not None:
         tol = tolerance
     elif getattr(controller, "meta", {}).get("real") == "float":
@@ -80,7 +89,32 @@ def validate_backend(problem: Problem, controller, runs, tolerance: float | None
     else:
         passed = du <= tol and all(code >= 0 for code in statuses)
     return BackendReport(controller.backend, du, dx, steps, {str(k): v for k, v in sorted(statuses.items())},
-                         bool(passed), extra)
+                         bool(passed), extra, replay, cost_increase)
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayStep:
+    """One replayed step: the backend solved the reference's (x, mu_e, Sigma_e) at step ``step``."""
+
+    step: int
+    reference_status: int
+    status: int
+    abs_du: float
+    reason: str
+
+
+def failure_reason(result) -> str:
+    """The readable reason of a solve: its status text and, when the solver says why, the detail."""
+    if result.status == st.OK:
+        return ""
+    text = st.message(int(result.status))
+    detail = getattr(result, "detail_text", "")
+    return f"{text} [{detail}]" if detail else text
+
+
+def relative_increase(cost: float, reference: float) -> float:
+    """cost / reference - 1, or the difference when the reference cost is not positive."""
+    return cost / reference - 1.0 if reference > 0 else cost - reference
 
 
 RTI_FINAL_TOLERANCE = 1e-3    # final state and Sigma of the RTI loop vs the reference loop
@@ -114,7 +148,7 @@ def rti_criteria(problem: Problem, controller, pairs, du: float, tol: float):
         final_x = max(final_x, float(np.max(np.abs(own.x[-1] - ref.x[-1]))))
         final_S = max(final_S, float(np.max(np.abs(own.Sigma[-1] - ref.Sigma[-1]))))
         c_ref, c_own = float(ref.stage_cost.sum()), float(own.stage_cost.sum())
-        ratio = max(ratio, c_own / c_ref - 1.0 if c_ref > 0 else c_own - c_ref)
+        ratio = max(ratio, relative_increase(c_own, c_ref))
     du_checked = iterations >= RTI_DU_ITERATIONS
     passed = (chance_ok and final_x <= RTI_FINAL_TOLERANCE and final_S <= RTI_FINAL_TOLERANCE
               and ratio <= RTI_COST_MARGIN and (du <= tol or not du_checked))

@@ -1,0 +1,262 @@
+"""The conformance campaign: every backend against the IPOPT reference on the random problem family.
+
+For each problem of ``pacgen.problems`` (seeds from ``seed`` on; a draw is kept when its design
+exists and IPOPT solves step 0, and every discarded draw is counted with its reason) the
+tight-IPOPT reference closed loop is run once (``validate.reference_runs``); each backend is then
+built, replays the reference's states step by step and runs its own closed loop from the same
+noise (``validate.validate_backend``). The campaign counts, per backend:
+
+- the steps where IPOPT solved and the backend fell back (the criterion that must be zero for nlp);
+- the steps where both solved and agree within the backend's ``du_tolerance``;
+- the 99th percentile of |du| over the steps both solved;
+- the 95th percentile over problems of the closed-loop cost increase of the backend's own loop;
+- the problems whose ``validate`` passes;
+
+and keeps the worst steps with their reason and the two commands that reproduce each.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from pacgen import backends, problems
+from pacgen.analysis.progress import ProgressBar
+from pacgen.errors import PacgenError, SpecError
+
+WORST = 10   # failure records kept per backend
+
+
+@dataclasses.dataclass
+class BackendOutcome:
+    """One backend on one problem."""
+
+    backend: str
+    seed: int
+    steps: int
+    reference_solved: int
+    fallback_where_reference_solved: int
+    both_solved: int
+    agree: int
+    du_both_solved: list           # |du| at the steps both solved
+    cost_increase: float
+    passed: bool
+    failures: list                 # dicts {seed, step, status, reason, abs_du}
+    tolerance_du: float
+    error: str = ""                # build/load failure (the problem then counts as failed)
+    why: str = ""                  # what made ``validate`` fail, when it did
+
+
+@dataclasses.dataclass
+class ProblemOutcome:
+    seed: int
+    discarded: str | None          # reason, or None when kept
+    backends: list = dataclasses.field(default_factory=list)
+
+
+def check_problem(seed: int, steps: int, names: tuple, build_root: str | None = None) -> ProblemOutcome:
+    """Draw problem ``seed``, run the reference closed loop and every backend of ``names`` on it."""
+    from pacgen.analysis.validate import reference_runs
+
+    problem, reason = problems.keep(seed)
+    if problem is None:
+        return ProblemOutcome(seed, reason)
+    runs = reference_runs(problem, steps, 1)
+    out = ProblemOutcome(seed, None)
+    with tempfile.TemporaryDirectory(prefix=f"pacgen-conf-{seed}-", dir=build_root) as tmp:
+        for name in names:
+            out.backends.append(_check_backend(problem, seed, name, runs, Path(tmp)))
+    return out
+
+
+def _check_backend(problem, seed: int, name: str, runs, tmp: Path) -> BackendOutcome:
+    from pacgen.analysis.validate import validate_backend
+    from pacgen.controllers.cffi_loader import load_controller
+
+    steps = sum(ref.u.shape[0] for _, ref in runs)
+    ref_solved = sum(int(np.sum(ref.status >= 0)) for _, ref in runs)
+    try:
+        built = backends.build(problem, name, tmp)
+        report = validate_backend(problem, load_controller(built.directory), runs)
+    except PacgenError as exc:
+        return BackendOutcome(name, seed, steps, ref_solved, ref_solved, 0, 0, [], float("nan"), False,
+                              [{"seed": seed, "step": -1, "status": None, "reason": f"build: {exc}",
+                                "abs_du": None}], backends.get(name).du_tolerance, error=str(exc))
+    tol = report.extra["tolerance_du"]
+    du_checked = report.extra.get("du_checked", True)   # rti: per-step |du| only with >= 20 QPs per step
+    fallback = both = agree = 0
+    du_both, failures = [], []
+    for r in report.replay:
+        if r.reference_status >= 0 and r.status < 0:
+            fallback += 1
+        if r.reference_status >= 0 and r.status >= 0:
+            both += 1
+            du_both.append(r.abs_du)
+            agree += r.abs_du <= tol
+        if (r.reference_status >= 0 and r.status < 0) or (du_checked and r.status >= 0 and r.abs_du > tol):
+            failures.append({"seed": seed, "step": r.step, "status": r.status,
+                             "reason": r.reason or f"|du| = {r.abs_du:.3g} > {tol:g}", "abs_du": r.abs_du})
+    return BackendOutcome(name, seed, steps, ref_solved, fallback, both, agree, du_both,
+                          max(report.cost_increase), bool(report.passed), failures, tol,
+                          why="" if report.passed else validate_failure(report))
+
+
+def validate_failure(report) -> str:
+    """Which rule of ``validate`` a failed report broke, in words."""
+    e, why = report.extra, []
+    if any(int(code) < 0 for code in report.statuses):
+        why.append(f"fallback statuses {report.statuses}")
+    if e.get("du_checked", True) and report.max_abs_du > e["tolerance_du"]:
+        why.append(f"max |du| {report.max_abs_du:.3g} > {e['tolerance_du']:g}")
+    if "final_state_error" in e:
+        if not e["chance_constraints_satisfied"]:
+            why.append(f"more violations than the reference ({e['violations']} vs {e['violations_reference']})")
+        if e["final_state_error"] > e["tolerance_final"]:
+            why.append(f"final |dx| {e['final_state_error']:.3g} > {e['tolerance_final']:g}")
+        if e["final_sigma_error"] > e["tolerance_final"]:
+            why.append(f"final |dSigma| {e['final_sigma_error']:.3g} > {e['tolerance_final']:g}")
+        if e["cost_increase"] > e["tolerance_cost_increase"]:
+            why.append(f"cost +{100 * e['cost_increase']:.2f} % > {100 * e['tolerance_cost_increase']:g} %")
+    return "; ".join(why) or "unknown"
+
+
+def _worker(task):
+    seed, steps, names = task
+    try:
+        return check_problem(seed, steps, names)
+    except PacgenError as exc:
+        return ProblemOutcome(seed, f"error: {type(exc).__name__}")
+
+
+def _kept_outcomes(count: int, seed: int, steps: int, names: tuple, jobs: int, bar: ProgressBar):
+    """The first ``count`` kept problems from ``seed`` on, in seed order, and every discarded draw."""
+    kept, discarded, next_seed = [], [], seed
+    ctx = multiprocessing.get_context("spawn") if jobs > 1 else None
+    pool = ctx.Pool(jobs) if ctx else None
+    try:
+        while len(kept) < count:
+            batch = list(range(next_seed, next_seed + max(jobs, count - len(kept))))
+            next_seed = batch[-1] + 1
+            tasks = [(s, steps, names) for s in batch]
+            results = pool.imap(_worker, tasks) if pool else map(_worker, tasks)
+            for res in results:
+                if res.discarded is not None:
+                    discarded.append(res)
+                elif len(kept) < count:
+                    kept.append(res)
+                    bar.update(1)
+            if next_seed - seed > 20 * count + 100:
+                raise SpecError("--problems", f"only {len(kept)} of {next_seed - seed} draws were kept; "
+                                f"discard reasons: {dict(Counter(d.discarded for d in discarded))}")
+    finally:
+        if pool:
+            pool.terminate()
+    last = kept[-1].seed if kept else seed - 1
+    return kept, [d for d in discarded if d.seed < last]
+
+
+def summarize_backend(name: str, outcomes: list) -> dict:
+    """The campaign's figures for one backend over all kept problems (the ``--json`` schema)."""
+    mine = [b for o in outcomes for b in o.backends if b.backend == name]
+    du = np.concatenate([np.asarray(b.du_both_solved, float) for b in mine]) if mine else np.zeros(0)
+    both = sum(b.both_solved for b in mine)
+    agree = sum(b.agree for b in mine)
+    costs = np.array([b.cost_increase for b in mine if np.isfinite(b.cost_increase)])
+    failures = [f for b in mine for f in b.failures]
+    failures.sort(key=lambda f: (f["status"] is None or f["status"] >= 0, -(f["abs_du"] or np.inf)))
+    return {
+        "backend": name,
+        "steps": sum(b.steps for b in mine),
+        "steps_reference_solved": sum(b.reference_solved for b in mine),
+        "fallback_where_reference_solved": sum(b.fallback_where_reference_solved for b in mine),
+        "agree_steps": agree,
+        "agree_fraction": agree / both if both else float("nan"),
+        "tolerance_du": mine[0].tolerance_du if mine else backends.get(name).du_tolerance,
+        "max_abs_du_p99": float(np.percentile(du, 99)) if du.size else float("nan"),
+        "cost_increase_p95": float(np.percentile(costs, 95)) if costs.size else float("nan"),
+        "problems_passed": sum(b.passed for b in mine),
+        "problems_failed": [{"seed": b.seed, "why": b.error or b.why} for b in mine if not b.passed],
+        "worst": failures[:WORST],
+    }
+
+
+def run(count: int, seed: int = 0, steps: int = 40, names=backends.NAMES, jobs: int = 1,
+        progress: bool = False) -> dict:
+    """The conformance campaign over ``count`` kept problems of the family.
+
+    Parameters
+    ----------
+    count : int
+        Kept problems (draws are taken from ``seed`` on until this many are kept).
+    seed : int
+        First seed of the family.
+    steps : int
+        Closed-loop steps per problem.
+    names : sequence of str
+        Backends of the registry to check.
+    jobs : int
+        Worker processes (one problem per task).
+    progress : bool
+        Draw a progress bar over problems on stderr.
+
+    Returns
+    -------
+    dict
+        ``{"problems", "first_seed", "steps", "discarded", "discard_reasons", "backends", "wall_s"}``.
+
+    Raises
+    ------
+    SpecError
+        For a count, seed, steps or jobs out of range, naming the option.
+    """
+    for option, value, low in (("--problems", count, 1), ("--seed", seed, 0), ("--steps", steps, 1),
+                               ("--jobs", jobs, 1)):
+        if value < low:
+            raise SpecError(option, f"must be >= {low}, got {value}")
+    names = tuple(backends.get(n).name for n in names)
+    t0 = time.perf_counter()
+    bar = ProgressBar(count, "conformance", unit="problems", enabled=progress)
+    kept, discarded = _kept_outcomes(count, seed, steps, names, jobs, bar)
+    return {
+        "problems": len(kept),
+        "first_seed": seed,
+        "seeds": [o.seed for o in kept],
+        "steps": steps,
+        "discarded": len(discarded),
+        "discard_reasons": dict(sorted(Counter(d.discarded for d in discarded).items())),
+        "backends": [summarize_backend(n, kept) for n in names],
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def reproduce(seed: int, backend: str, steps: int) -> list:
+    """The two commands that reproduce one problem's result for one backend."""
+    return [f"pacgen random-spec --seed {seed} --out rand_{seed}.toml",
+            f"pacgen validate rand_{seed}.toml --backend {backend} --steps {steps}"]
+
+
+def text_report(result: dict) -> str:
+    """The campaign as text: one block per backend, its worst steps with the reproducing commands."""
+    lines = [f"conformance: {result['problems']} problems (seeds from {result['first_seed']}), "
+             f"{result['steps']} steps each, {result['discarded']} draws discarded"
+             + ("" if not result["discard_reasons"] else f": {result['discard_reasons']}")]
+    for b in result["backends"]:
+        lines.append(
+            f"  {b['backend']}: fallback where IPOPT solved {b['fallback_where_reference_solved']} of "
+            f"{b['steps_reference_solved']} steps; |du| <= {b['tolerance_du']:g} on {b['agree_steps']} steps "
+            f"({100 * b['agree_fraction']:.2f} % of those both solved), p99 |du| {b['max_abs_du_p99']:.2e}; "
+            f"closed-loop cost {100 * b['cost_increase_p95']:+.2f} % (p95); validate passes on "
+            f"{b['problems_passed']}/{result['problems']} problems")
+        for f in b["worst"]:
+            du = "" if f["abs_du"] is None else f", |du| = {f['abs_du']:.3g}"
+            lines.append(f"    seed {f['seed']} step {f['step']}: status {f['status']}{du}: {f['reason']}")
+        for f in b["problems_failed"][:WORST]:
+            lines.append(f"    seed {f['seed']} fails validate: {f['why']}")
+            lines.append("      reproduce: " + " && ".join(reproduce(f["seed"], b["backend"], result["steps"])))
+    return "\n".join(lines)

@@ -1,0 +1,35 @@
+"""``pacgen conformance``: every backend against IPOPT over the random problem family."""
+
+from __future__ import annotations
+
+import json
+
+from pacgen import backends
+from pacgen.cli.common import add_backend
+
+
+def cmd_conformance(args) -> int:
+    from pacgen.analysis import conformance
+
+    names = backends.select(args.backend)
+    result = conformance.run(args.problems, seed=args.seed, steps=args.steps, names=names,
+                             jobs=args.jobs, progress=not args.quiet)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(conformance.text_report(result))
+    failed = any(b["fallback_where_reference_solved"] or b["problems_passed"] < result["problems"]
+                 for b in result["backends"])
+    return 1 if failed else 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("conformance", help="every backend against IPOPT on a random family of problems")
+    p.add_argument("--problems", type=int, default=20, help="kept problems of the family (default 20)")
+    p.add_argument("--seed", type=int, default=0, help="first seed of the family (default 0)")
+    p.add_argument("--steps", type=int, default=40, help="closed-loop steps per problem (default 40)")
+    add_backend(p, "all")
+    p.add_argument("--jobs", type=int, default=1, help="worker processes, one problem each (default 1)")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_conformance)
