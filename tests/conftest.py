@@ -1,13 +1,17 @@
 """Shared fixtures: the built-in problems, variants of them, one ReferenceController per problem
-(session-scoped: building the IPOPT solver once keeps the suite fast) and cached closed-loop runs.
+(session-scoped: building the IPOPT solver once keeps the suite fast), the compiled nlp controllers
+of tests/c/pgbuild.py and cached closed-loop runs.
 
+tests/c is put on sys.path here, so every test module can `import pgbuild`.
 Equation numbers refer to shared/paper/pac-mpc-stability.md.
 """
 
 from __future__ import annotations
 
 import copy
+import sys
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +19,9 @@ import pytest
 from pacgen.analysis.simulate import simulate
 from pacgen.controllers.reference import ReferenceController
 from pacgen.problem import spec
+
+sys.path.insert(0, str(Path(__file__).resolve().parent / "c"))
+import pgbuild  # noqa: E402
 
 
 def base_dict(name: str = "paper_input") -> dict:
@@ -60,14 +67,17 @@ def np_sensing(x, u):
     return C, D
 
 
-@pytest.fixture(scope="session")
-def paper_input():
-    return spec.load("paper_input")
+def _builtin(name: str):
+    """A session fixture NAME: the built-in example NAME (pgbuild's cache, shared with the C-level tests)."""
+    @pytest.fixture(scope="session", name=name)
+    def fixture():
+        return pgbuild.problem(name)
+    return fixture
 
 
-@pytest.fixture(scope="session")
-def paper_state():
-    return spec.load("paper_state")
+paper_input = _builtin("paper_input")
+paper_state = _builtin("paper_state")
+paper_kalman = _builtin("paper_kalman")
 
 
 @pytest.fixture(scope="session")
@@ -81,23 +91,38 @@ def kalman_input():
 
 
 @pytest.fixture(scope="session")
-def ctrl_input(paper_input):
-    return ReferenceController(paper_input)
+def rich():
+    return spec.from_dict(rich_dict())
 
 
 @pytest.fixture(scope="session")
-def ctrl_state(paper_state):
-    return ReferenceController(paper_state)
+def rich_kalman():
+    return spec.from_dict(rich_dict("kalman"))
+
+
+def _controller(name: str, problem: str):
+    """A session fixture NAME: the ReferenceController of the problem fixture PROBLEM, built once."""
+    @pytest.fixture(scope="session", name=name)
+    def fixture(request):
+        return ReferenceController(request.getfixturevalue(problem))
+    return fixture
+
+
+ctrl_input = _controller("ctrl_input", "paper_input")
+ctrl_state = _controller("ctrl_state", "paper_state")
+ctrl_causal = _controller("ctrl_causal", "paper_input_causal")
+ctrl_kalman_input = _controller("ctrl_kalman_input", "kalman_input")
 
 
 @pytest.fixture(scope="session")
-def ctrl_causal(paper_input_causal):
-    return ReferenceController(paper_input_causal)
+def built_input(tmp_path_factory):
+    """paper_input's compiled nlp controller (pgbuild.build: once per session)."""
+    return pgbuild.build(tmp_path_factory, "paper_input")
 
 
 @pytest.fixture(scope="session")
-def ctrl_kalman_input(kalman_input):
-    return ReferenceController(kalman_input)
+def built_kalman(tmp_path_factory):
+    return pgbuild.build(tmp_path_factory, "paper_kalman")
 
 
 class RunCache:

@@ -2,7 +2,8 @@
 
 * tests/c/closed_loop.c: 40 closed-loop steps with P_estimate and P_solve, linked against
   lib<prefix>.a, fed the noise draws of pacgen.simulate.Noise, compared with the IPOPT reference.
-* tests/c/two_controllers.c: two generated controllers linked into one program.
+* tests/c/two_controllers.c: two generated controllers linked into one program (test_rti.py: three,
+  of both backends).
 * tests/c/robust.c: NaN, Inf, non-symmetric and indefinite Sigma_e, NULL pointers, infeasible and
   huge states, with guard bytes around every output; normally, under AddressSanitizer + UBSan and
   under valgrind (when on PATH). Statuses and fallback inputs are compared with the reference's.
@@ -13,41 +14,26 @@
 from __future__ import annotations
 
 import shutil
-import sys
 from pathlib import Path
 
 import numpy as np
+import pgbuild
 import pytest
+from pgbuild import NULL_MU, NULL_SIGMA, NULL_U, NULL_WS, NULL_X, REINIT
 
-sys.path.insert(0, str(Path(__file__).resolve().parent / "c"))
-import pgbuild  # noqa: E402
-
-import pacgen  # noqa: E402
-from pacgen.analysis.validate import TIGHT_IPOPT, validate_backend  # noqa: E402
-from pacgen.controllers import status as st  # noqa: E402
-from pacgen.controllers.reference import ReferenceController  # noqa: E402
-from pacgen.model import Model  # noqa: E402
+import pacgen
+from pacgen.analysis.validate import TIGHT_IPOPT, validate_backend
+from pacgen.controllers import status as st
+from pacgen.controllers.reference import ReferenceController
+from pacgen.model import Model
 
 TOL = 1e-5
-
-
-@pytest.fixture(scope="session")
-def built_input(tmp_path_factory):
-    return pgbuild.build(tmp_path_factory, "paper_input")
-
-
-@pytest.fixture(scope="session")
-def built_kalman(tmp_path_factory):
-    return pgbuild.build(tmp_path_factory, "paper_kalman")
 
 
 @pytest.fixture(scope="module")
 def sanitized_input(built_input, tmp_path_factory):
     """paper_input's controller sources compiled with -fsanitize=address,undefined."""
-    probe = tmp_path_factory.mktemp("asan_probe")
-    (probe / "p.c").write_text("int main(void) { return 0; }\n")
-    if pgbuild.run(["gcc", *pgbuild.SANITIZE, probe / "p.c", "-o", probe / "p"]).returncode != 0:
-        pytest.skip("gcc cannot link -fsanitize=address,undefined here")
+    pgbuild.require_sanitizers(tmp_path_factory.mktemp("asan_probe"))
     return pgbuild.sanitized_objects(tmp_path_factory.mktemp("asan_objs"), built_input)
 
 
@@ -125,39 +111,14 @@ def test_c_closed_loop_under_sanitizers(built_input, sanitized_input, tmp_path):
 def test_two_controllers_in_one_program(built_input, built_kalman, tmp_path):
     """Both headers and both static libraries in one program: no symbol clash, and each
     controller gives what it gives when loaded alone (interleaved calls do not interfere)."""
-    pa, pb = pgbuild.problem("paper_input"), pgbuild.problem("paper_kalman")
-    calls = 4
-    dxa, dxb = np.array([0.3, -0.1]), np.array([-0.2, 0.15])
-    inp = tmp_path / "two.in"
-    inp.write_text(f"{calls}\n" + pgbuild.numbers(pa.x0, pa.mu0, pa.Sigma0, dxa, pb.x0, pb.mu0, pb.Sigma0, dxb))
-    inc = tmp_path / "include"
-    inc.mkdir()
-    for b in (built_input, built_kalman):
-        shutil.copyfile(b.directory / f"{b.prefix}.h", inc / f"{b.prefix}.h")
-    exe = pgbuild.compile_c(
-        tmp_path / "two", [pgbuild.HERE / "two_controllers.c"],
-        [*pgbuild.prefix_flags(built_input.prefix, "_A"), *pgbuild.prefix_flags(built_kalman.prefix, "_B")],
-        [built_input.directory / f"lib{built_input.prefix}.a", built_kalman.directory / f"lib{built_kalman.prefix}.a"],
-        [inc])
-    proc = pgbuild.run([exe, inp])
-    assert proc.returncode == 0, proc.stderr
-    for tag, built, prob, dx in (("A", built_input, pa, dxa), ("B", built_kalman, pb, dxb)):
-        rows = pgbuild.parse_lines(proc.stdout, tag)
-        assert len(rows) == calls
-        alone = pacgen.load_controller(built.directory)
-        for j, row in enumerate(rows):
-            res = alone.solve(prob.x0 + j * dx, prob.mu0, prob.Sigma0)
-            assert int(row[2]) == res.status == st.OK
-            np.testing.assert_allclose([float(v) for v in row[3:3 + prob.nu]], res.u, rtol=0, atol=1e-12)
-    sizes = proc.stdout.split("\n")[0].split()
-    assert int(sizes[1]) == pacgen.load_controller(built_input.directory).workspace_size
-    assert int(sizes[2]) == pacgen.load_controller(built_kalman.directory).workspace_size
+    problems = pgbuild.problem("paper_input"), pgbuild.problem("paper_kalman")
+    dxs = np.array([0.3, -0.1]), np.array([-0.2, 0.15])
+    rows = pgbuild.controllers_together(tmp_path, (built_input, built_kalman), problems, dxs, calls=4)
+    for tag in "AB":
+        assert [int(row[2]) for row in rows[tag]] == [st.OK] * 4, rows[tag]
 
 
 # ----------------------------------------------------------------------------- bad inputs
-
-NULL_X, NULL_MU, NULL_SIGMA, NULL_U, NULL_WS, REINIT = 1, 2, 3, 4, 5, 6
-
 
 def robust_cases(p):
     """(kind, x, mu, Sigma): first without a plan (terminal-controller fallbacks), then after a
@@ -208,20 +169,8 @@ def expected(p, cases):
     return out
 
 
-def robust_input(p, cases) -> str:
-    est_u = np.clip(np.full(p.nu, 0.5), p.u_min, p.u_max)
-    C, D = Model(p).sensing_np(p.x0, est_u, p.mu0)
-    y = C @ p.mu0 + D @ np.full(p.nzeta, 0.3)
-    text = f"{p.nzeta}\n" + pgbuild.numbers(p.u_min, p.u_max, p.r_x, p.r_u)
-    text += pgbuild.numbers(p.x0, est_u, y, p.mu0, p.Sigma0)
-    text += f"{len(cases)}\n" + "".join(f"{k} " + pgbuild.numbers(x, mu, S) for k, x, mu, S in cases)
-    return text
-
-
 def check_robust_output(stdout, p, cases, want):
-    assert stdout.rstrip().endswith("robust ok"), stdout
-    rows = pgbuild.parse_lines(stdout, "case")
-    assert len(rows) == len(cases)
+    rows = pgbuild.robust_rows(stdout, p, cases)
     seen = set()
     for row, (kind, x, _mu, _S), exp in zip(rows, cases, want):
         status = int(row[3])          # "case i kind status u..."
@@ -238,15 +187,6 @@ def check_robust_output(stdout, p, cases, want):
     for reason in (st.NULL_POINTER, st.NONFINITE_INPUT, st.SIGMA_NOT_SYMMETRIC, st.SIGMA_INDEFINITE,
                    st.SOLVER_FAILED):
         assert reason in seen and reason + st.TERMINAL_OFFSET in seen, (reason, sorted(seen))
-    est = pgbuild.parse_lines(stdout, "estimate")[0]
-    vals = [float(v) for v in est[2:] if v not in ("mu", "Sigma")]
-    est_u = np.clip(np.full(p.nu, 0.5), p.u_min, p.u_max)
-    m = Model(p)
-    C, D = m.sensing_np(p.x0, est_u, p.mu0)
-    y = C @ p.mu0 + D @ np.full(p.nzeta, 0.3)
-    mu_n, S_n = m.estimate(p.x0, est_u, y, p.mu0, p.Sigma0)
-    np.testing.assert_allclose(vals[:p.ne], mu_n, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(np.reshape(vals[p.ne:], (p.ne, p.ne)), S_n, rtol=0, atol=1e-12)
 
 
 @pytest.fixture(scope="module")
@@ -255,7 +195,7 @@ def robust_setup(tmp_path_factory):
     cases = robust_cases(p)
     want = expected(p, cases)
     inp = tmp_path_factory.mktemp("robust") / "robust.in"
-    inp.write_text(robust_input(p, cases))
+    inp.write_text(pgbuild.robust_input(p, cases))
     return p, cases, want, inp
 
 
@@ -293,17 +233,7 @@ def test_bad_inputs_under_valgrind(built_input, robust_setup, tmp_path):
 def test_no_heap_allocation(built_input, tmp_path):
     """A --wrap'ed malloc/calloc/realloc counter: zero allocations in P_init and in a closed loop
     of P_solve / P_sensing / P_estimate / P_set_reference including the fallback paths."""
-    p = pgbuild.problem("paper_input")
-    inp = tmp_path / "alloc.in"
-    inp.write_text("12\n" + pgbuild.numbers(p.x0, p.mu0, p.Sigma0, p.A, p.B, p.r_x, p.r_u))
-    wrap = ["-Wl,--wrap=malloc", "-Wl,--wrap=calloc", "-Wl,--wrap=realloc", "-Wl,--wrap=free"]
-    exe = pgbuild.program(tmp_path / "alloc", "alloc_count.c", built_input, flags=wrap)
-    proc = pgbuild.run([exe, inp])
-    assert proc.returncode == 0, proc.stderr
-    out = dict((line.split()[0], line.split()[1:]) for line in proc.stdout.splitlines())
-    assert out["selftest"] == ["1"], "the malloc wrapper did not count: the check would be vacuous"
-    assert out["solved"] == ["1"], "no successful solve in the loop"
-    assert out["allocations"] == ["0", "0"], f"heap allocations (init, loop): {out['allocations']}"
+    pgbuild.alloc_count(tmp_path, built_input, pgbuild.problem("paper_input"), steps=12)
     # and statically: the library references no allocator at all
     undefined = pgbuild.run(["nm", "-u", built_input.directory / f"lib{built_input.prefix}.a"]).stdout.split()
     assert not {"malloc", "calloc", "realloc", "free", "aligned_alloc", "posix_memalign"} & set(undefined)

@@ -12,34 +12,23 @@ from __future__ import annotations
 import json
 import re
 import shutil
-import sys
 from pathlib import Path
 
 import numpy as np
+import pgbuild
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent / "c"))
-import pgbuild  # noqa: E402
-
-from pacgen import (
-    backends,  # noqa: E402
-    cli,  # noqa: E402
-)
-from pacgen.backends import common as codegen  # noqa: E402
-from pacgen.backends import nlp  # noqa: E402
-from pacgen.design import terminal as design_terminal  # noqa: E402
-from pacgen.ocp import OCP  # noqa: E402
+from pacgen import backends, cli
+from pacgen.backends import common as codegen
+from pacgen.backends import nlp
+from pacgen.design import terminal as design_terminal
+from pacgen.ocp import OCP
 
 GENERATED = pgbuild.REPO / "generated" / "paper_input_nlp"
 BINARY = re.compile(r"^(lib.*\.(so|a)|.*\.o|main)$")
 API = ("workspace_size", "init", "set_reference", "solve", "estimate", "sensing", "get_info", "status_message")
 STALE_HINT = ("if only generated/ is stale (pacgen/design.py or a template changed), regenerate it with "
               "`pacgen build --no-validate` and commit the sources")
-
-
-@pytest.fixture(scope="session")
-def built_input(tmp_path_factory):
-    return pgbuild.build(tmp_path_factory, "paper_input")
 
 
 def source_files(directory: Path) -> dict:

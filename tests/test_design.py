@@ -8,11 +8,11 @@ Equation numbers refer to shared/paper/pac-mpc-stability.md.
 from __future__ import annotations
 
 import json
-import tomllib
 
 import numpy as np
 import pytest
 import scipy.linalg
+from conftest import base_dict
 
 from pacgen import cli, design
 from pacgen.analysis.simulate import simulate
@@ -28,33 +28,9 @@ EXAMPLES = ("paper_input", "paper_state")
 
 @pytest.fixture(scope="module", params=EXAMPLES)
 def cert(request):
-    p = spec.load(request.param)
+    p = request.getfixturevalue(request.param)
     d, conds, notes = design.certificate(p)
     return p, d, conds, notes
-
-
-@pytest.fixture(scope="module")
-def p_input():
-    return spec.load("paper_input")
-
-
-@pytest.fixture(scope="module")
-def ctrl(p_input):
-    return ReferenceController(p_input)
-
-
-@pytest.fixture(scope="module")
-def p_kalman():
-    """paper_input with process noise B^e = 0.1 I and the Kalman gain of (20)."""
-    data = _toml("paper_input")
-    data["environment"]["B"] = [[0.1, 0.0], [0.0, 0.1]]
-    data["estimator"]["gain"] = "kalman"
-    del data["estimator"]["L"]
-    return spec.from_dict(data)
-
-
-def _toml(name="paper_input"):
-    return tomllib.loads(spec.builtin_text(name))
 
 
 def _write(tmp_path, data, fname="spec.toml"):
@@ -111,7 +87,7 @@ def test_terminal_controller_13(cert):
 
 
 def test_user_K_f_accepted():
-    data = _toml("paper_input")
+    data = base_dict("paper_input")
     data["terminal"] = {"K_f": [[-0.3, -0.9], [0.0, 0.0]]}
     p = spec.from_dict(data)
     d = design.synthesize(p)
@@ -206,8 +182,8 @@ def test_design_command(name, capsys):
     assert rc == 0 and "FAIL" not in out and "prod_i (1 - eps_i)" in out
 
 
-def test_W_auto():
-    p = spec.load("paper_input").replace(W="auto")
+def test_W_auto(paper_input):
+    p = paper_input.replace(W="auto")
     d, conds, _ = design.certificate(p)
     assert all(c.passed for c in conds)
     th = d.theta_Lambda
@@ -218,7 +194,7 @@ def test_W_auto():
 
 def test_no_design_explained(tmp_path, capsys):
     """Lambda = 0.9 I: ||Lambda||_F^2 = 1.62 >= 1, so (1 + 1/rho) theta^2 >= 1 for every rho."""
-    data = _toml("paper_input")
+    data = base_dict("paper_input")
     data["estimator"]["L"] = [[-0.1, 0.0], [0.0, -0.1]]
     data["cost"]["W"] = "auto"
     path = _write(tmp_path, data)
@@ -235,20 +211,21 @@ def test_no_design_explained(tmp_path, capsys):
     assert "(23b)" in capsys.readouterr().err
 
 
-def test_kalman_not_applicable(p_kalman):
-    d, conds, notes = design.certificate(p_kalman)
-    ReferenceController(p_kalman)  # P = 'auto' still gives a controller
+def test_kalman_not_applicable(kalman_input):
+    """paper_input with process noise B^e = 0.1 I and the Kalman gain of (20)."""
+    d, conds, notes = design.certificate(kalman_input)
+    ReferenceController(kalman_input)  # P = 'auto' still gives a controller
     assert not d.applicable
     failed = [c.name for c in conds if not c.passed]
     assert any("(23a)" in n for n in failed) and any("(23b)" in n for n in failed)
     assert np.all(np.isfinite(d.P_c)) and d.terminal.h.shape[0] > 0
     with pytest.raises(DesignError, match="kalman"):
-        design.synthesize(p_kalman.replace(W="auto"))
+        design.synthesize(kalman_input.replace(W="auto"))
 
 
-def test_cached_per_problem(p_input):
-    a = design.terminal(p_input)
-    b = design.terminal(p_input)
+def test_cached_per_problem(paper_input):
+    a = design.terminal(paper_input)
+    b = design.terminal(paper_input)
     assert a is b
     c = design.terminal(spec.load("paper_input"))   # same content -> same design
     assert np.array_equal(a.h, c.h) and np.array_equal(a.P_c, c.P_c)
@@ -256,8 +233,7 @@ def test_cached_per_problem(p_input):
 
 # ----------------------------------------------------------------------------- terminal constraint (8h)
 
-def test_terminal_constraint_in_ocp(p_input, ctrl):
-    paper_input, ctrl_input = p_input, ctrl
+def test_terminal_constraint_in_ocp(paper_input, ctrl_input):
     T = ctrl_input.terminal
     d = design.synthesize(paper_input)
     Hx, Hr, He, h = d.o_inf.terminal_rows()
@@ -276,9 +252,8 @@ def test_terminal_constraint_in_ocp(p_input, ctrl):
     assert np.all(lhs <= T.h + 1e-7)
 
 
-def test_paper_input_behaviour_kept(p_input, ctrl):
-    paper_input = p_input
-    tr = simulate(p_input, ctrl)
+def test_paper_input_behaviour_kept(paper_input, ctrl_input):
+    tr = simulate(paper_input, ctrl_input)
     assert np.all(tr.status >= 0)
     u2 = tr.u[:, 1]
     assert u2[0] >= 0.5 and u2[1] >= 0.5
@@ -288,9 +263,9 @@ def test_paper_input_behaviour_kept(p_input, ctrl):
 
 # ----------------------------------------------------------------------------- Lemma 1
 
-def test_lemma1_value_decrease(p_input, ctrl):
+def test_lemma1_value_decrease(paper_input, ctrl_input):
     """V*(k+1) - V*(k) <= -l(xi_k, u_k) + 1e-6 wherever the shifted candidate is feasible (17b)."""
-    p, c = p_input, ctrl
+    p, c = paper_input, ctrl_input
     ocp = c.ocp
     checked, skipped, worst = 0, 0, -np.inf
     for x0 in ([0.0, 0.0], [-3.0, 1.0], [1.0, -1.5]):
@@ -318,8 +293,7 @@ def test_lemma1_value_decrease(p_input, ctrl):
 
 # ----------------------------------------------------------------------------- Fig. 2 region
 
-def test_region_matches_ocp(p_input, ctrl):
-    paper_input, ctrl_input = p_input, ctrl
+def test_region_matches_ocp(paper_input, ctrl_input):
     from pacgen.analysis.feasibility import region_grid
 
     g1, g2, mask, viol = region_grid(paper_input, ctrl_input, n=9, return_violation=True, refine=False)
@@ -342,8 +316,7 @@ def test_simulate_plot(tmp_path):
     assert rc == 0 and out.stat().st_size > 0
 
 
-def test_sigma_ref_consistent(p_input):
-    paper_input = p_input
+def test_sigma_ref_consistent(paper_input):
     """R-bar = 0 at the reference: Sigma^r solves the Lyapunov equation of (22)."""
     m = Model(paper_input)
     S = m.sigma_ref(paper_input.r_x, paper_input.r_u, paper_input.mu0)

@@ -75,9 +75,8 @@ def test_project_is_finite_on_contradictory_rows():
 
 
 @pytest.fixture(scope="module", params=["causal", "predicted"])
-def setup(request):
-    p = spec.load("paper_input")
-    p = p.replace(options={**p.options, "tightening": request.param})
+def setup(request, paper_input):
+    p = paper_input.replace(options={**paper_input.options, "tightening": request.param})
     ocp = OCP(p, terminal(p))
     m = Model(p)
     x, mu, S = p.x0 + np.array([0.3, -0.2]), p.mu0 - 1.0, 0.5 * p.Sigma0

@@ -8,22 +8,18 @@ import pytest
 import pacgen
 from pacgen import backends
 from pacgen.analysis import validate
-from pacgen.backends import nlp
-from pacgen.problem import spec
 
 
 @pytest.fixture(scope="module")
-def float_build(tmp_path_factory):
-    problem = spec.load("paper_input")
-    return problem, backends.build(problem, "nlp", tmp_path_factory.mktemp("float"), precision="float")
+def float_build(paper_input, tmp_path_factory):
+    return paper_input, backends.build(paper_input, "nlp", tmp_path_factory.mktemp("float"), precision="float")
 
 
-def test_float_changes_the_generated_code(float_build, tmp_path):
-    problem, built = float_build
-    double_dir = tmp_path / "double"
-    nlp.generate(problem, double_dir, built.prefix)
+def test_float_changes_the_generated_code(float_build, built_input):
+    _, built = float_build
+    assert built.prefix == built_input.prefix
     f_src = (built.directory / f"{built.prefix}_casadi.c").read_text()
-    d_src = (double_dir / f"{built.prefix}_casadi.c").read_text()
+    d_src = (built_input.directory / f"{built.prefix}_casadi.c").read_text()
     assert "#define casadi_real float" in f_src and "#define casadi_real double" in d_src
     assert "float w[" in (built.directory / f"{built.prefix}.h").read_text()
     assert pacgen.load_controller(built.directory).meta["real"] == "float"
@@ -39,10 +35,9 @@ def test_float_controller_agrees_with_ipopt(float_build):
     assert report.max_abs_dx_closed_loop < 1e-4
 
 
-def test_float_workspace_is_smaller(float_build, tmp_path):
-    problem, built = float_build
-    double = backends.build(problem, "nlp", tmp_path, precision="double")
-    assert built.workspace_bytes < double.workspace_bytes
+def test_float_workspace_is_smaller(float_build, built_input):
+    _, built = float_build
+    assert built.workspace_bytes < built_input.workspace_bytes   # built_input: the default, double
 
 
 def test_float_rejected_for_rti(tmp_path):

@@ -7,23 +7,13 @@ import casadi as ca
 import numpy as np
 import pytest
 import scipy.linalg
-from conftest import base_dict, kalman_dict, np_sensing, rich_dict
+from conftest import base_dict, kalman_dict, np_sensing
 from scipy.stats import norm
 
 from pacgen.controllers.reference import ReferenceController
 from pacgen.errors import SpecError
 from pacgen.model import Model, frobenius_sq_vech, unvech, unvech_np, vech, vech_np
 from pacgen.problem import spec
-
-
-@pytest.fixture(scope="module")
-def rich():
-    return spec.from_dict(rich_dict())
-
-
-@pytest.fixture(scope="module")
-def rich_kalman():
-    return spec.from_dict(rich_dict("kalman"))
 
 
 def random_spd(rng, n=2):
@@ -219,9 +209,9 @@ def riccati_iteration(Ae, C, Qe, Rz, steps=5000):
     return P
 
 
-@pytest.mark.parametrize("which", ["kalman_input", "rich_kalman", "builtin_paper_kalman"])
+@pytest.mark.parametrize("which", ["kalman_input", "rich_kalman", "paper_kalman"])
 def test_kalman_sigma_ref_matches_riccati_iteration(which, request):
-    p = spec.load("paper_kalman") if which.startswith("builtin") else request.getfixturevalue(which)
+    p = request.getfixturevalue(which)
     if which == "rich_kalman":
         C, D = np_sensing(p.r_x, p.r_u)
     else:

@@ -1,5 +1,5 @@
 """`pacgen montecarlo`: counting, exact intervals, reproducibility, the fast C loop, and the check
-that tells a tightened controller from a broken one. Self-contained (no shared fixtures)."""
+that tells a tightened controller from a broken one."""
 
 from __future__ import annotations
 
@@ -14,27 +14,13 @@ from pacgen.analysis import montecarlo as mc
 from pacgen.analysis import statistics as mc_stats
 from pacgen.analysis.simulate import simulate
 from pacgen.controllers.result import SolveResult
-from pacgen.problem import spec
 
 
 @pytest.fixture(scope="module")
-def problem():
-    return spec.load("paper_input")
-
-
-@pytest.fixture(scope="module")
-def nlp_dir(problem, tmp_path_factory):
+def causal_dir(paper_input_causal, tmp_path_factory):
     from pacgen import backends
 
-    return str(backends.build(problem, "nlp", tmp_path_factory.mktemp("mc_nlp")).directory)
-
-
-@pytest.fixture(scope="module")
-def causal_dir(problem, tmp_path_factory):
-    from pacgen import backends
-
-    causal = problem.replace(options={**problem.options, "tightening": "causal"})
-    return causal, str(backends.build(causal, "nlp", tmp_path_factory.mktemp("mc_causal")).directory)
+    return str(backends.build(paper_input_causal, "nlp", tmp_path_factory.mktemp("mc_causal")).directory)
 
 
 # ----------------------------------------------------------------------------- statistics
@@ -116,26 +102,26 @@ def fixed_input(problem):
     return FixedInput(problem)
 
 
-def test_fake_controller_counts_match_the_known_draws_and_binomial_test(problem):
+def test_fake_controller_counts_match_the_known_draws_and_binomial_test(paper_input):
     runs, steps = 120, 3
-    s = mc.run(problem, "fixed", runs=runs, steps=steps, jobs=1, seed=7, factory=fixed_input)
-    xe0 = np.array([mc.draw_noise(problem, steps, 7, i).xe0 for i in range(runs)])
+    s = mc.run(paper_input, "fixed", runs=runs, steps=steps, jobs=1, seed=7, factory=fixed_input)
+    xe0 = np.array([mc.draw_noise(paper_input, steps, 7, i).xe0 for i in range(runs)])
     expected = (xe0 < 0).sum(axis=0)                      # h_s x + h_e xe = -xe_i > 0
     assert expected[0] > 0                                 # the case is not vacuous
     for k in range(steps + 1):
         assert np.array_equal(s.counts[k], expected)
-        for i in range(problem.nc):
+        for i in range(paper_input.nc):
             ci = binomtest(int(expected[i]), runs).proportion_ci(confidence_level=0.95, method="exact")
             assert (s.lower[k, i], s.upper[k, i]) == (pytest.approx(ci.low), pytest.approx(ci.high))
     # xe_0 comes from the prior N(mu0, Sigma0), not from simulation.xe
-    assert not np.allclose(xe0, problem.xe)
-    assert np.mean(xe0, axis=0) == pytest.approx(problem.mu0, abs=0.6)
+    assert not np.allclose(xe0, paper_input.xe)
+    assert np.mean(xe0, axis=0) == pytest.approx(paper_input.mu0, abs=0.6)
 
 
-def test_runs_are_reproducible_and_independent_of_the_number_of_jobs(problem):
-    a = mc.run(problem, "fixed", runs=40, steps=2, jobs=1, seed=3, factory=fixed_input)
-    b = mc.run(problem, "fixed", runs=40, steps=2, jobs=2, seed=3, factory=fixed_input)
-    c = mc.run(problem, "fixed", runs=40, steps=2, jobs=2, seed=4, factory=fixed_input)
+def test_runs_are_reproducible_and_independent_of_the_number_of_jobs(paper_input):
+    a = mc.run(paper_input, "fixed", runs=40, steps=2, jobs=1, seed=3, factory=fixed_input)
+    b = mc.run(paper_input, "fixed", runs=40, steps=2, jobs=2, seed=3, factory=fixed_input)
+    c = mc.run(paper_input, "fixed", runs=40, steps=2, jobs=2, seed=4, factory=fixed_input)
     assert np.array_equal(a.violated, b.violated)
     assert not np.array_equal(a.violated, c.violated)
     # run i's seed is child i of SeedSequence(seed)
@@ -145,31 +131,31 @@ def test_runs_are_reproducible_and_independent_of_the_number_of_jobs(problem):
 
 # ----------------------------------------------------------------------------- real controllers
 
-def test_c_loop_replays_simulate_exactly(problem, nlp_dir):
+def test_c_loop_replays_simulate_exactly(paper_input, built_input):
     """The fast loop (P_solve, P_sensing, P_estimate through cffi) is pacgen.simulate's closed loop."""
     from pacgen.controllers.cffi_loader import load_controller
 
-    ctrl = load_controller(nlp_dir)
-    loop = mc.CLoop(problem, ctrl)
-    worker = mc.Worker(mc.ControllerRecipe("nlp", problem, nlp_dir), 12, 0, 0)
+    ctrl = load_controller(built_input.directory)
+    loop = mc.CLoop(paper_input, ctrl)
+    worker = mc.Worker(mc.ControllerRecipe("nlp", paper_input, built_input.directory), 12, 0, 0)
     for i in (0, 5):
-        noise = mc.draw_noise(problem, 12, 0, i)
+        noise = mc.draw_noise(paper_input, 12, 0, i)
         fast = loop.run(noise, 12)
-        ref = simulate(problem, ctrl, steps=12, noise=noise)
+        ref = simulate(paper_input, ctrl, steps=12, noise=noise)
         np.testing.assert_allclose(fast.x, ref.x, atol=1e-12)
         np.testing.assert_allclose(fast.mu, ref.mu, atol=1e-12)
         np.testing.assert_allclose(fast.Sigma, ref.Sigma, atol=1e-12)
         assert np.array_equal(fast.status, ref.status)
-        cost = mc.closed_loop_cost(problem, worker.model, fast, worker.r_x, worker.r_u, worker.sigma_r)
+        cost = mc.closed_loop_cost(paper_input, worker.model, fast, worker.r_x, worker.r_u, worker.sigma_r)
         assert cost == pytest.approx(ref.stage_cost.sum(), rel=1e-12)
 
 
-def test_small_scale_reference_and_nlp_agree(problem, nlp_dir):
+def test_small_scale_reference_and_nlp_agree(paper_input, built_input):
     steps = 4
-    ref = mc.run(problem, "reference", runs=16, steps=steps, jobs=2, seed=11)
-    nlp = mc.run(problem, "nlp", runs=16, steps=steps, jobs=2, seed=11, directory=nlp_dir)
+    ref = mc.run(paper_input, "reference", runs=16, steps=steps, jobs=2, seed=11)
+    nlp = mc.run(paper_input, "nlp", runs=16, steps=steps, jobs=2, seed=11, directory=built_input.directory)
     for s in (ref, nlp):
-        assert s.counts.shape == (steps + 1, problem.nc) and s.runs == 16
+        assert s.counts.shape == (steps + 1, paper_input.nc) and s.runs == 16
         assert s.feasible_runs + s.fallback_runs == 16
         assert np.isfinite(s.mean_cost)
     # same draws: identical step-0 counts; the controllers agree within the intervals afterwards
@@ -179,30 +165,29 @@ def test_small_scale_reference_and_nlp_agree(problem, nlp_dir):
     assert np.mean(ref.violated == nlp.violated) > 0.9
 
 
-def test_predicted_tightening_is_significantly_above_eps_at_the_first_steps(problem, nlp_dir):
+def test_predicted_tightening_is_significantly_above_eps_at_the_first_steps(paper_input, built_input):
     """The paper's tightening (9) with M-hat_{j|k} uses the covariance after the measurement at
     step j, not the one x_j was decided with: an independent implementation measured 17 % at step 2."""
-    s = mc.run(problem, "nlp", runs=300, steps=3, jobs=2, seed=0, directory=nlp_dir)
+    s = mc.run(paper_input, "nlp", runs=300, steps=3, jobs=2, seed=0, directory=built_input.directory)
     assert not s.passed and not s.consistent
     assert (0, 2) in [e[:2] for e in s.exceeding]
     assert s.rate[2, 0] > 0.1
 
 
-def test_causal_tightening_is_consistent_with_eps_where_the_predicted_one_is_not(causal_dir):
+def test_causal_tightening_is_consistent_with_eps_where_the_predicted_one_is_not(paper_input_causal, causal_dir):
     """With M-hat_{j-1|k} the first decision is exact: x_1 = mu_1 - Phi^-1(1 - eps) sigma_0 from the
     prior, so P[violation at step 1] = eps (not below it); steps 1-2 are consistent with eps."""
-    causal, directory = causal_dir
-    s = mc.run(causal, "nlp", runs=300, steps=2, jobs=2, seed=0, directory=directory)
+    s = mc.run(paper_input_causal, "nlp", runs=300, steps=2, jobs=2, seed=0, directory=causal_dir)
     assert s.consistent, s.exceeding
     assert s.lower[1, 0] <= 0.05 <= s.upper[1, 0]
 
 
-def test_without_terminal_set_causal_is_consistent_at_every_step_and_predicted_is_not(problem):
+def test_without_terminal_set_causal_is_consistent_at_every_step_and_predicted_is_not(paper_input):
     """With no terminal constraint (8h) the OCP stays feasible for environments where the fixed
     reference is not admissible; then the tightening alone decides (10,000 runs: docs/benchmarks.md)."""
     results = {}
     for tight in ("causal", "predicted"):
-        p = problem.replace(options={**problem.options, "tightening": tight, "terminal_set": False})
+        p = paper_input.replace(options={**paper_input.options, "tightening": tight, "terminal_set": False})
         results[tight] = mc.run(p, "nlp", runs=300, steps=10, jobs=2, seed=0)
     assert results["causal"].consistent, results["causal"].exceeding
     assert {(0, 2), (0, 3)} <= {e[:2] for e in results["predicted"].exceeding}
@@ -212,24 +197,23 @@ def test_without_terminal_set_causal_is_consistent_at_every_step_and_predicted_i
     "the issue's `passed` needs every upper bound <= eps, but where a chance constraint binds the causal "
     "tightening is exact: the rate equals eps (step 1: 0.0523 [0.0480, 0.0568] over 10,000 runs), so its "
     "upper bound exceeds eps for any number of runs (docs/benchmarks.md)"))
-def test_causal_tightening_passes_on_the_builtin_example(causal_dir):
-    causal, directory = causal_dir
-    s = mc.run(causal, "nlp", runs=300, steps=10, jobs=2, seed=0, directory=directory)
+def test_causal_tightening_passes_on_the_builtin_example(paper_input_causal, causal_dir):
+    s = mc.run(paper_input_causal, "nlp", runs=300, steps=10, jobs=2, seed=0, directory=causal_dir)
     assert s.passed, s.failing
 
 
-def test_broken_controller_without_tightening_fails_the_check(problem):
+def test_broken_controller_without_tightening_fails_the_check(paper_input):
     """The reference on a copy with eps = 0.49 (Phi^-1(0.51) = 0.025: the tightening is gone),
     checked against the spec's eps = 0.05."""
-    broken = problem.replace(epsilon=np.full(problem.nc, 0.49))
-    s = mc.run(broken, "reference", runs=60, steps=3, jobs=2, seed=0, check_problem=problem)
+    broken = paper_input.replace(epsilon=np.full(paper_input.nc, 0.49))
+    s = mc.run(broken, "reference", runs=60, steps=3, jobs=2, seed=0, check_problem=paper_input)
     assert np.all(s.epsilon == 0.05)
     assert not s.passed and not s.consistent
     assert s.rate[1:, 0].max() > 0.2
 
 
-def test_cli_montecarlo_json_schema(capsys, nlp_dir, monkeypatch):
-    monkeypatch.setattr(mc, "run", _run_with_dir(mc.run, nlp_dir))
+def test_cli_montecarlo_json_schema(capsys, built_input, monkeypatch):
+    monkeypatch.setattr(mc, "run", _run_with_dir(mc.run, built_input.directory))
     code = cli.main(["montecarlo", "--backend", "nlp", "--runs", "12", "--steps", "3", "--jobs", "2",
                      "--seed", "5", "--json", "--quiet"])
     out = json.loads(capsys.readouterr().out)
@@ -249,9 +233,9 @@ def _run_with_dir(real, directory):
     return run
 
 
-def test_rti_small_scale(problem, tmp_path):
-    s = mc.run(problem, "rti", runs=8, steps=3, jobs=2, seed=0)
-    assert s.counts.shape == (4, problem.nc) and s.runs == 8
+def test_rti_small_scale(paper_input, tmp_path):
+    s = mc.run(paper_input, "rti", runs=8, steps=3, jobs=2, seed=0)
+    assert s.counts.shape == (4, paper_input.nc) and s.runs == 8
 
 
 # ----------------------------------------------------------------------------- agreement of two runs
@@ -299,8 +283,8 @@ def test_agreement_false_alarm_rate_of_one_controller_is_within_five_percent():
     assert pointwise / pairs > 2 * simultaneous / pairs + 0.05
 
 
-def test_cli_montecarlo_compare(capsys, nlp_dir, monkeypatch, tmp_path):
-    monkeypatch.setattr(mc, "run", _run_with_dir(mc.run, nlp_dir))
+def test_cli_montecarlo_compare(capsys, built_input, monkeypatch, tmp_path):
+    monkeypatch.setattr(mc, "run", _run_with_dir(mc.run, built_input.directory))
     args = ["montecarlo", "--backend", "nlp", "--runs", "12", "--steps", "3", "--jobs", "2", "--seed", "5", "--quiet"]
     cli.main(args + ["--json"])
     first = tmp_path / "first.json"

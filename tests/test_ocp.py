@@ -7,7 +7,6 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
-from conftest import rich_dict
 from scipy.stats import norm
 
 from pacgen.controllers import status as st
@@ -15,7 +14,6 @@ from pacgen.controllers.reference import ReferenceController
 from pacgen.controllers.result import SolveResult
 from pacgen.model import unvech_np
 from pacgen.ocp import OCP
-from pacgen.problem import spec
 
 
 def solve_raw(ctrl, x, mu, Sigma):
@@ -189,9 +187,9 @@ def test_plan_matches_numpy_predictions(ctrl_input, paper_input):
 
 
 @pytest.fixture(scope="module")
-def ctrl_rich():
+def ctrl_rich(rich):
     """A^e != I, B^e mu_psi != 0, state-dependent C^e, full L: the predicted mean (6a) moves."""
-    return ReferenceController(spec.from_dict(rich_dict()))
+    return ReferenceController(rich)
 
 
 def test_plan_and_kkt_rich_problem(ctrl_rich):

@@ -9,16 +9,12 @@ checks and the reference's agree.
 from __future__ import annotations
 
 import re
-import sys
-from pathlib import Path
 
 import numpy as np
+import pgbuild
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent / "c"))
-import pgbuild  # noqa: E402
-
-from pacgen.controllers import status as st  # noqa: E402
+from pacgen.controllers import status as st
 
 SOURCE = pgbuild.HERE / "test_runtime.c"
 HEADER = pgbuild.RUNTIME / "pacgen_rt.h"

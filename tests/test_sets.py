@@ -9,6 +9,7 @@ import itertools
 
 import numpy as np
 import pytest
+from conftest import base_dict
 from scipy.optimize import linprog
 
 from pacgen import design
@@ -20,7 +21,7 @@ EXAMPLES = ("paper_input", "paper_state")
 
 @pytest.fixture(scope="module", params=EXAMPLES)
 def case(request):
-    p = spec.load(request.param)
+    p = request.getfixturevalue(request.param)
     d = design.synthesize(p)
     return p, d
 
@@ -160,7 +161,7 @@ def test_empty_beyond_eta_hi(case):
 def test_reference_box_gives_r_dependent_rows():
     """With admissible references r1 in [1, 3] (steady states x = (r1, 0), u = 0) the rows involve r
     and remain invariant for every admissible r."""
-    d0 = __import__("tomllib").loads(spec.builtin_text("paper_state"))
+    d0 = base_dict("paper_state")
     d0["reference"].update({"x_min": [1.0, 0.0], "x_max": [3.0, 0.0]})
     p = spec.from_dict(d0)
     d = design.synthesize(p)

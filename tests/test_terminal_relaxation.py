@@ -10,12 +10,11 @@ from pacgen import backends
 from pacgen.analysis.simulate import Noise, simulate
 from pacgen.controllers import status as st
 from pacgen.controllers.reference import ReferenceController
-from pacgen.problem import spec
 
 
 @pytest.fixture(scope="module")
-def scenario():
-    problem = spec.load("paper_input").replace(xe=np.array([1.5, 3.5]))
+def scenario(paper_input):
+    problem = paper_input.replace(xe=np.array([1.5, 3.5]))
     noise = Noise.draw(problem, 40, problem.seed)
     ref = simulate(problem, ReferenceController(problem), steps=40, noise=noise)
     return problem, noise, ref

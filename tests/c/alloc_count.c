@@ -4,8 +4,10 @@
  * so every allocation made by this program or lib<prefix>.a goes through the counters below.
  * Runs P_init, then a closed loop of P_solve / P_sensing / P_estimate including error cases
  * (NaN input, infeasible state: the fallback paths) and P_set_reference, and prints
- * "allocations <n_init> <n_loop>" (both must be 0) and a self-test line proving the wrappers
- * are active ("selftest 1").
+ * "step k status x..." per step (x after the step's input), "allocations <n_init> <n_loop>"
+ * (both must be 0) and a self-test line proving the wrappers are active ("selftest 1").
+ * With -DPG_RTI the loop also calls the rti-only API (P_rti_set_iterations at the fallback cases,
+ * P_rti_timing every step) and each step line ends in "osqp_s <t[3]>", the OSQP time of the step.
  */
 #include <string.h>
 
@@ -62,6 +64,9 @@ int main(int argc, char **argv) {
             (void)P(_solve)(&ws, bad, mu, S, u);   /* non-finite: fallback */
             (void)P(_solve)(&ws, far, mu, S, u);   /* infeasible: solver failure, fallback */
             (void)P(_solve)(&ws, x, mu, NULL, u);  /* NULL */
+#ifdef PG_RTI
+            (void)P(_rti_set_iterations)(&ws, P(_RTI_ITERATIONS), P(_RTI_STARTUP_ITERATIONS));
+#endif
             (void)P(_set_reference)(&ws, r_x, r_u);
             s = P(_solve)(&ws, x, mu, S, u);
         }
@@ -73,6 +78,16 @@ int main(int argc, char **argv) {
         pg_matvec_add(A, x, NX, NX, xn);
         pg_matvec_add(B, u, NX, NU, xn);
         memcpy(x, xn, sizeof x);
+        printf("step %d %d", k, s);
+        pg_print("", x, NX);
+#ifdef PG_RTI
+        {
+            double t[5];
+            P(_rti_timing)(&ws, t);
+            printf(" osqp_s %.17g", t[3]);
+        }
+#endif
+        printf("\n");
     }
     after_loop = n_alloc;
     /* self-test: an allocation here must be counted, or the wrappers are not in effect */

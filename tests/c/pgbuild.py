@@ -1,21 +1,30 @@
-"""Helpers of the C-level tests (tests/test_codegen.py, test_c_api.py, test_runtime_c.py).
+"""Helpers of the C-level tests (tests/test_codegen.py, test_c_api.py, test_rti.py, test_runtime_c.py).
 
 Builds of the built-in examples are cached per test session under pytest's tmp_path_factory
 (one `codegen.build` per example, shared by every test module), and so are the tight-IPOPT
 reference closed loops of pacgen.validate. Nothing is written into the repository.
+
+The test programs of tests/c serve every backend; `-DPG_RTI` adds the checks of the rti-only API
+(P_rti_set_iterations, P_rti_timing). The helpers here write their input files, compile them and
+check what every backend must print alike; the test modules check the rest.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
+import pacgen
 from pacgen import backends
 from pacgen.analysis.validate import reference_runs
 from pacgen.backends import common as codegen
+from pacgen.backends import rti
+from pacgen.model import Model
 from pacgen.problem import spec
 
 HERE = Path(__file__).resolve().parent          # tests/c
@@ -94,19 +103,135 @@ def program(out: Path, source: str, built: codegen.BuildResult, flags=(), libs=N
     return compile_c(out, [HERE / source], [*prefix_flags(p), *flags], libs, [inc])
 
 
+def require_sanitizers(tmp: Path) -> None:
+    """Skip the calling test when gcc cannot link -fsanitize=address,undefined here."""
+    tmp.mkdir(parents=True, exist_ok=True)
+    (tmp / "p.c").write_text("int main(void) { return 0; }\n")
+    if run(["gcc", *SANITIZE, tmp / "p.c", "-o", tmp / "p"]).returncode != 0:
+        import pytest
+
+        pytest.skip("gcc cannot link -fsanitize=address,undefined here")
+
+
 def sanitized_objects(out_dir: Path, built: codegen.BuildResult) -> list:
-    """The controller's own sources compiled with AddressSanitizer + UBSan (glue with -Werror)."""
+    """The controller's own sources compiled with AddressSanitizer + UBSan: the glue with -Werror,
+    the generated CasADi code and (rti backend) the OSQP sources with the backend's warning list."""
     d, p = built.directory, built.prefix
+    osqp = d / "osqp"
+    if osqp.is_dir():
+        includes, silence = [d, osqp, osqp / "inc" / "public", osqp / "inc" / "private"], rti.OSQP_SILENCE
+    else:
+        includes, silence = [d], codegen.GEN_SILENCE
+    generated = [d / f"{p}_casadi.c", *sorted(osqp.rglob("*.c"))]
     out_dir.mkdir(exist_ok=True)
-    glue, gen = out_dir / f"{p}.o", out_dir / f"{p}_casadi.o"
-    cmds = [["gcc", *CFLAGS, *SANITIZE, "-c", d / f"{p}.c", "-I", d, "-o", glue],
-            ["gcc", "-std=c99", *SANITIZE, *codegen.GEN_SILENCE, "-c", d / f"{p}_casadi.c", "-o", gen]]
-    procs = [subprocess.Popen([str(c) for c in cmd], stderr=subprocess.PIPE, text=True) for cmd in cmds]
+    cmds = [["gcc", *flags, *SANITIZE, *(f"-I{i}" for i in includes), "-c", src, "-o", out_dir / f"{k:02d}_{src.stem}.o"]
+            for k, (src, flags) in enumerate([(d / f"{p}.c", CFLAGS), *((g, ["-std=c99", *silence]) for g in generated)])]
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
+        procs = list(pool.map(run, cmds))
     for cmd, proc in zip(cmds, procs):
-        _, err = proc.communicate()
-        assert proc.returncode == 0, f"{' '.join(map(str, cmd))}\n{err}"
-    return [glue, gen]
+        assert proc.returncode == 0, f"{' '.join(map(str, cmd))}\n{proc.stderr}"
+    return [cmd[-1] for cmd in cmds]
 
 
 def parse_lines(stdout: str, tag: str) -> list:
     return [line.split() for line in stdout.splitlines() if line.startswith(tag + " ")]
+
+
+# ----------------------------------------------------------------------------- tests/c/alloc_count.c
+
+ALLOC_WRAP = ["-Wl,--wrap=malloc", "-Wl,--wrap=calloc", "-Wl,--wrap=realloc", "-Wl,--wrap=free"]
+
+
+def alloc_count(tmp: Path, built, problem, steps: int, flags=()) -> tuple:
+    """tests/c/alloc_count.c (the --wrap'ed allocator counter) run for `steps` closed-loop steps of
+    `problem`'s dynamics; checks what it must print for every backend and returns its "step k status
+    x..." rows."""
+    inp = tmp / "alloc.in"
+    inp.write_text(f"{steps}\n" + numbers(problem.x0, problem.mu0, problem.Sigma0, problem.A, problem.B,
+                                           problem.r_x, problem.r_u))
+    exe = program(tmp / "alloc", "alloc_count.c", built, flags=[*ALLOC_WRAP, *flags])
+    proc = run([exe, inp])
+    assert proc.returncode == 0, proc.stderr
+    out = {line.split()[0]: line.split()[1:] for line in proc.stdout.splitlines() if not line.startswith("step ")}
+    assert out["selftest"] == ["1"], "the malloc wrapper did not count: the check would be vacuous"
+    assert out["solved"] == ["1"], "no successful solve in the loop"
+    assert out["allocations"] == ["0", "0"], f"heap allocations (init, loop): {out['allocations']}"
+    rows = parse_lines(proc.stdout, "step")
+    assert len(rows) == steps, proc.stdout
+    return rows
+
+
+# ----------------------------------------------------------------------------- tests/c/robust.c
+
+NULL_X, NULL_MU, NULL_SIGMA, NULL_U, NULL_WS, REINIT = 1, 2, 3, 4, 5, 6   # the case kinds of robust.c
+
+
+def _estimate_case(p) -> tuple:
+    """(u, y) of robust.c's P_estimate case at x0, mu0, Sigma0."""
+    u = np.clip(np.full(p.nu, 0.5), p.u_min, p.u_max)
+    C, D = Model(p).sensing_np(p.x0, u, p.mu0)
+    return u, C @ p.mu0 + D @ np.full(p.nzeta, 0.3)
+
+
+def robust_input(p, cases) -> str:
+    """robust.c's input file: bounds and reference, the estimate case, then (kind, x, mu, Sigma) per case."""
+    u, y = _estimate_case(p)
+    text = f"{p.nzeta}\n" + numbers(p.u_min, p.u_max, p.r_x, p.r_u)
+    text += numbers(p.x0, u, y, p.mu0, p.Sigma0)
+    text += f"{len(cases)}\n" + "".join(f"{k} " + numbers(x, mu, S) for k, x, mu, S in cases)
+    return text
+
+
+def robust_rows(stdout: str, p, cases) -> list:
+    """The "case i kind status u..." rows of robust.c, after its own checks passed ("robust ok") and its
+    P_estimate result equals pacgen.model's step (Model.estimate)."""
+    assert stdout.rstrip().endswith("robust ok"), stdout
+    rows = parse_lines(stdout, "case")
+    assert len(rows) == len(cases)
+    est = parse_lines(stdout, "estimate")[0]
+    vals = [float(v) for v in est[2:] if v not in ("mu", "Sigma")]
+    u, y = _estimate_case(p)
+    mu_n, S_n = Model(p).estimate(p.x0, u, y, p.mu0, p.Sigma0)
+    np.testing.assert_allclose(vals[:p.ne], mu_n, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.reshape(vals[p.ne:], (p.ne, p.ne)), S_n, rtol=0, atol=1e-12)
+    return rows
+
+
+# ----------------------------------------------------------------------------- tests/c/two_controllers.c
+
+def controllers_together(tmp: Path, builds, problems, dxs, calls: int) -> dict:
+    """tests/c/two_controllers.c with two or three controllers (tags A, B, C) in one program: their
+    headers alone on the include path, their static libraries. Call j of each solves at x0 + j dx.
+    Checks that each controller gives what it gives when loaded alone (status and u, to 1e-12), that
+    P_init after the others ran gives its first result again, and the workspace sizes; returns
+    {tag: rows "TAG j status u..."}."""
+    inc = tmp / "include_together"
+    inc.mkdir(exist_ok=True)
+    tags, flags, libs = "ABC"[:len(builds)], [], []
+    for tag, b in zip(tags, builds):
+        shutil.copyfile(b.directory / f"{b.prefix}.h", inc / f"{b.prefix}.h")
+        flags += prefix_flags(b.prefix, f"_{tag}")
+        libs.append(b.directory / f"lib{b.prefix}.a")
+    exe = compile_c(tmp / "together", [HERE / "two_controllers.c"], flags, libs, [inc])
+    inp = tmp / "together.in"
+    inp.write_text(f"{calls}\n" + "".join(numbers(p.x0, p.mu0, p.Sigma0, dx) for p, dx in zip(problems, dxs)))
+    proc = run([exe, inp])
+    assert proc.returncode == 0, proc.stderr
+    sizes = proc.stdout.split("\n")[0].split()
+    assert sizes[0] == "workspaces" and len(sizes) == 1 + len(builds), proc.stdout
+    again = {row[1]: row[1:] for row in parse_lines(proc.stdout, "again")}   # "again TAG 0 status u..."
+    out = {}
+    for k, (tag, built, p, dx) in enumerate(zip(tags, builds, problems, dxs)):
+        rows = parse_lines(proc.stdout, tag)
+        assert len(rows) == calls
+        alone = pacgen.load_controller(built.directory)
+        assert int(sizes[1 + k]) == alone.workspace_size
+        for j, row in enumerate(rows):
+            res = alone.solve(p.x0 + j * dx, p.mu0, p.Sigma0)
+            assert int(row[2]) == res.status, (tag, j, row)
+            np.testing.assert_allclose([float(v) for v in row[3:3 + p.nu]], res.u, rtol=0, atol=1e-12)
+        assert again[tag][2] == rows[0][2], (tag, again[tag], rows[0])
+        np.testing.assert_allclose(np.array(again[tag][3:3 + p.nu], float), np.array(rows[0][3:3 + p.nu], float),
+                                   rtol=0, atol=1e-12)
+        out[tag] = rows
+    return out

@@ -13,6 +13,9 @@
  *     kind 0 solve; 1 x NULL; 2 mu_e NULL; 3 Sigma_e NULL; 4 u NULL; 5 ws NULL; 6 P_init again
  * Output: "case i kind status u..." per solve case, "estimate ..." lines, then "robust ok";
  * a violated check prints "FAIL ..." and the exit code is 1.
+ *
+ * With -DPG_RTI the rti-only API is checked too: P_rti_set_iterations rejects NULL and counts
+ * below 1, P_rti_timing ignores NULL and reports finite, nonnegative times after every solve case.
  */
 #include <string.h>
 
@@ -86,6 +89,27 @@ static int is_documented(int status) {
            (reason <= P(_NULL_POINTER) && reason >= P(_SOLVER_FAILED));
 }
 
+#ifdef PG_RTI
+static void check_rti_timing(int i) {
+    double t[5];
+    int j;
+    P(_rti_timing)(&gws.ws, t);
+    for (j = 0; j < 5; ++j) EXPECT(isfinite(t[j]) && t[j] >= 0.0, "case %d: rti_timing t[%d] = %g", i, j, t[j]);
+}
+
+static void rti_cases(void) {
+    double t[5] = {0.0};
+    EXPECT(P(_rti_set_iterations)(NULL, 1, 1) == P(_NULL_POINTER), "rti_set_iterations NULL ws");
+    EXPECT(P(_rti_set_iterations)(&gws.ws, 0, 1) == P(_SOLVER_FAILED), "rti_set_iterations 0 per step");
+    EXPECT(P(_rti_set_iterations)(&gws.ws, 1, 0) == P(_SOLVER_FAILED), "rti_set_iterations 0 at start-up");
+    EXPECT(P(_rti_set_iterations)(&gws.ws, P(_RTI_ITERATIONS), P(_RTI_STARTUP_ITERATIONS)) == P(_OK),
+           "rti_set_iterations defaults");
+    P(_rti_timing)(NULL, t);
+    P(_rti_timing)(&gws.ws, NULL);
+    check_guards("rti", 0);
+}
+#endif
+
 static void solve_cases(FILE *f) {
     double x[NX], mu[NE], S[NE * NE], x_copy[NX], mu_copy[NE], S_copy[NE * NE], sentinel[NU];
     int count = pg_read_int(f), i, j, kind, status;
@@ -132,6 +156,9 @@ static void solve_cases(FILE *f) {
         if (status < 0) EXPECT(isnan(ginfo.v.cost), "case %d: cost after a fallback should be NaN", i);
         else EXPECT(isfinite(ginfo.v.cost), "case %d: cost of a plan should be finite", i);
         check_guards("info", i);
+#ifdef PG_RTI
+        check_rti_timing(i);
+#endif
     }
 }
 
@@ -265,6 +292,9 @@ int main(int argc, char **argv) {
     check_guards("init", 0);
     estimate_cases(f);
     reference_cases(r_x, r_u);
+#ifdef PG_RTI
+    rti_cases();
+#endif
     solve_cases(f);
     fclose(f);
     if (failures) {
