@@ -33,7 +33,7 @@ RUNTIME_DIR = Path(__file__).resolve().parent / "c_runtime"
 GEN_SILENCE = ["-Wno-unused-parameter", "-Wno-unused-variable", "-Wno-unused-but-set-variable",
                "-Wno-unused-function", "-Wno-sign-compare", "-Wno-maybe-uninitialized"]
 
-RICCATI_ITERATIONS = 400
+DOUBLING_STEPS = 30   # Sigma^r (22), Kalman: 2^30 Riccati steps' worth; converged long before
 
 
 def fmt(values) -> str:
@@ -62,8 +62,13 @@ def runtime_header() -> Path:
 
 
 def sigma_ref_function(model: Model, name: str) -> ca.Function:
-    """(r_x, r_u, mu) -> Sigma^r of (22), for C: Luenberger by the Kronecker linear solve of the
-    Lyapunov equation, Kalman by RICCATI_ITERATIONS filter Riccati steps (checked against scipy)."""
+    """(r_x, r_u, mu) -> Sigma^r of (22), for C (checked against scipy at build time).
+
+    Luenberger: the Kronecker linear solve of the Lyapunov equation. Kalman: the filter DARE by the
+    structure-preserving doubling algorithm, DOUBLING_STEPS steps of one ne x ne inverse each; step
+    k matches 2^k Riccati iterations, so slowly converging filters (an eigenvalue of the error
+    dynamics near 1) converge where a fixed count of Riccati steps does not.
+    """
     p = model.problem
     Qe = ca.DM(p.Be @ p.Sigma_psi @ p.Be.T)
     if p.gain == "luenberger":
@@ -74,19 +79,34 @@ def sigma_ref_function(model: Model, name: str) -> ca.Function:
         rhs = ca.vec(Qe + L @ D @ ca.DM(p.Sigma_zeta) @ D.T @ L.T)
         Sig = ca.reshape(ca.solve(ca.DM.eye(p.ne ** 2) - ca.kron(Lam, Lam), rhs), p.ne, p.ne)
     else:
-        S, Cs = ca.SX.sym("S", p.ne, p.ne), ca.SX.sym("C", p.nye, p.ne)
-        Rs = ca.SX.sym("R", p.nye, p.nye)
-        Ae = ca.DM(p.Ae)
-        gain = Ae @ S @ Cs.T @ ca.inv(Cs @ S @ Cs.T + Rs)
-        step = ca.Function(f"{name}_step", [S, Cs, Rs], [Ae @ S @ Ae.T + Qe - gain @ Cs @ S @ Ae.T])
-        r_x, r_u, mu = ca.MX.sym("r_x", p.nx), ca.MX.sym("r_u", p.nu), ca.MX.sym("mu", p.ne)
-        C, D = model.sensing(r_x, r_u, mu)
-        Rz = D @ ca.DM(p.Sigma_zeta) @ D.T
-        Sig = ca.MX(ca.DM.eye(p.ne) * (1.0 + float(np.trace(p.Be @ p.Sigma_psi @ p.Be.T))))
-        for _ in range(RICCATI_ITERATIONS):  # a chain of calls: compact generated code
-            Sig = step(Sig, C, Rz)
+        r_x, r_u, mu, Sig = _doubling_sigma(model, name)
     Sig = 0.5 * (Sig + Sig.T)
     return ca.Function(name, [r_x, r_u, mu], [Sig], ["r_x", "r_u", "mu"], ["Sigma_r"])
+
+
+def _doubling_sigma(model: Model, name: str) -> tuple:
+    """The a-priori steady-state Kalman covariance, Sigma = A Sigma A^T + Q - A Sigma C^T (C Sigma C^T
+    + R)^-1 C Sigma A^T with A = A^e, Q = B^e Sigma_psi B^e^T, R = D Sigma_zeta D^T at the reference.
+
+    Doubling (the dual form of the control DARE): A_0 = A^T, G_0 = C^T R^-1 C, H_0 = Q,
+    W = I + G_k H_k, A_k+1 = A_k W^-1 A_k, G_k+1 = G_k + A_k W^-1 G_k A_k^T,
+    H_k+1 = H_k + A_k^T H_k W^-1 A_k; H_k -> Sigma.
+    """
+    p = model.problem
+    n = p.ne
+    Ak, Gk, Hk = ca.SX.sym("A", n, n), ca.SX.sym("G", n, n), ca.SX.sym("H", n, n)
+    Wi = ca.inv(ca.DM.eye(n) + Gk @ Hk) if n <= 3 else ca.solve(ca.DM.eye(n) + Gk @ Hk, ca.DM.eye(n))
+    G_next = Gk + Ak @ Wi @ Gk @ Ak.T
+    H_next = Hk + Ak.T @ Hk @ Wi @ Ak
+    step = ca.Function(f"{name}_doubling", [Ak, Gk, Hk],
+                       [Ak @ Wi @ Ak, 0.5 * (G_next + G_next.T), 0.5 * (H_next + H_next.T)])
+    r_x, r_u, mu = ca.MX.sym("r_x", p.nx), ca.MX.sym("r_u", p.nu), ca.MX.sym("mu", p.ne)
+    C, D = model.sensing(r_x, r_u, mu)
+    Rz = D @ ca.DM(p.Sigma_zeta) @ D.T
+    A, G, H = ca.MX(ca.DM(p.Ae.T)), C.T @ ca.solve(Rz, C), ca.MX(ca.DM(p.Be @ p.Sigma_psi @ p.Be.T))
+    for _ in range(DOUBLING_STEPS):   # a chain of calls: compact generated code
+        A, G, H = step(A, G, H)
+    return r_x, r_u, mu, H
 
 
 def fallback_source(stage1: ca.Function, prefix: str, call_stage1: str, lost_plan: str = "") -> str:
@@ -160,14 +180,14 @@ def main_values(problem: Problem) -> dict:
 
 
 def check_sigma_ref(model: Model, f: ca.Function) -> None:
-    """The C-side Sigma^r must equal the scipy solution (Luenberger solve, Kalman iterations)."""
+    """The C-side Sigma^r must equal the scipy solution (Luenberger solve, Kalman doubling)."""
     p = model.problem
     mu = p.mu0
     ref = model.sigma_ref(p.r_x, p.r_u, mu)
     got = np.asarray(f(p.r_x, p.r_u, mu))
     if not np.allclose(got, ref, rtol=1e-9, atol=1e-12):
         raise SolverError(f"Sigma^r for C differs from scipy's by {np.max(np.abs(got - ref)):.3g}; "
-                          "the Riccati iteration did not converge")
+                          "the doubling iteration did not converge")
 
 
 def compile_dir(out_dir: Path, prefix: str) -> float:
