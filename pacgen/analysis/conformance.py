@@ -60,7 +60,7 @@ class ProblemOutcome:
     backends: list = dataclasses.field(default_factory=list)
 
 
-def check_problem(seed: int, steps: int, names: tuple, build_root: str | None = None) -> ProblemOutcome:
+def check_problem(seed: int, steps: int, names: tuple, build_timeout: float | None = None) -> ProblemOutcome:
     """Draw problem ``seed``, run the reference closed loop and every backend of ``names`` on it."""
     from pacgen.analysis.validate import reference_runs
 
@@ -69,20 +69,20 @@ def check_problem(seed: int, steps: int, names: tuple, build_root: str | None = 
         return ProblemOutcome(seed, reason)
     runs = reference_runs(problem, steps, 1)
     out = ProblemOutcome(seed, None)
-    with tempfile.TemporaryDirectory(prefix=f"pacgen-conf-{seed}-", dir=build_root) as tmp:
+    with tempfile.TemporaryDirectory(prefix=f"pacgen-conf-{seed}-") as tmp:
         for name in names:
-            out.backends.append(_check_backend(problem, seed, name, runs, Path(tmp)))
+            out.backends.append(_check_backend(problem, seed, name, runs, Path(tmp), build_timeout))
     return out
 
 
-def _check_backend(problem, seed: int, name: str, runs, tmp: Path) -> BackendOutcome:
+def _check_backend(problem, seed: int, name: str, runs, tmp: Path, build_timeout: float | None) -> BackendOutcome:
     from pacgen.analysis.validate import validate_backend
     from pacgen.controllers.cffi_loader import load_controller
 
     steps = sum(ref.u.shape[0] for _, ref in runs)
     ref_solved = sum(int(np.sum(ref.status >= 0)) for _, ref in runs)
     try:
-        built = backends.build(problem, name, tmp)
+        built = backends.build(problem, name, tmp, compile_timeout=build_timeout)
         report = validate_backend(problem, load_controller(built.directory), runs)
     except PacgenError as exc:
         return BackendOutcome(name, seed, steps, ref_solved, ref_solved, 0, 0, [], float("nan"), False,
@@ -127,14 +127,15 @@ def validate_failure(report) -> str:
 
 
 def _worker(task):
-    seed, steps, names = task
+    seed, steps, names, build_timeout = task
     try:
-        return check_problem(seed, steps, names)
+        return check_problem(seed, steps, names, build_timeout)
     except PacgenError as exc:
         return ProblemOutcome(seed, f"error: {type(exc).__name__}")
 
 
-def _kept_outcomes(count: int, seed: int, steps: int, names: tuple, jobs: int, bar: ProgressBar):
+def _kept_outcomes(count: int, seed: int, steps: int, names: tuple, jobs: int, bar: ProgressBar,
+                   build_timeout: float | None):
     """The first ``count`` kept problems from ``seed`` on, in seed order, and every discarded draw."""
     kept, discarded, next_seed = [], [], seed
     ctx = multiprocessing.get_context("spawn") if jobs > 1 else None
@@ -143,7 +144,7 @@ def _kept_outcomes(count: int, seed: int, steps: int, names: tuple, jobs: int, b
         while len(kept) < count:
             batch = list(range(next_seed, next_seed + max(jobs, count - len(kept))))
             next_seed = batch[-1] + 1
-            tasks = [(s, steps, names) for s in batch]
+            tasks = [(s, steps, names, build_timeout) for s in batch]
             results = pool.imap(_worker, tasks) if pool else map(_worker, tasks)
             for res in results:
                 if res.discarded is not None:
@@ -187,7 +188,7 @@ def summarize_backend(name: str, outcomes: list) -> dict:
 
 
 def run(count: int, seed: int = 0, steps: int = 40, names=backends.NAMES, jobs: int = 1,
-        progress: bool = False) -> dict:
+        progress: bool = False, build_timeout: float | None = None) -> dict:
     """The conformance campaign over ``count`` kept problems of the family.
 
     Parameters
@@ -204,6 +205,9 @@ def run(count: int, seed: int = 0, steps: int = 40, names=backends.NAMES, jobs: 
         Worker processes (one problem per task).
     progress : bool
         Draw a progress bar over problems on stderr.
+    build_timeout : float, optional
+        Seconds the compiler may take per controller; a longer build fails that problem with the
+        reason "build: ... took longer than".
 
     Returns
     -------
@@ -219,15 +223,18 @@ def run(count: int, seed: int = 0, steps: int = 40, names=backends.NAMES, jobs: 
                                ("--jobs", jobs, 1)):
         if value < low:
             raise SpecError(option, f"must be >= {low}, got {value}")
+    if build_timeout is not None and not build_timeout > 0:
+        raise SpecError("--build-timeout", f"must be a positive number of seconds, got {build_timeout}")
     names = tuple(backends.get(n).name for n in names)
     t0 = time.perf_counter()
     bar = ProgressBar(count, "conformance", unit="problems", enabled=progress)
-    kept, discarded = _kept_outcomes(count, seed, steps, names, jobs, bar)
+    kept, discarded = _kept_outcomes(count, seed, steps, names, jobs, bar, build_timeout)
     return {
         "problems": len(kept),
         "first_seed": seed,
         "seeds": [o.seed for o in kept],
         "steps": steps,
+        "build_timeout_s": build_timeout,
         "discarded": len(discarded),
         "discard_reasons": dict(sorted(Counter(d.discarded for d in discarded).items())),
         "backends": [summarize_backend(n, kept) for n in names],

@@ -88,7 +88,7 @@ def select(choice: str, with_reference: bool = False, option: str = "--backend")
 
 
 def build(problem, backend: str, out, prefix: str | None = None, compile: bool = True, terminal=None,
-          precision: str = "double", options=None):
+          precision: str = "double", options=None, compile_timeout: float | None = None):
     """Generate (and compile) one backend into ``out/<prefix>/``.
 
     Parameters
@@ -108,6 +108,8 @@ def build(problem, backend: str, out, prefix: str | None = None, compile: bool =
         Arithmetic of the generated solver (float only where the backend supports it).
     options : RtiOptions or dict, optional
         Backend options (rti only).
+    compile_timeout : float, optional
+        Seconds the compiler may take (no limit by default).
 
     Returns
     -------
@@ -118,7 +120,7 @@ def build(problem, backend: str, out, prefix: str | None = None, compile: bool =
     SpecError
         Unknown backend, bad prefix, unsupported precision or options.
     SolverError
-        Code generation or the compiler failed.
+        Code generation or the compiler failed, or the compiler ran out of ``compile_timeout``.
     """
     from pacgen.backends.common import (
         BuildResult,
@@ -146,7 +148,7 @@ def build(problem, backend: str, out, prefix: str | None = None, compile: bool =
         kwargs["options"] = options
     out_dir = Path(out) / prefix
     files = spec.generator()(problem, out_dir, prefix, terminal, **kwargs)
-    seconds = compile_dir(out_dir, prefix) if compile else 0.0
+    seconds = compile_dir(out_dir, prefix, compile_timeout) if compile else 0.0
     lib = out_dir / f"lib{prefix}.a"
     ws = 0
     if compile:

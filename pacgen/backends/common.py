@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import signal
 import string
 import subprocess
 import time
@@ -190,10 +192,24 @@ def check_sigma_ref(model: Model, f: ca.Function) -> None:
                           "the doubling iteration did not converge")
 
 
-def compile_dir(out_dir: Path, prefix: str) -> float:
-    """Run the generated Makefile; raise with the compiler's stderr on failure. Returns seconds."""
+def compile_dir(out_dir: Path, prefix: str, timeout: float | None = None) -> float:
+    """Run the generated Makefile; returns the seconds it took.
+
+    Raises
+    ------
+    SolverError
+        With the compiler's stderr when it fails, or when it runs longer than ``timeout`` seconds
+        (the whole process group is then stopped, compilers included).
+    """
     t0 = time.perf_counter()
-    proc = subprocess.run(["make", "-s", "-C", str(out_dir), "-j2", "all"], capture_output=True, text=True)
+    proc = subprocess.Popen(["make", "-s", "-C", str(out_dir), "-j2", "all"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        _, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        raise SolverError(f"compiling {out_dir} took longer than {timeout:g} s (stopped)") from None
     if proc.returncode != 0:
-        raise SolverError(f"compiling {out_dir} failed:\n{proc.stderr.strip()}")
+        raise SolverError(f"compiling {out_dir} failed:\n{err.strip()}")
     return time.perf_counter() - t0

@@ -1,0 +1,77 @@
+"""``pacgen conformance`` over the random problem family: bad input, the campaign's arithmetic, and
+a CI-sized slice that fails when a backend falls back where IPOPT solved."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pacgen import cli
+from pacgen.analysis import conformance
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["--problems", "0"], "--problems"),
+    (["--seed", "-1"], "--seed"),
+    (["--steps", "0"], "--steps"),
+    (["--jobs", "0"], "--jobs"),
+])
+def test_bad_input_exits_2_naming_the_option(argv, option, capsys):
+    rc = cli.main(["conformance", *argv])
+    err = capsys.readouterr().err
+    assert rc == 2 and option in err and "Traceback" not in err, err
+
+
+def test_unknown_backend_exits_2(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["conformance", "--backend", "qp"])
+    assert exc.value.code == 2 and "--backend" in capsys.readouterr().err
+
+
+def _outcome(seed, du, ref_solved, fallback, cost, passed, tol=1e-5):
+    du = list(du)
+    return conformance.ProblemOutcome(seed, None, [conformance.BackendOutcome(
+        "nlp", seed, len(du) + fallback, ref_solved, fallback, len(du), sum(d <= tol for d in du), du, cost,
+        passed, [{"seed": seed, "step": 3, "status": -15, "reason": "the solver failed", "abs_du": 0.1}]
+        if fallback else [], tol)])
+
+
+def test_summary_against_numpy():
+    rng = np.random.default_rng(3)
+    outs = [_outcome(s, rng.exponential(1e-6, 30), 31, s % 2, 0.01 * s, s % 2 == 0) for s in range(7)]
+    b = conformance.summarize_backend("nlp", outs)
+    du = np.concatenate([o.backends[0].du_both_solved for o in outs])
+    assert b["steps"] == sum(30 + s % 2 for s in range(7))
+    assert b["fallback_where_reference_solved"] == 3
+    assert b["agree_steps"] == int(np.sum(du <= 1e-5))
+    assert b["agree_fraction"] == pytest.approx(np.mean(du <= 1e-5))
+    assert b["max_abs_du_p99"] == pytest.approx(np.percentile(du, 99))
+    assert b["cost_increase_p95"] == pytest.approx(np.percentile(0.01 * np.arange(7), 95))
+    assert b["problems_passed"] == 4
+    assert [f["seed"] for f in b["problems_failed"]] == [1, 3, 5]
+    assert b["worst"][0]["status"] == -15 and b["worst"][0]["reason"]
+
+
+def test_reproduce_commands_name_the_seed_and_backend():
+    cmds = conformance.reproduce(17, "rti", 40)
+    assert cmds == ["pacgen random-spec --seed 17 --out rand_17.toml",
+                    "pacgen validate rand_17.toml --backend rti --steps 40"]
+
+
+def test_bad_build_timeout_exits_2(capsys):
+    rc = cli.main(["conformance", "--build-timeout", "0"])
+    assert rc == 2 and "--build-timeout" in capsys.readouterr().err
+
+
+def test_compile_timeout_stops_the_compiler(tmp_path):
+    """A build that runs past its time is stopped, with a reason that says so (no orphan compiler)."""
+    import time
+
+    from pacgen.backends.common import compile_dir
+    from pacgen.errors import SolverError
+
+    (tmp_path / "Makefile").write_text("all:\n\tsleep 30\n")
+    t0 = time.perf_counter()
+    with pytest.raises(SolverError, match="took longer than 0.5 s"):
+        compile_dir(tmp_path, "x", timeout=0.5)
+    assert time.perf_counter() - t0 < 20
