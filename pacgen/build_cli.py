@@ -8,6 +8,7 @@ import tempfile
 from pathlib import Path
 
 from pacgen import spec
+from pacgen import status as st
 from pacgen.errors import SpecError
 
 BACKENDS = ("nlp", "rti")
@@ -119,6 +120,10 @@ def cmd_validate(args):
             print(f"{r.backend}: max |du| = {r.max_abs_du:.3e} (tolerance {r.extra['tolerance_du']:.0e}), "
                   f"closed-loop max |dx| = {r.max_abs_dx_closed_loop:.3e}, {r.steps} steps, "
                   f"statuses {r.statuses}: {'PASS' if r.passed else 'FAIL'}")
+            if r.extra.get("details"):
+                print("  details of the replayed steps: " + ", ".join(
+                    f"{n} x {name} ({st.detail_message(getattr(st, 'DETAIL_' + name))})"
+                    for name, n in r.extra["details"].items()))
             if r.backend == "rti":
                 e = r.extra
                 print(f"  rti ({e['rti_iterations']} QP/step): chance constraints "

@@ -9,8 +9,10 @@ is copied unchanged from ``c_runtime/``. Output is deterministic: no timestamps,
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+import re
 import shutil
 import string
 import subprocess
@@ -104,8 +106,29 @@ def sigma_ref_function(model: Model, name: str) -> ca.Function:
     return ca.Function(name, [r_x, r_u, mu], [Sig], ["r_x", "r_u", "mu"], ["Sigma_r"])
 
 
+_override: dict = {}
+_EXTRA_KEYS = {"max_iter_eig", "convexify_margin"}
+
+
+@contextlib.contextmanager
+def options(**kw):
+    """Override keys of SQP_OPTIONS (and ``max_iter_eig``, ``convexify_margin``) for the nlp builds
+    inside the block: tests that force a failure, and the measurements of docs/nlp.md."""
+    unknown = set(kw) - set(SQP_OPTIONS) - _EXTRA_KEYS
+    if unknown:
+        raise KeyError(f"unknown nlp options {sorted(unknown)}")
+    old = dict(_override)
+    _override.update(kw)
+    try:
+        yield
+    finally:
+        _override.clear()
+        _override.update(old)
+
+
 def sqp_options(real: str = "double") -> dict:
-    return {**SQP_OPTIONS, **(FLOAT_SQP if real == "float" else {})}
+    """The options of CasADi's sqpmethod for one build (``real``: "double" or "float")."""
+    return {**SQP_OPTIONS, **(FLOAT_SQP if real == "float" else {}), **_override}
 
 
 def casadi_functions(ocp: OCP, prefix: str, real: str = "double") -> dict:
@@ -170,10 +193,22 @@ def status_cases() -> str:
     return "\n".join(f'    case {c}: return "{st.message(c)}";' for c in codes)
 
 
+def detail_cases() -> str:
+    """The cases of ``P_detail_message``: the texts of pacgen.status.DETAILS."""
+    return "\n".join(f'    case {c}: return "{st.detail_message(c)}";' for c in sorted(st.DETAILS))
+
+
+def detail_defines(prefix: str) -> str:
+    """The header's ``P_DETAIL_*`` macros, one per entry of pacgen.status.DETAILS."""
+    width = max(len(name) for name, _ in st.DETAILS.values())
+    return "\n".join(f"#define {prefix}_DETAIL_{name.ljust(width)} {c}" for c, (name, _) in sorted(st.DETAILS.items()))
+
+
 def common_values(problem: Problem, prefix: str, backend: str) -> dict:
     p = problem
     return dict(prefix=prefix, P=prefix, name=p.name, version=__version__, backend=backend,
-                nx=p.nx, nu=p.nu, ne=p.ne, nye=p.nye, N=p.horizon, nc=p.nc, nzeta=p.nzeta, npsi=p.npsi)
+                nx=p.nx, nu=p.nu, ne=p.ne, nye=p.nye, N=p.horizon, nc=p.nc, nzeta=p.nzeta, npsi=p.npsi,
+                detail_defines=detail_defines(prefix), detail_cases=detail_cases())
 
 
 def io_sizes(funcs: dict) -> str:
@@ -208,7 +243,7 @@ def workspace_members(sizes: dict, ocp: OCP, P: str, real: str = "double") -> st
         f"    double x_end[{p.nx}];  /* its predicted terminal state x_N */",
         "    double f;",
         f"    double r_x[{p.nx}], r_u[{p.nu}], sigma_r[{p.ne * p.ne}];",
-        "    int has_plan, steps_since;",
+        "    int has_plan, steps_since, sqp_ret;",
         f"    {P}_info info;",
     ]
     return "\n".join(lines)
@@ -242,6 +277,7 @@ def generate_nlp(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
         cg.add(funcs[key])
     cg.generate(str(out_dir) + "/")
     _patch_iteration_counter(out_dir / f"{cg_name}.c", cg_name)
+    _patch_sqp_exit(out_dir / f"{cg_name}.c", cg_name)
     sizes = {k: max(1, max(int(getattr(f, f"sz_{k}")()) for f in funcs.values()))
              for k in ("arg", "res", "iw", "w")}
     sizes["buf"] = conversion_buffer(funcs)
@@ -267,6 +303,7 @@ def generate_nlp(problem: Problem, out_dir: Path, prefix: str, terminal: Termina
                 real=real, io_sizes=io_sizes({k: funcs[k] for k in ("nlp", "kkt", "guess", "sigma_ref", "stage1")}),
                 fallback=fallback_source(funcs["stage1"], prefix, f"call({prefix}_cs_stage1, IO_stage1, ws)"),
                 primal_tol="%g" % TOLERANCES[real]["primal"],
+                **{f"sqp_exit_{k}": v for k, v in SQP_EXIT.items()},
                 kkt_tol="%g" % TOLERANCES[real]["kkt"])
     files[f"{prefix}.c"] = glue_source("nlp_glue.c", glue)
     build_vals = dict(values, own_sources=f"{prefix}.c", gen_sources=f"{cg_name}.c",
@@ -297,6 +334,50 @@ def _patch_iteration_counter(path: Path, cg_name: str) -> None:
     text = text.replace(anchor, hook).replace(
         decl_anchor, decl_anchor + f"\n/* pacgen: SQP iteration count of the last solve */\n"
                                    f"casadi_int {cg_name}_sqp_iterations = 0;\n")
+    path.write_text(text)
+
+
+# Why the generated SQP stopped, recorded by _patch_sqp_exit in <prefix>_casadi_sqp_exit (the glue
+# maps it to a pacgen.status detail): "inside" is the value while it runs, so it remains when the
+# SQP returned from inside its loop (a failed function evaluation).
+SQP_EXIT = {"inside": 0, "converged": 1, "iteration_limit": 2, "small_step": 3, "convexify": 4}
+_SQP_BREAK = re.compile(r"^(?P<indent>[ \t]*)if \((?P<cond>iter_count >= [^\n]*)\) break;$", re.M)
+_SQP_CONVEXIFY = re.compile(r"^(?P<indent>[ \t]*)if \((?P<call>casadi_convexify_eval\([^\n]*\))\) return 1;$", re.M)
+_SQP_QP = re.compile(r"^(?P<indent>[ \t]*)ret = (?P<call>casadi_f\d+\(d->arg, d->res, d->iw, d->w, 0\));\n"
+                     r"(?P=indent)if \(ret == -1000\) return -1000;$", re.M)
+
+
+def _patch_sqp_exit(path: Path, cg_name: str) -> None:
+    """Expose why the generated SQP stopped: CasADi's generated sqpmethod returns 0 for every way out
+    of its loop (converged, iteration limit, small step) and ignores its QP's return flag.
+
+    Two prefixed counters are added: ``<cg>_sqp_exit`` (SQP_EXIT, set at each exit of the loop) and
+    ``<cg>_sqp_qp_flag`` (the return flag of the last QP). The build fails loudly if CasADi's code
+    changes shape.
+    """
+    text = path.read_text()
+    exit_var, flag_var = f"{cg_name}_sqp_exit", f"{cg_name}_sqp_qp_flag"
+    breaks = list(_SQP_BREAK.finditer(text))
+    kinds = ["converged" if "pr_inf" in m["cond"] else "small_step" if "dx_norminf" in m["cond"] else "iteration_limit"
+             for m in breaks]
+    qp = list(_SQP_QP.finditer(text))
+    convexify = list(_SQP_CONVEXIFY.finditer(text))
+    anchor = f"casadi_int {cg_name}_sqp_iterations = 0;\n"
+    if sorted(kinds) != ["converged", "iteration_limit", "small_step"] or len(qp) != 1 or len(convexify) > 1 \
+            or text.count(anchor) != 1:
+        raise SolverError(f"unexpected CasADi output in {path.name}: cannot attach the SQP exit flags")
+
+    def on_break(m):
+        kind = "converged" if "pr_inf" in m["cond"] else "small_step" if "dx_norminf" in m["cond"] else "iteration_limit"
+        return f"{m['indent']}if ({m['cond']}) {{ {exit_var} = {SQP_EXIT[kind]}; break; }}"
+
+    text = _SQP_BREAK.sub(on_break, text)
+    text = _SQP_CONVEXIFY.sub(lambda m: f"{m['indent']}if ({m['call']}) {{ {exit_var} = {SQP_EXIT['convexify']}; "
+                                        f"return 1; }}", text)
+    text = _SQP_QP.sub(lambda m: f"{m['indent']}ret = {m['call']};\n{m['indent']}{flag_var} = ret;\n"
+                                 f"{m['indent']}if (ret == -1000) return -1000;", text)
+    text = text.replace(anchor, anchor + f"/* pacgen: why the last SQP stopped, and the return flag of its last QP */\n"
+                                         f"casadi_int {exit_var} = 0;\ncasadi_int {flag_var} = 0;\n")
     path.write_text(text)
 
 

@@ -515,5 +515,6 @@ def _workspace_members(sizes: dict, qp: RtiQP, ocp: OCP, P: str) -> str:
         "    double timing[5];  /* last solve: linearization, matrix update, vector update, OSQP, ADMM iterations */",
         f"    double z_lin[{qp.nz}], y_lin[{qp.m}];  /* this step's linearization point and duals (for the retry) */",
         "    int has_plan, steps_since, iterations, startup_iterations, fresh, relax, admm_budget;",
+        f"    int qp_detail;  /* why the last QP (or step attempt) was not solved: a {P}_DETAIL_* code */",
         f"    {P}_info info;",
     ])

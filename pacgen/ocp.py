@@ -61,7 +61,13 @@ class SolveResult:
     plan_Sigma: np.ndarray | None = None  # (N+1) x ne x ne, (8d)
     plan_Sigma_hat: np.ndarray | None = None  # (N+1) x ne x ne, (8c)
     plan_gamma: np.ndarray | None = None  # (N+1) x nc, gamma(M-hat_j) of (9)
-    solver_status: str = ""
+    solver_status: str = ""         # the solver's own status text (reference: IPOPT's return_status)
+    detail: int = st.DETAIL_NONE    # why the solver stopped (pacgen.status.DETAILS), as P_info.detail
+
+    @property
+    def detail_message(self) -> str:
+        """The text of ``detail`` (the C ``P_detail_message``)."""
+        return st.detail_message(self.detail)
 
 
 class OCP:
@@ -318,7 +324,6 @@ class ReferenceController:
 
     def solve(self, x, mu, Sigma) -> SolveResult:
         """Solve (8) for the current state and estimate; fall back to a safe input on failure."""
-        p = self.problem
         bad = st.check_inputs(x, mu, Sigma)
         if bad:
             return self._fallback(x, bad, 0.0, 0)
@@ -327,6 +332,7 @@ class ReferenceController:
             self.ocp.shifted_guess(self.w_prev, self.prm_prev, prm)
         t0 = time.perf_counter()
         w, cost, code, iters, ret = self._ipopt(self.solver, guess, prm)
+        first_ret = ret  # a failed step reports its first attempt (pacgen.status)
         if code is None and self.retry is not None:
             w, cost, code, more, ret = self._ipopt(self.retry, guess, prm)
             iters += more
@@ -337,8 +343,10 @@ class ReferenceController:
             code = None if code is None else st.TERMINAL_RELAXED
         elapsed = time.perf_counter() - t0
         if code is None:
-            result = self._fallback(x, st.SOLVER_FAILED, elapsed, iters, prm)
-            result.solver_status = ret
+            detail = st.ipopt_detail(first_ret)
+            result = self._fallback(x, st.SOLVER_FAILED, elapsed, iters, prm,
+                                    detail if detail != st.DETAIL_NONE else st.DETAIL_SOLVER_ERROR)
+            result.solver_status = first_ret
             return result
         self.w_prev, self.prm_prev, self.steps_since = w, prm, 0
         return self._result(w, prm, code, iters, elapsed, cost, ret)
@@ -366,11 +374,13 @@ class ReferenceController:
             plan_u=tr["u"], plan_x=tr["x"],
             plan_Sigma=np.array([unvech_np(s, ne) for s in tr["s"]]),
             plan_Sigma_hat=np.array([unvech_np(s, ne) for s in tr["s_hat"]]),
-            plan_gamma=np.asarray(self.ocp.gamma_traj(prm, w)), solver_status=ret)
+            plan_gamma=np.asarray(self.ocp.gamma_traj(prm, w)), solver_status=ret,
+            detail=st.DETAIL_ITERATION_LIMIT if code == st.ITERATION_LIMIT else st.status_detail(code))
 
-    def _fallback(self, x, reason, elapsed, iters, prm=None) -> SolveResult:
+    def _fallback(self, x, reason, elapsed, iters, prm=None, detail=None) -> SolveResult:
         """A safe input inside U: the shifted previous plan, else the terminal controller clipped;
-        after a failed solve (valid inputs ``prm``) projected onto the first-stage rows (pacgen.fallback)."""
+        after a failed solve (valid inputs ``prm``) projected onto the first-stage rows (pacgen.fallback).
+        ``detail``: the solver's reason (pacgen.status); by default the one ``reason`` implies."""
         self.steps_since += 1
         u = self.ocp.shifted_input(self.w_prev, self.prm_prev, self.steps_since)
         if u is not None:
@@ -385,4 +395,7 @@ class ReferenceController:
             if np.any(projected != u):  # not the plan's input: drop the stale plan (as the C backends)
                 self.w_prev = None
             u = projected
-        return SolveResult(u=u, status=code, iterations=iters, cost=float("nan"), solve_time_s=elapsed)
+        if detail is None:
+            detail = st.status_detail(reason)
+        return SolveResult(u=u, status=code, iterations=iters, cost=float("nan"), solve_time_s=elapsed,
+                           detail=st.DETAIL_SOLVER_ERROR if detail is None else detail)

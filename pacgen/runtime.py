@@ -16,7 +16,7 @@ from pacgen.errors import SolverError
 from pacgen.ocp import SolveResult
 
 CDEF = """
-typedef struct {{ int status; int iterations; double cost; double solve_time_s; }} {P}_info;
+typedef struct {{ int status; int detail; int iterations; double cost; double solve_time_s; }} {P}_info;
 typedef struct {P}_workspace {P}_workspace;
 unsigned long {P}_workspace_size(void);
 int {P}_init({P}_workspace *ws);
@@ -27,6 +27,7 @@ int {P}_estimate({P}_workspace *ws, const double *x, const double *u, const doub
 int {P}_sensing(const double *x, const double *u, const double *xe, double *C, double *D);
 void {P}_get_info(const {P}_workspace *ws, {P}_info *info);
 const char *{P}_status_message(int status);
+const char *{P}_detail_message(int detail);
 """
 
 
@@ -48,6 +49,7 @@ class CController:
         directory = Path(directory)
         meta = _meta(directory)
         self.meta, self.prefix, self.backend = meta, meta["prefix"], meta["backend"]
+        self.directory = directory
         self.name = self.backend
         lib = directory / f"lib{self.prefix}.so"
         if not lib.is_file():
@@ -96,7 +98,7 @@ class CController:
         info = self._info
         return SolveResult(u=np.frombuffer(self.ffi.buffer(self._u), dtype=float).copy(), status=int(code),
                            iterations=int(info.iterations), cost=float(info.cost),
-                           solve_time_s=float(info.solve_time_s))
+                           solve_time_s=float(info.solve_time_s), detail=int(info.detail))
 
     def estimate(self, x, u, y, mu, Sigma):
         mu = np.array(mu, float).copy()
@@ -116,6 +118,10 @@ class CController:
 
     def status_message(self, code: int) -> str:
         return self.ffi.string(self._fn("status_message")(code)).decode()
+
+    def detail_message(self, code: int) -> str:
+        """The C ``P_detail_message`` (the same text as pacgen.status.detail_message)."""
+        return self.ffi.string(self._fn("detail_message")(code)).decode()
 
 
 def load(directory: str | Path) -> CController:

@@ -1,8 +1,14 @@
-"""Status codes shared by the reference and every C backend (the C header mirrors this table).
+"""Status and detail codes shared by the reference and every C backend (the C header mirrors these tables).
 
-0 is success, a positive code a usable result with a warning, a negative code an error after
-which a safe input was still applied: codes -1..-9 applied the shifted previous plan, codes
+Status: 0 is success, a positive code a usable result with a warning, a negative code an error
+after which a safe input was still applied: codes -1..-9 applied the shifted previous plan, codes
 -11..-19 (the same reason minus 10) the terminal controller (13) clipped to the input bounds.
+
+Detail: why the solver stopped where it did, next to the status (``SolveResult.detail``, ``P_info.detail``).
+``DETAILS`` is the one table: pacgen.codegen generates the C ``P_DETAIL_*`` macros and the text of
+``P_detail_message`` from it. A failed solve (status -5 / -15) carries the reason of its first
+attempt (the OCP (8) with (8h), from the warm start); the retries (without (8h), other starts)
+only ran because that one failed.
 """
 
 from __future__ import annotations
@@ -30,6 +36,85 @@ REASONS = {
     SIGMA_INDEFINITE: "Sigma_e is not positive semidefinite",
     SOLVER_FAILED: "the solver failed (infeasible or did not converge)",
 }
+
+# ----------------------------------------------------------------------------- detail codes
+
+DETAIL_NONE = 0
+DETAIL_INFEASIBLE = 1
+DETAIL_STEP_TOO_SMALL = 2
+DETAIL_CONVEXIFY_FAILED = 3
+DETAIL_ITERATION_LIMIT = 4
+DETAIL_NONFINITE_EVAL = 5
+DETAIL_TERMINAL_RELAXED = 6
+DETAIL_INVALID_INPUT = 7
+DETAIL_SOLVER_ERROR = 8
+DETAIL_SLACK_USED = 9
+
+# code -> (C macro suffix, text); the only place the detail texts are written
+DETAILS = {
+    DETAIL_NONE: ("NONE", "no failure"),
+    DETAIL_INFEASIBLE: ("INFEASIBLE", "infeasible: no point satisfies the constraints (IPOPT: the OCP (8) is "
+                                      "locally infeasible; SQP and RTI: the QP of a step has no feasible point)"),
+    DETAIL_STEP_TOO_SMALL: ("STEP_TOO_SMALL", "the step became too small or the line search failed before "
+                                              "the optimality tolerance was met"),
+    DETAIL_CONVEXIFY_FAILED: ("CONVEXIFY_FAILED", "the convexification (regularization) of the Lagrangian Hessian "
+                                                  "failed"),
+    DETAIL_ITERATION_LIMIT: ("ITERATION_LIMIT", "the solver reached its iteration limit (IPOPT or SQP iterations, "
+                                                "ADMM iterations or the step's ADMM budget)"),
+    DETAIL_NONFINITE_EVAL: ("NONFINITE_EVAL", "a problem function evaluated to NaN or Inf, or the iterates "
+                                              "diverged"),
+    DETAIL_TERMINAL_RELAXED: ("TERMINAL_RELAXED", "the terminal set (8h) was infeasible; solved without it"),
+    DETAIL_INVALID_INPUT: ("INVALID_INPUT", "an input was invalid (NULL, NaN or Inf, Sigma_e not symmetric or "
+                                            "not positive semidefinite); the solver did not run"),
+    DETAIL_SOLVER_ERROR: ("SOLVER_ERROR", "the solver stopped with an internal or numerical error"),
+    DETAIL_SLACK_USED: ("SLACK_USED", "the softened rows (9)/(8h) needed their slacks: the plan violates them by "
+                                      "up to the slack"),
+}
+
+# IPOPT's return_status (as CasADi reports it) -> detail; a status not listed is DETAIL_SOLVER_ERROR
+IPOPT_DETAILS = {
+    "Solve_Succeeded": DETAIL_NONE,
+    "Solved_To_Acceptable_Level": DETAIL_NONE,
+    "Infeasible_Problem_Detected": DETAIL_INFEASIBLE,
+    "Search_Direction_Becomes_Too_Small": DETAIL_STEP_TOO_SMALL,
+    "Restoration_Failed": DETAIL_STEP_TOO_SMALL,
+    "Error_In_Step_Computation": DETAIL_STEP_TOO_SMALL,
+    "Maximum_Iterations_Exceeded": DETAIL_ITERATION_LIMIT,
+    "Maximum_CpuTime_Exceeded": DETAIL_ITERATION_LIMIT,
+    "Maximum_WallTime_Exceeded": DETAIL_ITERATION_LIMIT,
+    "Invalid_Number_Detected": DETAIL_NONFINITE_EVAL,
+    "Diverging_Iterates": DETAIL_NONFINITE_EVAL,
+}
+
+
+def detail_message(code: int) -> str:
+    """Human-readable text of a detail code (same text as the C ``P_detail_message``)."""
+    entry = DETAILS.get(code)
+    return entry[1] if entry else "unknown detail"
+
+
+def detail_name(code: int) -> str:
+    """The macro suffix of a detail code (``P_DETAIL_<name>`` in C), e.g. ``"INFEASIBLE"``."""
+    entry = DETAILS.get(code)
+    return entry[0] if entry else "UNKNOWN"
+
+
+def ipopt_detail(return_status: str) -> int:
+    """The detail code of an IPOPT ``return_status``."""
+    return IPOPT_DETAILS.get(return_status, DETAIL_SOLVER_ERROR)
+
+
+def status_detail(status: int) -> int | None:
+    """The detail a status implies by itself (None: the solver's reason is needed)."""
+    if status == OK:
+        return DETAIL_NONE
+    if status == TERMINAL_RELAXED:
+        return DETAIL_TERMINAL_RELAXED
+    reason = status - TERMINAL_OFFSET if status <= TERMINAL_OFFSET else status
+    if reason in (NULL_POINTER, NONFINITE_INPUT, SIGMA_NOT_SYMMETRIC, SIGMA_INDEFINITE):
+        return DETAIL_INVALID_INPUT
+    return None
+
 
 SYMMETRY_TOL = 1e-9
 PSD_TOL = 1e-12

@@ -12,6 +12,7 @@ from collections import Counter
 
 import numpy as np
 
+from pacgen import status as st
 from pacgen.ocp import ReferenceController
 from pacgen.simulate import Noise, simulate
 from pacgen.spec import Problem
@@ -53,13 +54,15 @@ def reference_runs(problem: Problem, steps: int, seeds: int, reference: Referenc
 
 def validate_backend(problem: Problem, controller, runs, tolerance: float | None = None) -> BackendReport:
     """Compare one C controller with the reference runs."""
-    du, dx, statuses, steps = 0.0, 0.0, Counter(), 0
+    du, dx, statuses, details, steps = 0.0, 0.0, Counter(), Counter(), 0
     pairs = []
     for noise, ref in runs:
         controller.reset()
         for k in range(ref.u.shape[0]):
             res = controller.solve(ref.x[k], ref.mu[k], ref.Sigma[k])
             statuses[int(res.status)] += 1
+            if res.detail != st.DETAIL_NONE:
+                details[st.detail_name(int(res.detail))] += 1
             du = max(du, float(np.max(np.abs(res.u - ref.u[k]))))
             steps += 1
         own = simulate(problem, controller, steps=ref.u.shape[0], noise=noise)
@@ -71,7 +74,7 @@ def validate_backend(problem: Problem, controller, runs, tolerance: float | None
         tol = FLOAT_DU_TOLERANCE
     else:
         tol = DU_TOLERANCE.get(controller.backend, 1e-5)
-    extra = {"tolerance_du": tol}
+    extra = {"tolerance_du": tol, "details": dict(sorted(details.items()))}  # replayed steps with a detail
     if controller.backend == "rti":
         passed, more = rti_criteria(problem, controller, pairs, du, tol)
         extra.update(more)

@@ -187,7 +187,8 @@ def robust_cases(p):
 
 
 def expected(p, cases):
-    """What the reference controller does on the same sequence (None: nothing to compare)."""
+    """What the reference controller does on the same sequence, (status, u or None, detail) (None:
+    nothing to compare)."""
     ref = ReferenceController(p, ipopt_options=TIGHT_IPOPT)
     out = []
     for kind, x, mu, S in cases:
@@ -195,17 +196,17 @@ def expected(p, cases):
             ref.reset()
             out.append(None)
         elif kind in (NULL_U, NULL_WS):
-            out.append((st.NULL_POINTER, None))
+            out.append((st.NULL_POINTER, None, None))
         elif kind in (NULL_X, NULL_MU, NULL_SIGMA):
             xv = np.full(p.nx, np.nan) if kind == NULL_X else np.asarray(x, float)
             r = ref._fallback(xv, st.NULL_POINTER, 0.0, 0)
-            out.append((r.status, r.u))
+            out.append((r.status, r.u, r.detail))
         elif np.all(np.isfinite(x)) and np.max(np.abs(x)) >= 1e300:
             ref._fallback(x, st.SOLVER_FAILED, 0.0, 0)  # IPOPT is not asked; keep steps_since in step
             out.append(None)
         else:
             r = ref.solve(np.asarray(x, float), np.asarray(mu, float), np.asarray(S, float))
-            out.append((r.status, r.u))
+            out.append((r.status, r.u, r.detail))
     return out
 
 
@@ -223,6 +224,7 @@ def check_robust_output(stdout, p, cases, want):
     assert stdout.rstrip().endswith("robust ok"), stdout
     rows = pgbuild.parse_lines(stdout, "case")
     assert len(rows) == len(cases)
+    details = {int(r[1]): int(r[2]) for r in pgbuild.parse_lines(stdout, "detail")}  # "detail i code"
     seen = set()
     for row, (kind, x, _mu, _S), exp in zip(rows, cases, want):
         status = int(row[3])          # "case i kind status u..."
@@ -230,8 +232,11 @@ def check_robust_output(stdout, p, cases, want):
         if exp is None:
             if kind == 0:  # the huge state: some documented failure, u checked in C
                 assert status in (st.SOLVER_FAILED, st.SOLVER_FAILED + st.TERMINAL_OFFSET), row
+                assert details[int(row[1])] == st.DETAIL_NONFINITE_EVAL, row
             continue
         assert status == exp[0], f"case {row[1]} (kind {kind}, x {x}): C status {status}, reference {exp[0]}"
+        if exp[2] is not None:
+            assert details[int(row[1])] == exp[2], f"case {row[1]}: C detail {details[int(row[1])]}, reference {exp[2]}"
         if exp[1] is not None:
             u = np.array([float(v) for v in row[4:4 + p.nu]])
             assert np.max(np.abs(u - exp[1])) <= TOL, f"case {row[1]}: C u {u}, reference {exp[1]}"

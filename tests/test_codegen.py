@@ -28,7 +28,8 @@ from pacgen.ocp import OCP  # noqa: E402
 
 GENERATED = pgbuild.REPO / "generated" / "paper_input_nlp"
 BINARY = re.compile(r"^(lib.*\.(so|a)|.*\.o|main)$")
-API = ("workspace_size", "init", "set_reference", "solve", "estimate", "sensing", "get_info", "status_message")
+API = ("workspace_size", "init", "set_reference", "solve", "estimate", "sensing", "get_info", "status_message",
+       "detail_message")
 STALE_HINT = ("if only generated/ is stale (pacgen/design.py or a template changed), regenerate it with "
               "`pacgen build --no-validate` and commit the sources")
 
@@ -201,7 +202,7 @@ def test_header_documents_every_public_function(built_input):
         m = re.search(rf"#define {P}_{macro} \(?(-?\d+)\)?", text)
         assert m and int(m.group(1)) == getattr(st, macro), f"{P}_{macro} missing or not pacgen.status.{macro}"
     assert re.search(rf"typedef struct {P}_workspace \{{", text), "the workspace must be a complete type"
-    assert re.search(r"int status;.*int iterations;.*double cost;.*double solve_time_s;", text, re.S)
+    assert re.search(r"int status;.*int detail;.*int iterations;.*double cost;.*double solve_time_s;", text, re.S)
     for topic in ("row-major", "Thread safety", "Units", "heap"):
         assert topic in text, f"the header does not document {topic!r}"
 

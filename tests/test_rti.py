@@ -222,10 +222,11 @@ static int failures = 0;
 
 /* u is surrounded by canaries: a write outside u[0..NU-1] is reported (ASan catches it too). */
 static void check(const char *what, P(_workspace) *ws, const double *x, const double *mu, const double *S,
-                  int expect_lo, int expect_hi) {
+                  int expect_lo, int expect_hi, int expect_detail) {
     double buf[NU + 2];
     double *u = buf + 1;
     int i, st;
+    P(_info) info;
     buf[0] = buf[NU + 1] = 12345.0;
     for (i = 0; i < NU; ++i) u[i] = NAN;
     st = P(_solve)(ws, x, mu, S, u);
@@ -237,7 +238,14 @@ static void check(const char *what, P(_workspace) *ws, const double *x, const do
     }
     if (buf[0] != 12345.0 || buf[NU + 1] != 12345.0) { printf("FAIL %s: wrote outside u\n", what); failures++; }
     if (st < expect_lo || st > expect_hi) { printf("FAIL %s: status %d not in [%d, %d]\n", what, st, expect_lo, expect_hi); failures++; }
-    printf("case %s status %d: %s\n", what, st, P(_status_message)(st));
+    P(_get_info)(ws, &info);
+    if (info.status != st || (expect_detail >= 0 && info.detail != expect_detail) ||
+        !strcmp(P(_detail_message)(info.detail), "unknown detail")) {
+        printf("FAIL %s: detail %d (expected %d)\n", what, info.detail, expect_detail);
+        failures++;
+    }
+    printf("case %s status %d: %s; detail %d: %s\n", what, st, P(_status_message)(st), info.detail,
+           P(_detail_message)(info.detail));
 }
 
 int main(void) {
@@ -250,18 +258,18 @@ int main(void) {
     if (P(_init)(NULL) != -1) { printf("FAIL init NULL\n"); failures++; }
     P(_init)(&ws);
     /* no plan yet: the terminal controller, codes -11..-15 */
-    check("nan_x_cold", &ws, bad_x, mu, S, -12, -12);
-    check("null_sigma_cold", &ws, x, mu, NULL, -11, -11);
-    check("ok", &ws, x, mu, S, 0, 1);
+    check("nan_x_cold", &ws, bad_x, mu, S, -12, -12, P(_DETAIL_INVALID_INPUT));
+    check("null_sigma_cold", &ws, x, mu, NULL, -11, -11, P(_DETAIL_INVALID_INPUT));
+    check("ok", &ws, x, mu, S, 0, 1, -1);
     /* with a plan: the shifted plan, codes -1..-5 */
-    check("nan_x", &ws, bad_x, mu, S, -2, -2);
-    check("inf_mu", &ws, x, inf_mu, S, -2, -2);
-    check("nonsym", &ws, x, mu, nonsym, -3, -3);
-    check("indef", &ws, x, mu, indef, -4, -4);
-    check("ok_again", &ws, x, mu, S, 0, 1);
+    check("nan_x", &ws, bad_x, mu, S, -2, -2, P(_DETAIL_INVALID_INPUT));
+    check("inf_mu", &ws, x, inf_mu, S, -2, -2, P(_DETAIL_INVALID_INPUT));
+    check("nonsym", &ws, x, mu, nonsym, -3, -3, P(_DETAIL_INVALID_INPUT));
+    check("indef", &ws, x, mu, indef, -4, -4, P(_DETAIL_INVALID_INPUT));
+    check("ok_again", &ws, x, mu, S, 0, 1, -1);
     /* a state that cannot be kept inside X: a usable or a fallback result, never a crash */
-    check("infeasible_state", &ws, far, mu, S, -15, 1);
-    check("recover", &ws, x, mu, S, -15, 1);
+    check("infeasible_state", &ws, far, mu, S, -15, 1, -1);
+    check("recover", &ws, x, mu, S, -15, 1, -1);
     printf("failures %d\n", failures);
     return failures != 0;
 }

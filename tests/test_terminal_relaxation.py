@@ -27,6 +27,8 @@ def test_reference_relaxes_terminal_set_and_keeps_constraints(scenario):
     assert ref.violations == 0                          # (4) kept: x1 stays below xe1
     assert ref.x[-1, 0] < 1.5 - 0.3                     # it settles short of r^x, below xe1
     assert "terminal constraint (8h)" in st.message(st.TERMINAL_RELAXED)
+    details = np.array([r.detail for r in ref.plans])
+    assert np.array_equal(details == st.DETAIL_TERMINAL_RELAXED, ref.status == st.TERMINAL_RELAXED)
 
 
 def test_nlp_backend_relaxes_like_the_reference(scenario, tmp_path):
@@ -35,6 +37,7 @@ def test_nlp_backend_relaxes_like_the_reference(scenario, tmp_path):
     ctrl = pacgen.load(built.directory)
     own = simulate(problem, ctrl, steps=40, noise=noise)
     assert np.array_equal(own.status, ref.status)
+    assert [r.detail for r in own.plans] == [r.detail for r in ref.plans]
     assert np.max(np.abs(own.u - ref.u)) < 1e-5
     assert ctrl.status_message(st.TERMINAL_RELAXED) == st.message(st.TERMINAL_RELAXED)
 
@@ -44,6 +47,9 @@ def test_rti_backend_relaxes_and_keeps_constraints(scenario, tmp_path):
     built = codegen.build(problem, "rti", tmp_path)
     own = simulate(problem, pacgen.load(built.directory), steps=40, noise=noise)
     assert st.TERMINAL_RELAXED in own.status
+    relaxed = [r.detail for r in own.plans if r.status == st.TERMINAL_RELAXED]
+    assert relaxed and set(relaxed) == {st.DETAIL_TERMINAL_RELAXED}
+    assert all(r.detail != st.DETAIL_NONE for r in own.plans if r.status < 0)
     assert np.mean(own.status >= 0) >= 0.9              # (8h) no longer forces fallbacks (measured: 3 of 40)
     assert own.violations == 0
     # settles near the reference (measured 0.037: one QP per step lags the active constraint (9))

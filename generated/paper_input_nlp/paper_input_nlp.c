@@ -23,6 +23,15 @@ int paper_input_nlp_cs_sigma_ref(const casadi_real **arg, casadi_real **res, cas
 int paper_input_nlp_cs_sensing(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 int paper_input_nlp_cs_stage1(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 extern casadi_int paper_input_nlp_casadi_sqp_iterations;
+/* Attached to the generated SQP by pacgen (codegen._patch_sqp): why the last SQP stopped, and the
+ * return flag of its last QP (qrqp: 0 solved, -1 iteration limit, otherwise no feasible step). */
+extern casadi_int paper_input_nlp_casadi_sqp_exit;
+extern casadi_int paper_input_nlp_casadi_sqp_qp_flag;
+#define SQP_EXIT_INSIDE 0        /* returned from inside: a function evaluation failed */
+#define SQP_EXIT_CONVERGED 1     /* its tolerances tol_pr, tol_du were met */
+#define SQP_EXIT_ITERATION_LIMIT 2
+#define SQP_EXIT_SMALL_STEP 3    /* the step fell below min_step_size */
+#define SQP_EXIT_CONVEXIFY 4     /* the Hessian convexification failed */
 
 enum { NX = paper_input_nlp_NX, NU = paper_input_nlp_NU, NE = paper_input_nlp_NE, NYE = paper_input_nlp_NYE, N = paper_input_nlp_N, NZ = 2,
        NS = 3, NW = 70, NG = 91, NP = 14, NT = 21 };
@@ -99,6 +108,7 @@ API int paper_input_nlp_init(paper_input_nlp_workspace *ws) {
     ws->has_plan = 0;
     ws->steps_since = 0;
     ws->info.status = paper_input_nlp_OK;
+    ws->info.detail = paper_input_nlp_DETAIL_NONE;
     ws->info.iterations = 0;
     ws->info.cost = NAN;
     ws->info.solve_time_s = 0.0;
@@ -226,19 +236,33 @@ static double kkt_residual(paper_input_nlp_workspace *ws) {
     return pgrt_max_abs(ws->grad, NW) / (1.0 + pgrt_max_abs(ws->grad_f, NW));
 }
 
-static int finish(paper_input_nlp_workspace *ws, double t0, int status, double *u) {
+static int finish(paper_input_nlp_workspace *ws, double t0, int status, int detail, double *u) {
     ws->info.status = status;
+    ws->info.detail = detail;
     ws->info.solve_time_s = pgrt_now() - t0;
     if (status < 0) ws->info.cost = NAN;
     (void)u;
     return status;
 }
 
-/* One SQP solve from ws->z0 with the constraint upper bounds ub; 1 when it converged to a point
- * that satisfies every bound and constraint to PRIMAL_TOL. */
+/* Why the last SQP stopped before its tolerances were met (a paper_input_nlp_DETAIL_* code). */
+static int sqp_detail(const paper_input_nlp_workspace *ws, int ret) {
+    if (!pgrt_all_finite(ws->z, NW) || !pgrt_all_finite(ws->g, NG) || !isfinite(ws->f))
+        return paper_input_nlp_DETAIL_NONFINITE_EVAL;
+    if (paper_input_nlp_casadi_sqp_exit == SQP_EXIT_CONVEXIFY) return paper_input_nlp_DETAIL_CONVEXIFY_FAILED;
+    if (ret != 0) return paper_input_nlp_casadi_sqp_exit == SQP_EXIT_INSIDE ? paper_input_nlp_DETAIL_NONFINITE_EVAL : paper_input_nlp_DETAIL_SOLVER_ERROR;
+    if (paper_input_nlp_casadi_sqp_qp_flag != 0)
+        return paper_input_nlp_casadi_sqp_qp_flag == -1 ? paper_input_nlp_DETAIL_ITERATION_LIMIT : paper_input_nlp_DETAIL_INFEASIBLE;
+    if (paper_input_nlp_casadi_sqp_exit == SQP_EXIT_ITERATION_LIMIT) return paper_input_nlp_DETAIL_ITERATION_LIMIT;
+    if (paper_input_nlp_casadi_sqp_exit == SQP_EXIT_SMALL_STEP) return paper_input_nlp_DETAIL_STEP_TOO_SMALL;
+    return paper_input_nlp_DETAIL_SOLVER_ERROR;
+}
+
+/* One SQP solve from ws->z0 with the constraint upper bounds ub; paper_input_nlp_DETAIL_NONE when it ended at a
+ * point that satisfies every bound and constraint to PRIMAL_TOL, else the detail of why not
+ * (sqp_detail). ws->sqp_ret keeps the SQP's return value for sqp_detail. */
 static int run_sqp(paper_input_nlp_workspace *ws, const double *ub) {
     double viol;
-    int k;
     ws->arg[0] = ws->z0;
     ws->arg[1] = ws->p;
     ws->arg[2] = lbw;
@@ -254,30 +278,35 @@ static int run_sqp(paper_input_nlp_workspace *ws, const double *ub) {
     ws->res[4] = ws->lam_g;
     ws->res[5] = NULL;
     paper_input_nlp_casadi_sqp_iterations = 0;
-    k = call(paper_input_nlp_cs_nlp, IO_nlp, ws);
+    paper_input_nlp_casadi_sqp_exit = SQP_EXIT_INSIDE;
+    paper_input_nlp_casadi_sqp_qp_flag = 0;
+    ws->sqp_ret = call(paper_input_nlp_cs_nlp, IO_nlp, ws);
     ws->info.iterations += (int)paper_input_nlp_casadi_sqp_iterations;
     viol = pgrt_bound_violation(ws->g, lbg, ub, NG);
     if (pgrt_bound_violation(ws->z, lbw, ubw, NW) > viol) viol = pgrt_bound_violation(ws->z, lbw, ubw, NW);
-    return k == 0 && pgrt_all_finite(ws->z, NW) && viol <= PRIMAL_TOL;
+    if (ws->sqp_ret == 0 && pgrt_all_finite(ws->z, NW) && viol <= PRIMAL_TOL) return paper_input_nlp_DETAIL_NONE;
+    return sqp_detail(ws, ws->sqp_ret);
 }
 
 API int paper_input_nlp_solve(paper_input_nlp_workspace *ws, const double x[paper_input_nlp_NX], const double mu_e[paper_input_nlp_NE],
                    const double Sigma_e[paper_input_nlp_NE * paper_input_nlp_NE], double u[paper_input_nlp_NU]) {
     double t0 = pgrt_now();
     double kkt;
-    int reason, status, k, relaxed;
+    int reason, status, k, relaxed, detail, first_detail = paper_input_nlp_DETAIL_SOLVER_ERROR;
     if (!ws || !u) return paper_input_nlp_NULL_POINTER;
     ws->info.iterations = 0;
-    if (!x || !mu_e || !Sigma_e) return finish(ws, t0, fallback(ws, x, paper_input_nlp_NULL_POINTER, u), u);
+    if (!x || !mu_e || !Sigma_e)
+        return finish(ws, t0, fallback(ws, x, paper_input_nlp_NULL_POINTER, u), paper_input_nlp_DETAIL_INVALID_INPUT, u);
     reason = pgrt_check_inputs(x, NX, mu_e, NE, Sigma_e);
-    if (reason) return finish(ws, t0, fallback(ws, x, reason, u), u);
+    if (reason) return finish(ws, t0, fallback(ws, x, reason, u), paper_input_nlp_DETAIL_INVALID_INPUT, u);
     if (sigma_r_uses_mu) compute_sigma_ref(ws, mu_e);
     /* parameters (8i): x_0, mu_0, vech Sigma_0, r^x, r^u, vech Sigma^r */
     pgrt_pack_params(x, NX, mu_e, NE, Sigma_e, ws->r_x, ws->r_u, NU, ws->sigma_r, ws->p);
     /* attempts: the shifted plan (8i) with and without the terminal rows (8h), then the same from the
      * terminal controller's rollout, then from the projected fallback input. Dropping (8h) (e.g. the
      * reference is not admissible for this estimate) keeps (8b)-(8g) but gives no
-     * recursive-feasibility guarantee at this step. */
+     * recursive-feasibility guarantee at this step. A failed step reports the detail of its first
+     * attempt. */
     relaxed = -1;
     for (k = 0; k < 6 && relaxed < 0; ++k) {
         int mode = k / 2, without = k % 2;
@@ -287,11 +316,14 @@ API int paper_input_nlp_solve(paper_input_nlp_workspace *ws, const double x[pape
             initial_guess(ws, x, mode);
             pgrt_copy(ws->z, ws->z0, NW);
         }
-        if (run_sqp(ws, without ? ubg_relaxed : ubg)) relaxed = without;
+        detail = run_sqp(ws, without ? ubg_relaxed : ubg);
+        if (detail == paper_input_nlp_DETAIL_NONE) relaxed = without;
+        else if (k == 0) first_detail = detail;
     }
-    if (relaxed < 0) return finish(ws, t0, fallback(ws, x, paper_input_nlp_SOLVER_FAILED, u), u);
+    if (relaxed < 0) return finish(ws, t0, fallback(ws, x, paper_input_nlp_SOLVER_FAILED, u), first_detail, u);
     kkt = kkt_residual(ws);
     status = relaxed ? paper_input_nlp_TERMINAL_RELAXED : (kkt <= KKT_TOL) ? paper_input_nlp_OK : paper_input_nlp_ITERATION_LIMIT;
+    detail = relaxed ? paper_input_nlp_DETAIL_TERMINAL_RELAXED : (kkt <= KKT_TOL) ? paper_input_nlp_DETAIL_NONE : sqp_detail(ws, ws->sqp_ret);
     for (k = 0; k < N; ++k) pgrt_copy(ws->z + k * (NW / N), ws->useq + k * NU, NU);
     pgrt_copy(ws->z + (N - 1) * (NW / N) + NU, ws->x_end, NX);
     ws->has_plan = 1;
@@ -299,7 +331,7 @@ API int paper_input_nlp_solve(paper_input_nlp_workspace *ws, const double x[pape
     ws->info.cost = ws->f;
     pgrt_copy(ws->useq, u, NU);
     pgrt_clip(u, u_min, u_max, NU);
-    return finish(ws, t0, status, u);
+    return finish(ws, t0, status, detail, u);
 }
 
 /* Estimator (20), sensing model (19b), diagnostics and status texts: the part of the public API
@@ -393,5 +425,21 @@ API const char *paper_input_nlp_status_message(int status) {
     case -14: return "Sigma_e is not positive semidefinite; applied the terminal controller, clipped to the input bounds";
     case -15: return "the solver failed (infeasible or did not converge); applied the terminal controller, clipped to the input bounds, projected onto the first-stage constraints";
     default: return "unknown status";
+    }
+}
+
+API const char *paper_input_nlp_detail_message(int detail) {
+    switch (detail) {
+    case 0: return "no failure";
+    case 1: return "infeasible: no point satisfies the constraints (IPOPT: the OCP (8) is locally infeasible; SQP and RTI: the QP of a step has no feasible point)";
+    case 2: return "the step became too small or the line search failed before the optimality tolerance was met";
+    case 3: return "the convexification (regularization) of the Lagrangian Hessian failed";
+    case 4: return "the solver reached its iteration limit (IPOPT or SQP iterations, ADMM iterations or the step's ADMM budget)";
+    case 5: return "a problem function evaluated to NaN or Inf, or the iterates diverged";
+    case 6: return "the terminal set (8h) was infeasible; solved without it";
+    case 7: return "an input was invalid (NULL, NaN or Inf, Sigma_e not symmetric or not positive semidefinite); the solver did not run";
+    case 8: return "the solver stopped with an internal or numerical error";
+    case 9: return "the softened rows (9)/(8h) needed their slacks: the plan violates them by up to the slack";
+    default: return "unknown detail";
     }
 }

@@ -44,8 +44,25 @@ extern "C" {
 #define paper_input_nlp_SOLVER_FAILED (-5)       /* infeasible or not converged */
 #define paper_input_nlp_TERMINAL_OFFSET (-10)
 
+/* Detail codes (paper_input_nlp_info.detail, text: paper_input_nlp_detail_message): why the solver stopped where it did.
+ * NONE with paper_input_nlp_OK; TERMINAL_RELAXED with paper_input_nlp_TERMINAL_RELAXED; INVALID_INPUT with the input
+ * errors -1..-4 (and -11..-14); with paper_input_nlp_ITERATION_LIMIT what stopped the solver early; with
+ * paper_input_nlp_SOLVER_FAILED the reason of the first attempt (the OCP (8) with (8h) from the warm start:
+ * the retries without (8h) and from other starts ran only because it failed). */
+#define paper_input_nlp_DETAIL_NONE             0
+#define paper_input_nlp_DETAIL_INFEASIBLE       1
+#define paper_input_nlp_DETAIL_STEP_TOO_SMALL   2
+#define paper_input_nlp_DETAIL_CONVEXIFY_FAILED 3
+#define paper_input_nlp_DETAIL_ITERATION_LIMIT  4
+#define paper_input_nlp_DETAIL_NONFINITE_EVAL   5
+#define paper_input_nlp_DETAIL_TERMINAL_RELAXED 6
+#define paper_input_nlp_DETAIL_INVALID_INPUT    7
+#define paper_input_nlp_DETAIL_SOLVER_ERROR     8
+#define paper_input_nlp_DETAIL_SLACK_USED       9
+
 typedef struct {
     int status;           /* status of the last paper_input_nlp_solve */
+    int detail;           /* paper_input_nlp_DETAIL_* code of the last paper_input_nlp_solve */
     int iterations;       /* solver iterations of the last paper_input_nlp_solve */
     double cost;          /* optimal cost V_N (7) of the last plan; NaN after a fallback */
     double solve_time_s;  /* wall time of the last paper_input_nlp_solve, measured inside C */
@@ -65,7 +82,7 @@ typedef struct paper_input_nlp_workspace {
     double x_end[2];  /* its predicted terminal state x_N */
     double f;
     double r_x[2], r_u[2], sigma_r[4];
-    int has_plan, steps_since;
+    int has_plan, steps_since, sqp_ret;
     paper_input_nlp_info info;
 } paper_input_nlp_workspace;
 
@@ -106,6 +123,9 @@ void paper_input_nlp_get_info(const paper_input_nlp_workspace *ws, paper_input_n
 
 /* A static, human-readable description of a status code (never NULL). */
 const char *paper_input_nlp_status_message(int status);
+
+/* A static, human-readable description of a paper_input_nlp_DETAIL_* code (never NULL). */
+const char *paper_input_nlp_detail_message(int detail);
 
 #ifdef __cplusplus
 }

@@ -32,6 +32,9 @@ extern "C" {
 
 /* pacgen: SQP iteration count of the last solve */
 casadi_int paper_input_nlp_casadi_sqp_iterations = 0;
+/* pacgen: why the last SQP stopped, and the return flag of its last QP */
+casadi_int paper_input_nlp_casadi_sqp_exit = 0;
+casadi_int paper_input_nlp_casadi_sqp_qp_flag = 0;
 
 #ifndef CASADI_MAX_NUM_THREADS
 #define CASADI_MAX_NUM_THREADS 1
@@ -8846,9 +8849,9 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
     /* inf-norm of step */
     dx_norminf = casadi_norm_inf(70, d->dx);
     /* Checking convergence criteria */
-    if (iter_count >= 0 && pr_inf < 1e-09 && du_inf < 1e-09) break;
-    if (iter_count >= 100) break;
-    if (iter_count >= 1 && iter_count >= 0 && dx_norminf <= 1e-16) break;
+    if (iter_count >= 0 && pr_inf < 1e-09 && du_inf < 1e-09) { paper_input_nlp_casadi_sqp_exit = 1; break; }
+    if (iter_count >= 100) { paper_input_nlp_casadi_sqp_exit = 2; break; }
+    if (iter_count >= 1 && iter_count >= 0 && dx_norminf <= 1e-16) { paper_input_nlp_casadi_sqp_exit = 3; break; }
     /* Update/reset exact Hessian */
     d->arg[0] = d_nlp.z;
     d->arg[1] = d_nlp.p;
@@ -8868,7 +8871,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
     cvx_config.scc_offset_size = 70;
     cvx_config.max_iter_eig = 200;
     cvx_config.verbose = 0;
-    if (casadi_convexify_eval(&cvx_config, d->Bk,d->Bk,d->iw,w)) return 1;
+    if (casadi_convexify_eval(&cvx_config, d->Bk,d->Bk,d->iw,w)) { paper_input_nlp_casadi_sqp_exit = 4; return 1; }
     /* Formulate the QP */
     casadi_copy(d_nlp.lbz, 161, d->lbdz);
     casadi_axpy(161, -1.0, d_nlp.z, d->lbdz);
@@ -8911,6 +8914,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
     d->res[3] = d->dlam;
     d->res[2] = d->dlam+70;
     ret = casadi_f5(d->arg, d->res, d->iw, d->w, 0);
+    paper_input_nlp_casadi_sqp_qp_flag = ret;
     if (ret == -1000) return -1000;
     /* Calculate penalty parameter of merit function */
     sigma = casadi_fmax(sigma, (1.01*casadi_norm_inf(161, d->dlam)));;

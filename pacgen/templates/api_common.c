@@ -79,3 +79,10 @@ ${status_cases}
     default: return "unknown status";
     }
 }
+
+API const char *${P}_detail_message(int detail) {
+    switch (detail) {
+${detail_cases}
+    default: return "unknown detail";
+    }
+}

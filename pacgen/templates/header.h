@@ -42,8 +42,16 @@ ${backend_defines}
 #define ${P}_SOLVER_FAILED (-5)       /* infeasible or not converged */
 #define ${P}_TERMINAL_OFFSET (-10)
 
+/* Detail codes (${P}_info.detail, text: ${P}_detail_message): why the solver stopped where it did.
+ * NONE with ${P}_OK; TERMINAL_RELAXED with ${P}_TERMINAL_RELAXED; INVALID_INPUT with the input
+ * errors -1..-4 (and -11..-14); with ${P}_ITERATION_LIMIT what stopped the solver early; with
+ * ${P}_SOLVER_FAILED the reason of the first attempt (the OCP (8) with (8h) from the warm start:
+ * the retries without (8h) and from other starts ran only because it failed). */
+${detail_defines}
+
 typedef struct {
     int status;           /* status of the last ${P}_solve */
+    int detail;           /* ${P}_DETAIL_* code of the last ${P}_solve */
     int iterations;       /* solver iterations of the last ${P}_solve */
     double cost;          /* optimal cost V_N (7) of the last plan; NaN after a fallback */
     double solve_time_s;  /* wall time of the last ${P}_solve, measured inside C */
@@ -91,6 +99,9 @@ void ${P}_get_info(const ${P}_workspace *ws, ${P}_info *info);
 
 /* A static, human-readable description of a status code (never NULL). */
 const char *${P}_status_message(int status);
+
+/* A static, human-readable description of a ${P}_DETAIL_* code (never NULL). */
+const char *${P}_detail_message(int detail);
 
 #ifdef __cplusplus
 }

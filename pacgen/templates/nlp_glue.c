@@ -23,6 +23,15 @@ int ${prefix}_cs_sigma_ref(const casadi_real **arg, casadi_real **res, casadi_in
 int ${prefix}_cs_sensing(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 int ${prefix}_cs_stage1(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 extern casadi_int ${prefix}_casadi_sqp_iterations;
+/* Attached to the generated SQP by pacgen (codegen._patch_sqp): why the last SQP stopped, and the
+ * return flag of its last QP (qrqp: 0 solved, -1 iteration limit, otherwise no feasible step). */
+extern casadi_int ${prefix}_casadi_sqp_exit;
+extern casadi_int ${prefix}_casadi_sqp_qp_flag;
+#define SQP_EXIT_INSIDE ${sqp_exit_inside}        /* returned from inside: a function evaluation failed */
+#define SQP_EXIT_CONVERGED ${sqp_exit_converged}     /* its tolerances tol_pr, tol_du were met */
+#define SQP_EXIT_ITERATION_LIMIT ${sqp_exit_iteration_limit}
+#define SQP_EXIT_SMALL_STEP ${sqp_exit_small_step}    /* the step fell below min_step_size */
+#define SQP_EXIT_CONVEXIFY ${sqp_exit_convexify}     /* the Hessian convexification failed */
 
 enum { NX = ${P}_NX, NU = ${P}_NU, NE = ${P}_NE, NYE = ${P}_NYE, N = ${P}_N, NZ = ${nzeta},
        NS = ${ns}, NW = ${nw}, NG = ${ng}, NP = ${np}, NT = ${nt} };
@@ -95,6 +104,7 @@ API int ${P}_init(${P}_workspace *ws) {
     ws->has_plan = 0;
     ws->steps_since = 0;
     ws->info.status = ${P}_OK;
+    ws->info.detail = ${P}_DETAIL_NONE;
     ws->info.iterations = 0;
     ws->info.cost = NAN;
     ws->info.solve_time_s = 0.0;
@@ -165,19 +175,33 @@ static double kkt_residual(${P}_workspace *ws) {
     return pgrt_max_abs(ws->grad, NW) / (1.0 + pgrt_max_abs(ws->grad_f, NW));
 }
 
-static int finish(${P}_workspace *ws, double t0, int status, double *u) {
+static int finish(${P}_workspace *ws, double t0, int status, int detail, double *u) {
     ws->info.status = status;
+    ws->info.detail = detail;
     ws->info.solve_time_s = pgrt_now() - t0;
     if (status < 0) ws->info.cost = NAN;
     (void)u;
     return status;
 }
 
-/* One SQP solve from ws->z0 with the constraint upper bounds ub; 1 when it converged to a point
- * that satisfies every bound and constraint to PRIMAL_TOL. */
+/* Why the last SQP stopped before its tolerances were met (a ${P}_DETAIL_* code). */
+static int sqp_detail(const ${P}_workspace *ws, int ret) {
+    if (!pgrt_all_finite(ws->z, NW) || !pgrt_all_finite(ws->g, NG) || !isfinite(ws->f))
+        return ${P}_DETAIL_NONFINITE_EVAL;
+    if (${prefix}_casadi_sqp_exit == SQP_EXIT_CONVEXIFY) return ${P}_DETAIL_CONVEXIFY_FAILED;
+    if (ret != 0) return ${prefix}_casadi_sqp_exit == SQP_EXIT_INSIDE ? ${P}_DETAIL_NONFINITE_EVAL : ${P}_DETAIL_SOLVER_ERROR;
+    if (${prefix}_casadi_sqp_qp_flag != 0)
+        return ${prefix}_casadi_sqp_qp_flag == -1 ? ${P}_DETAIL_ITERATION_LIMIT : ${P}_DETAIL_INFEASIBLE;
+    if (${prefix}_casadi_sqp_exit == SQP_EXIT_ITERATION_LIMIT) return ${P}_DETAIL_ITERATION_LIMIT;
+    if (${prefix}_casadi_sqp_exit == SQP_EXIT_SMALL_STEP) return ${P}_DETAIL_STEP_TOO_SMALL;
+    return ${P}_DETAIL_SOLVER_ERROR;
+}
+
+/* One SQP solve from ws->z0 with the constraint upper bounds ub; ${P}_DETAIL_NONE when it ended at a
+ * point that satisfies every bound and constraint to PRIMAL_TOL, else the detail of why not
+ * (sqp_detail). ws->sqp_ret keeps the SQP's return value for sqp_detail. */
 static int run_sqp(${P}_workspace *ws, const double *ub) {
     double viol;
-    int k;
     ws->arg[0] = ws->z0;
     ws->arg[1] = ws->p;
     ws->arg[2] = lbw;
@@ -193,30 +217,35 @@ static int run_sqp(${P}_workspace *ws, const double *ub) {
     ws->res[4] = ws->lam_g;
     ws->res[5] = NULL;
     ${prefix}_casadi_sqp_iterations = 0;
-    k = call(${prefix}_cs_nlp, IO_nlp, ws);
+    ${prefix}_casadi_sqp_exit = SQP_EXIT_INSIDE;
+    ${prefix}_casadi_sqp_qp_flag = 0;
+    ws->sqp_ret = call(${prefix}_cs_nlp, IO_nlp, ws);
     ws->info.iterations += (int)${prefix}_casadi_sqp_iterations;
     viol = pgrt_bound_violation(ws->g, lbg, ub, NG);
     if (pgrt_bound_violation(ws->z, lbw, ubw, NW) > viol) viol = pgrt_bound_violation(ws->z, lbw, ubw, NW);
-    return k == 0 && pgrt_all_finite(ws->z, NW) && viol <= PRIMAL_TOL;
+    if (ws->sqp_ret == 0 && pgrt_all_finite(ws->z, NW) && viol <= PRIMAL_TOL) return ${P}_DETAIL_NONE;
+    return sqp_detail(ws, ws->sqp_ret);
 }
 
 API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_e[${P}_NE],
                    const double Sigma_e[${P}_NE * ${P}_NE], double u[${P}_NU]) {
     double t0 = pgrt_now();
     double kkt;
-    int reason, status, k, relaxed;
+    int reason, status, k, relaxed, detail, first_detail = ${P}_DETAIL_SOLVER_ERROR;
     if (!ws || !u) return ${P}_NULL_POINTER;
     ws->info.iterations = 0;
-    if (!x || !mu_e || !Sigma_e) return finish(ws, t0, fallback(ws, x, ${P}_NULL_POINTER, u), u);
+    if (!x || !mu_e || !Sigma_e)
+        return finish(ws, t0, fallback(ws, x, ${P}_NULL_POINTER, u), ${P}_DETAIL_INVALID_INPUT, u);
     reason = pgrt_check_inputs(x, NX, mu_e, NE, Sigma_e);
-    if (reason) return finish(ws, t0, fallback(ws, x, reason, u), u);
+    if (reason) return finish(ws, t0, fallback(ws, x, reason, u), ${P}_DETAIL_INVALID_INPUT, u);
     if (sigma_r_uses_mu) compute_sigma_ref(ws, mu_e);
     /* parameters (8i): x_0, mu_0, vech Sigma_0, r^x, r^u, vech Sigma^r */
     pgrt_pack_params(x, NX, mu_e, NE, Sigma_e, ws->r_x, ws->r_u, NU, ws->sigma_r, ws->p);
     /* attempts: the shifted plan (8i) with and without the terminal rows (8h), then the same from the
      * terminal controller's rollout, then from the projected fallback input. Dropping (8h) (e.g. the
      * reference is not admissible for this estimate) keeps (8b)-(8g) but gives no
-     * recursive-feasibility guarantee at this step. */
+     * recursive-feasibility guarantee at this step. A failed step reports the detail of its first
+     * attempt. */
     relaxed = -1;
     for (k = 0; k < 6 && relaxed < 0; ++k) {
         int mode = k / 2, without = k % 2;
@@ -226,11 +255,14 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
             initial_guess(ws, x, mode);
             pgrt_copy(ws->z, ws->z0, NW);
         }
-        if (run_sqp(ws, without ? ubg_relaxed : ubg)) relaxed = without;
+        detail = run_sqp(ws, without ? ubg_relaxed : ubg);
+        if (detail == ${P}_DETAIL_NONE) relaxed = without;
+        else if (k == 0) first_detail = detail;
     }
-    if (relaxed < 0) return finish(ws, t0, fallback(ws, x, ${P}_SOLVER_FAILED, u), u);
+    if (relaxed < 0) return finish(ws, t0, fallback(ws, x, ${P}_SOLVER_FAILED, u), first_detail, u);
     kkt = kkt_residual(ws);
     status = relaxed ? ${P}_TERMINAL_RELAXED : (kkt <= KKT_TOL) ? ${P}_OK : ${P}_ITERATION_LIMIT;
+    detail = relaxed ? ${P}_DETAIL_TERMINAL_RELAXED : (kkt <= KKT_TOL) ? ${P}_DETAIL_NONE : sqp_detail(ws, ws->sqp_ret);
     for (k = 0; k < N; ++k) pgrt_copy(ws->z + k * (NW / N), ws->useq + k * NU, NU);
     pgrt_copy(ws->z + (N - 1) * (NW / N) + NU, ws->x_end, NX);
     ws->has_plan = 1;
@@ -238,5 +270,5 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
     ws->info.cost = ws->f;
     pgrt_copy(ws->useq, u, NU);
     pgrt_clip(u, u_min, u_max, NU);
-    return finish(ws, t0, status, u);
+    return finish(ws, t0, status, detail, u);
 }

@@ -94,6 +94,8 @@ API int ${P}_init(${P}_workspace *ws) {
     ws->iterations = ${P}_RTI_ITERATIONS;
     ws->startup_iterations = ${P}_RTI_STARTUP_ITERATIONS;
     ws->info.status = ${P}_OK;
+    ws->info.detail = ${P}_DETAIL_NONE;
+    ws->qp_detail = ${P}_DETAIL_NONE;
     ws->info.iterations = 0;
     ws->info.cost = NAN;
     ws->info.solve_time_s = 0.0;
@@ -170,8 +172,27 @@ static void linearization_point(${P}_workspace *ws, const double *x) {
     for (k = NW; k < NZV; ++k) ws->z_bar[k] = 0.0; /* slacks */
 }
 
+/* The ${P}_DETAIL_* code of an OSQP status that is not a usable solution. */
+static int osqp_detail(OSQPInt st) {
+    switch (st) {
+    case OSQP_PRIMAL_INFEASIBLE:
+    case OSQP_PRIMAL_INFEASIBLE_INACCURATE: return ${P}_DETAIL_INFEASIBLE;
+    case OSQP_SOLVED_INACCURATE:
+    case OSQP_MAX_ITER_REACHED:
+    case OSQP_TIME_LIMIT_REACHED: return ${P}_DETAIL_ITERATION_LIMIT;
+    default: return ${P}_DETAIL_SOLVER_ERROR; /* dual infeasible (unbounded), non-convex, unsolved */
+    }
+}
+
+/* Record why a QP was not solved (ws->qp_detail) and pass its result on. */
+static int qp_result(${P}_workspace *ws, int result, int detail) {
+    ws->qp_detail = detail;
+    return result;
+}
+
 /* One QP of the real-time iteration at z_bar; 0 solved, 1 usable (iteration limit or slack > 0),
- * 2 not converged but finite (only start-up QPs before the last one continue from it), -1 failed. */
+ * 2 not converged but finite (only start-up QPs before the last one continue from it), -1 failed.
+ * On every result but 0, ws->qp_detail says why (a ${P}_DETAIL_* code). */
 static int qp_iteration(${P}_workspace *ws, int startup) {
     OSQPSolver *solver = &${prefix}_osqp_solver;
     double t0 = pgrt_now(), t1, t2, t3, t4;
@@ -182,19 +203,19 @@ static int qp_iteration(${P}_workspace *ws, int startup) {
     ws->res[1] = ws->l;  /* rows 0..NG-1; the bound rows NG.. are constant */
     ws->res[2] = ws->u;
     ws->res[3] = ws->q;
-    if (call(${prefix}_cs_qpdata, ws)) return -1;
+    if (call(${prefix}_cs_qpdata, ws)) return qp_result(ws, -1, ${P}_DETAIL_NONFINITE_EVAL);
     if (!pgrt_all_finite(ws->A_var, NAV_REAL) || !pgrt_all_finite(ws->q, NZV) ||
         !pgrt_all_finite(ws->l, NG) || !pgrt_all_finite(ws->u, NG))
-        return -1;
+        return qp_result(ws, -1, ${P}_DETAIL_NONFINITE_EVAL);
     pgrt_clip_scalar(ws->l, NG, -1e30, 1e30);
     pgrt_clip_scalar(ws->u, NG, -1e30, 1e30);
     if (ws->relax) pgrt_clip_scalar(ws->u + (NG - NT), NT, 1e30, 1e30); /* drop (8h): its rows are last */
     t1 = pgrt_now();
     if (NAV_REAL > 0 && osqp_update_data_mat(solver, OSQP_NULL, OSQP_NULL, 0, ws->A_var, A_var_idx, NAV_REAL))
-        return -1;
+        return qp_result(ws, -1, ${P}_DETAIL_SOLVER_ERROR); /* the KKT refactorization failed */
     t2 = pgrt_now();
-    if (osqp_update_data_vec(solver, ws->q, ws->l, ws->u)) return -1;
-    if (osqp_warm_start(solver, ws->z_bar, ws->y)) return -1;
+    if (osqp_update_data_vec(solver, ws->q, ws->l, ws->u) || osqp_warm_start(solver, ws->z_bar, ws->y))
+        return qp_result(ws, -1, ${P}_DETAIL_SOLVER_ERROR);
     t3 = pgrt_now();
     if (startup) {
         solver->settings->check_termination = CHECK_TERMINATION;
@@ -205,7 +226,7 @@ static int qp_iteration(${P}_workspace *ws, int startup) {
          * termination after every iteration; a QP that needs more continues from its iterates
          * (warm_starting) with the cheaper test every CHECK_TERMINATION iterations. */
         OSQPInt cap = ws->admm_budget < MAX_ITER_RTI ? ws->admm_budget : MAX_ITER_RTI;
-        if (cap < 1) return -1;
+        if (cap < 1) return qp_result(ws, -1, ${P}_DETAIL_ITERATION_LIMIT); /* the step's budget is spent */
         solver->settings->check_termination = 1;
         solver->settings->max_iter = cap < FIRST_PASS ? cap : FIRST_PASS;
         osqp_solve(solver);
@@ -225,19 +246,20 @@ static int qp_iteration(${P}_workspace *ws, int startup) {
     ws->timing[3] += t4 - t3;
     ws->timing[4] += (double)solver->info->iter;
     st = solver->info->status_val;
-    if (st != OSQP_SOLVED && st != OSQP_SOLVED_INACCURATE && st != OSQP_MAX_ITER_REACHED) return -1;
-    if (!pgrt_all_finite(solver->solution->x, NZV) || !pgrt_all_finite(solver->solution->y, M)) return -1;
+    if (st != OSQP_SOLVED && st != OSQP_SOLVED_INACCURATE && st != OSQP_MAX_ITER_REACHED)
+        return qp_result(ws, -1, osqp_detail(st));
+    if (!pgrt_all_finite(solver->solution->x, NZV) || !pgrt_all_finite(solver->solution->y, M))
+        return qp_result(ws, -1, ${P}_DETAIL_NONFINITE_EVAL);
     if ((st != OSQP_SOLVED && !(solver->info->prim_res <= PRIMAL_TOL)) ||
         !(pgrt_bound_violation(solver->solution->x, lb_bounds, ub_bounds, NZV) <= PRIMAL_TOL)) {
-        if (st == OSQP_PRIMAL_INFEASIBLE) return -1;
         pgrt_copy(solver->solution->x, ws->z_bar, NZV);
         pgrt_copy(solver->solution->y, ws->y, M);
-        return 2;
+        return qp_result(ws, 2, ${P}_DETAIL_ITERATION_LIMIT); /* stopped by its cap, not accurate enough */
     }
     pgrt_copy(solver->solution->x, ws->z_bar, NZV);
     pgrt_copy(solver->solution->y, ws->y, M);
-    if (NSL > 0 && pgrt_max_abs(ws->z_bar + NW, NSL) > SLACK_TOL) return 1;
-    return st == OSQP_SOLVED ? 0 : 1;
+    if (NSL > 0 && pgrt_max_abs(ws->z_bar + NW, NSL) > SLACK_TOL) return qp_result(ws, 1, ${P}_DETAIL_SLACK_USED);
+    return st == OSQP_SOLVED ? 0 : qp_result(ws, 1, ${P}_DETAIL_ITERATION_LIMIT);
 }
 
 /* Whether the plan in ws->z satisfies the terminal rows (8h) of the NLP exactly. */
@@ -254,21 +276,26 @@ static int terminal_rows_hold(${P}_workspace *ws) {
     return 1;
 }
 
-/* The QPs of one step from z_bar: the worst usable result (0 or 1), or -1 when a QP failed. */
+/* The QPs of one step from z_bar: the worst usable result (0 or 1), or -1 when a QP failed; with
+ * a result 1 or -1, ws->qp_detail is why (of the QP that gave it; SLACK_USED ranks above the
+ * iteration limit among the usable ones). */
 static int rti_iterations(${P}_workspace *ws, int startup, int iters) {
-    int k, worst = 0;
+    int k, worst = 0, warn = ${P}_DETAIL_NONE;
     for (k = 0; k < iters; ++k) {
         int r = qp_iteration(ws, startup);
         ws->info.iterations += 1;
         if (r == 2 && startup && k + 1 < iters) continue; /* start-up: the next QP continues from it */
         if (r < 0 || r == 2) return -1;
         if (r > worst) worst = r;
+        if (r == 1 && warn != ${P}_DETAIL_SLACK_USED) warn = ws->qp_detail;
     }
+    ws->qp_detail = warn;
     return worst;
 }
 
-static int finish(${P}_workspace *ws, double t0, int status) {
+static int finish(${P}_workspace *ws, double t0, int status, int detail) {
     ws->info.status = status;
+    ws->info.detail = detail;
     ws->info.solve_time_s = pgrt_now() - t0;
     if (status < 0) ws->info.cost = NAN;
     return status;
@@ -277,13 +304,14 @@ static int finish(${P}_workspace *ws, double t0, int status) {
 API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_e[${P}_NE],
                    const double Sigma_e[${P}_NE * ${P}_NE], double u[${P}_NU]) {
     double t0 = pgrt_now();
-    int reason, k, iters, startup, worst = 0;
+    int reason, k, iters, startup, worst = 0, first_detail;
     if (!ws || !u) return ${P}_NULL_POINTER;
     ws->info.iterations = 0;
     for (k = 0; k < 5; ++k) ws->timing[k] = 0.0;
-    if (!x || !mu_e || !Sigma_e) return finish(ws, t0, fallback(ws, NULL, ${P}_NULL_POINTER, u));
+    if (!x || !mu_e || !Sigma_e)
+        return finish(ws, t0, fallback(ws, NULL, ${P}_NULL_POINTER, u), ${P}_DETAIL_INVALID_INPUT);
     reason = pgrt_check_inputs(x, NX, mu_e, NE, Sigma_e);
-    if (reason) return finish(ws, t0, fallback(ws, x, reason, u));
+    if (reason) return finish(ws, t0, fallback(ws, x, reason, u), ${P}_DETAIL_INVALID_INPUT);
     if (sigma_r_uses_mu) compute_sigma_ref(ws, mu_e);
     /* parameters (8i): x_0, mu_0, vech Sigma_0, r^x, r^u, vech Sigma^r */
     pgrt_pack_params(x, NX, mu_e, NE, Sigma_e, ws->r_x, ws->r_u, NU, ws->sigma_r, ws->p);
@@ -300,6 +328,7 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
     /* with a retry without (8h) possible, the first attempt leaves part of the budget to it */
     ws->admm_budget = (NT > 0 && !ws->relax) ? FIRST_ATTEMPT_BUDGET * iters : STEP_ADMM_BUDGET * iters;
     worst = rti_iterations(ws, startup, iters);
+    first_detail = ws->qp_detail; /* a failed step reports its first attempt */
     if (worst < 0 && NT > 0 && !ws->relax) {
         ws->admm_budget += (STEP_ADMM_BUDGET - FIRST_ATTEMPT_BUDGET) * iters;
         /* (8h) infeasible (e.g. the reference is not admissible for this estimate): the same
@@ -318,7 +347,7 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
         ws->relax = NT > 0;
         worst = rti_iterations(ws, 0, RECOVERY_QPS);
     }
-    if (worst < 0) return finish(ws, t0, fallback(ws, x, ${P}_SOLVER_FAILED, u));
+    if (worst < 0) return finish(ws, t0, fallback(ws, x, ${P}_SOLVER_FAILED, u), first_detail);
     pgrt_copy(ws->z_bar, ws->z, NZV);
     if (ws->relax && terminal_rows_hold(ws)) ws->relax = 0;
     for (k = 0; k < N; ++k) pgrt_copy(ws->z + k * STAGE, ws->useq + k * NU, NU);
@@ -331,5 +360,6 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
     call(${prefix}_cs_cost, ws);
     pgrt_copy(ws->useq, u, NU);
     pgrt_clip(u, u_min, u_max, NU);
-    return finish(ws, t0, ws->relax ? ${P}_TERMINAL_RELAXED : worst ? ${P}_ITERATION_LIMIT : ${P}_OK);
+    if (ws->relax) return finish(ws, t0, ${P}_TERMINAL_RELAXED, ${P}_DETAIL_TERMINAL_RELAXED);
+    return finish(ws, t0, worst ? ${P}_ITERATION_LIMIT : ${P}_OK, worst ? ws->qp_detail : ${P}_DETAIL_NONE);
 }

@@ -11,7 +11,8 @@
  *   estimate case: x[NX] u[NU] y[NYE] mu[NE] Sigma[NE*NE]
  *   count, then per solve case: kind x[NX] mu[NE] Sigma[NE*NE]
  *     kind 0 solve; 1 x NULL; 2 mu_e NULL; 3 Sigma_e NULL; 4 u NULL; 5 ws NULL; 6 P_init again
- * Output: "case i kind status u..." per solve case, "estimate ..." lines, then "robust ok";
+ * Output: "case i kind status u..." per solve case (then "detail i code" from P_get_info),
+ * "estimate ..." lines, then "robust ok";
  * a violated check prints "FAIL ..." and the exit code is 1.
  */
 #include <string.h>
@@ -86,6 +87,17 @@ static int is_documented(int status) {
            (reason <= P(_NULL_POINTER) && reason >= P(_SOLVER_FAILED));
 }
 
+/* The detail a status implies (header: NONE with OK, TERMINAL_RELAXED with it, INVALID_INPUT with
+ * the input errors), or for a solver failure / early stop a solver reason. */
+static int detail_fits(int status, int detail) {
+    int reason = status < P(_TERMINAL_OFFSET) ? status - P(_TERMINAL_OFFSET) : status;
+    if (status == P(_OK)) return detail == P(_DETAIL_NONE);
+    if (status == P(_TERMINAL_RELAXED)) return detail == P(_DETAIL_TERMINAL_RELAXED);
+    if (reason <= P(_NULL_POINTER) && reason >= P(_SIGMA_INDEFINITE)) return detail == P(_DETAIL_INVALID_INPUT);
+    return detail != P(_DETAIL_NONE) && detail != P(_DETAIL_INVALID_INPUT) && detail != P(_DETAIL_TERMINAL_RELAXED) &&
+           strcmp(P(_detail_message)(detail), "unknown detail") != 0;
+}
+
 static void solve_cases(FILE *f) {
     double x[NX], mu[NE], S[NE * NE], x_copy[NX], mu_copy[NE], S_copy[NE * NE], sentinel[NU];
     int count = pg_read_int(f), i, j, kind, status;
@@ -127,6 +139,8 @@ static void solve_cases(FILE *f) {
                    "case %d: NULL input gave %d", i, status);
         P(_get_info)(&gws.ws, &ginfo.v);
         EXPECT(ginfo.v.status == status, "case %d: info.status %d != %d", i, ginfo.v.status, status);
+        EXPECT(detail_fits(status, ginfo.v.detail), "case %d: detail %d with status %d", i, ginfo.v.detail, status);
+        printf("detail %d %d\n", i, ginfo.v.detail);
         EXPECT(isfinite(ginfo.v.solve_time_s) && ginfo.v.solve_time_s >= 0.0, "case %d: solve time", i);
         EXPECT(ginfo.v.iterations >= 0, "case %d: iterations", i);
         if (status < 0) EXPECT(isnan(ginfo.v.cost), "case %d: cost after a fallback should be NaN", i);
@@ -239,6 +253,12 @@ static void reference_cases(const double *r_x, const double *r_u) {
         EXPECT(m != NULL && m[0] != '\0', "status_message(%d)", i);
         if (!is_documented(i)) EXPECT(m && strcmp(m, "unknown status") == 0, "status_message(%d) = %s", i, m);
     }
+    for (i = -40; i <= 40; ++i) {
+        const char *m = P(_detail_message)(i);
+        EXPECT(m != NULL && m[0] != '\0', "detail_message(%d)", i);
+        if (i < P(_DETAIL_NONE)) EXPECT(m && strcmp(m, "unknown detail") == 0, "detail_message(%d) = %s", i, m);
+    }
+    EXPECT(strcmp(P(_detail_message)(P(_DETAIL_NONE)), "no failure") == 0, "detail_message(NONE)");
     EXPECT(P(_workspace_size)() == sizeof(P(_workspace)), "workspace_size");
     check_guards("reference", 0);
 }
