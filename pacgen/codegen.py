@@ -22,6 +22,8 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 from pacgen import __version__
 from pacgen import fallback
@@ -41,8 +43,19 @@ SQP_OPTIONS = {
     "qpsol_options": {"print_iter": False, "print_header": False, "error_on_fail": False},
     "print_header": False, "print_iteration": False, "print_status": False, "print_time": False,
     "error_on_fail": False, "max_iter": 100, "tol_pr": 1e-9, "tol_du": 1e-9, "min_step_size": 1e-16,
-    "convexify_strategy": "eigen-clip",
+    "convexify": "blockwise",
 }
+# How the QP of each SQP step gets a positive definite Hessian ("convexify", a pacgen key: docs/nlp.md).
+#   "blockwise": the exact Lagrangian Hessian; each diagonal block (connected component of its
+#       sparsity) is kept where an LDL^T factorization shows it positive definite, else shifted by its
+#       Gershgorin bound; straight-line code, nothing that can fail or run out of iterations.
+#   "gauss-newton": the Hessian of the cost (21)-(22) alone, which is constant (the cost is exactly
+#       quadratic in w), plus CONVEXIFY_MARGIN on the variables the cost does not contain.
+#   CasADi's own strategies on the exact Hessian: "eigen-clip" and "eigen-reflect" (an eigenvalue
+#       iteration per block, which can fail: sqpmethod then stops), "regularize" (one Gershgorin
+#       shift of the whole Hessian), "none".
+CONVEXIFY_CHOICES = ("blockwise", "gauss-newton", "eigen-clip", "eigen-reflect", "regularize", "none")
+CONVEXIFY_MARGIN = 1e-7     # smallest eigenvalue (pivot) the convexified Hessian keeps, as CasADi's default
 RICCATI_ITERATIONS = 400
 # Single precision (`--float`): about 7 significant digits, so the SQP and pacgen's convergence
 # check stop at what float can resolve (chosen so that paper_input converges at every step).
@@ -107,16 +120,18 @@ def sigma_ref_function(model: Model, name: str) -> ca.Function:
 
 
 _override: dict = {}
-_EXTRA_KEYS = {"max_iter_eig", "convexify_margin"}
+_EXTRA_KEYS = {"max_iter_eig"}
 
 
 @contextlib.contextmanager
 def options(**kw):
-    """Override keys of SQP_OPTIONS (and ``max_iter_eig``, ``convexify_margin``) for the nlp builds
-    inside the block: tests that force a failure, and the measurements of docs/nlp.md."""
+    """Override keys of SQP_OPTIONS (and CasADi's ``max_iter_eig``) for the nlp builds inside the
+    block: tests that force a failure, and the measurements of docs/nlp.md."""
     unknown = set(kw) - set(SQP_OPTIONS) - _EXTRA_KEYS
     if unknown:
         raise KeyError(f"unknown nlp options {sorted(unknown)}")
+    if kw.get("convexify", "blockwise") not in CONVEXIFY_CHOICES:
+        raise KeyError(f"unknown convexify {kw['convexify']!r} (one of {', '.join(CONVEXIFY_CHOICES)})")
     old = dict(_override)
     _override.update(kw)
     try:
@@ -131,11 +146,94 @@ def sqp_options(real: str = "double") -> dict:
     return {**SQP_OPTIONS, **(FLOAT_SQP if real == "float" else {}), **_override}
 
 
+def lagrangian_hessian(ocp: OCP, convexify: str) -> ca.Function:
+    """The positive definite Hessian the QP of each SQP step uses (sqpmethod's ``hess_lag``).
+
+    Parameters
+    ----------
+    ocp : OCP
+        The OCP (8); its cost (21)-(22) is exactly quadratic in the decision vector w.
+    convexify : {"blockwise", "gauss-newton"}
+        "blockwise": the exact Hessian of the Lagrangian lam_f f + lam_g' g; every diagonal block
+        (connected component of its sparsity) that depends on (w, p, lam) is kept where all pivots
+        of its L D L^T factorization are >= CONVEXIFY_MARGIN, else its diagonal is raised by its
+        Gershgorin bound so that every eigenvalue is >= CONVEXIFY_MARGIN; a constant block (the
+        cost alone) is checked once here. "gauss-newton": the constant Hessian of the cost, with
+        CONVEXIFY_MARGIN on the diagonal of the variables the cost does not contain.
+
+    Returns
+    -------
+    casadi.Function
+        (w, p, lam_f, lam_g) -> H, symmetric, with the whole diagonal in its sparsity.
+    """
+    w, prm = ocp.w_sym, ocp.p_sym
+    lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", ocp.g_sym.shape[0])
+    nw, margin = ocp.nw, CONVEXIFY_MARGIN
+    H_cost = np.array(ca.evalf(ca.hessian(ocp.f_sym, w)[0]))   # constant: the cost is quadratic in w
+    if convexify == "gauss-newton":
+        Hc = ca.sparsify(ca.DM(H_cost))
+        zero = np.diag(H_cost) == 0     # variables the cost does not contain (Sigma-hat of (8c))
+        H = lam_f * Hc + ca.DM(ca.Sparsity.diag(nw), np.where(zero, margin, 0.0))
+        return ca.Function("hess_gauss_newton", [w, prm, lam_f, lam_g],
+                           [ca.project(H, Hc.sparsity() + ca.Sparsity.diag(nw))])
+    H = ca.hessian(lam_f * ocp.f_sym + ca.dot(lam_g, ocp.g_sym), w)[0]
+    pattern = H.sparsity() + ca.Sparsity.diag(nw)
+    H = ca.project(H, pattern)
+    # diagonal blocks: connected components of the pattern (what CasADi's eigen-clip also splits into)
+    rows, cols = pattern.get_triplet()
+    n_blocks, label = connected_components(sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(nw, nw)),
+                                           directed=False)
+    shift = [ca.SX(0)] * nw
+    symbols = ca.vertcat(w, prm, lam_f, lam_g)
+    for b in range(n_blocks):
+        idx = [int(i) for i in np.flatnonzero(label == b)]
+        B = ca.densify(H[idx, idx])
+        if not ca.depends_on(B, symbols):          # a block of the cost alone: fixed once here
+            lo = float(np.min(np.linalg.eigvalsh(np.array(ca.evalf(B)))))
+            for i in idx:
+                shift[i] = ca.SX(max(0.0, margin - lo))
+            continue
+        # positive definite <=> every pivot of B = L D L^T is positive (no pivoting: exact for SPD)
+        n = len(idx)
+        L = [[None] * n for _ in range(n)]
+        d, pd = [], ca.SX(1)
+        for k in range(n):
+            dk = B[k, k] - sum((L[k][j] * L[k][j] * d[j] for j in range(k)), ca.SX(0))
+            d.append(dk)
+            pd = ca.logic_and(pd, dk >= margin)
+            for i in range(k + 1, n):
+                L[i][k] = (B[i, k] - sum((L[i][j] * L[k][j] * d[j] for j in range(k)), ca.SX(0))) / dk
+        # Gershgorin: every eigenvalue of B is >= min_i (B_ii - sum_j!=i |B_ij|)
+        radius = [B[i, i] - sum((ca.fabs(B[i, j]) for j in range(n) if j != i), ca.SX(0)) for i in range(n)]
+        lower = radius[0]
+        for r in radius[1:]:
+            lower = ca.fmin(lower, r)
+        s_b = ca.if_else(pd, 0, ca.fmax(0, margin - lower))
+        for i in idx:
+            shift[i] = s_b
+    H = H + ca.diag(ca.vertcat(*shift))
+    return ca.Function("hess_blockwise", [w, prm, lam_f, lam_g], [ca.project(H, pattern)])
+
+
+def _nlpsol_options(ocp: OCP, real: str) -> dict:
+    """sqp_options translated for CasADi: pacgen's ``convexify`` becomes a hess_lag function or
+    CasADi's convexify_strategy."""
+    opts = sqp_options(real)
+    convexify = opts.pop("convexify")
+    if convexify in ("blockwise", "gauss-newton"):
+        opts["convexify_strategy"] = "none"
+        opts["hess_lag"] = lagrangian_hessian(ocp, convexify)
+        opts.pop("max_iter_eig", None)
+    else:
+        opts["convexify_strategy"] = convexify
+    return opts
+
+
 def casadi_functions(ocp: OCP, prefix: str, real: str = "double") -> dict:
     """All CasADi functions the C glue calls, keyed by their C name."""
     p, model = ocp.problem, ocp.model
     w, prm = ocp.w_sym, ocp.p_sym
-    nlp = ca.nlpsol(f"{prefix}_cs_nlp", "sqpmethod", ocp.nlp, sqp_options(real))
+    nlp = ca.nlpsol(f"{prefix}_cs_nlp", "sqpmethod", ocp.nlp, _nlpsol_options(ocp, real))
     lam_x, lam_g = ca.SX.sym("lam_x", ocp.nw), ca.SX.sym("lam_g", ocp.g_sym.shape[0])
     lag = ocp.f_sym + ca.dot(lam_g, ocp.g_sym) + ca.dot(lam_x, w)   # CasADi's multiplier sign convention
     kkt = ca.Function(f"{prefix}_cs_kkt", [w, prm, lam_x, lam_g], [ca.gradient(lag, w), ca.gradient(ocp.f_sym, w)])

@@ -139,7 +139,7 @@ def test_nlp_eigen_clip_failure_is_reported(tmp_path):
     """CasADi's eigen-clip convexification on the regression spec (docs/nlp.md): the failed
     eigenvalue iteration is reported as CONVEXIFY_FAILED, not as a silent fallback."""
     p = spec.load(str(LANE_KEEPING))
-    with codegen.options(convexify_strategy="eigen-clip", max_iter_eig=200):
+    with codegen.options(convexify="eigen-clip"):
         built = codegen.build(p, "nlp", tmp_path)
     res = pacgen.load(built.directory).solve(p.x0, p.mu0, p.Sigma0)
     assert res.status == st.SOLVER_FAILED + st.TERMINAL_OFFSET

@@ -44,22 +44,7 @@ casadi_int paper_input_nlp_casadi_sqp_qp_flag = 0;
 #define casadi_axpy CASADI_PREFIX(axpy)
 #define casadi_bilin CASADI_PREFIX(bilin)
 #define casadi_clear CASADI_PREFIX(clear)
-#define casadi_convexify_config CASADI_PREFIX(convexify_config)
-#define casadi_convexify_eval CASADI_PREFIX(convexify_eval)
-#define casadi_convexify_strategy_t CASADI_PREFIX(convexify_strategy_t)
-#define casadi_convexify_type_in_t CASADI_PREFIX(convexify_type_in_t)
 #define casadi_copy CASADI_PREFIX(copy)
-#define casadi_cvx CASADI_PREFIX(cvx)
-#define casadi_cvx_beta CASADI_PREFIX(cvx_beta)
-#define casadi_cvx_givens CASADI_PREFIX(cvx_givens)
-#define casadi_cvx_givens_apply CASADI_PREFIX(cvx_givens_apply)
-#define casadi_cvx_house CASADI_PREFIX(cvx_house)
-#define casadi_cvx_house_apply CASADI_PREFIX(cvx_house_apply)
-#define casadi_cvx_house_apply_symm CASADI_PREFIX(cvx_house_apply_symm)
-#define casadi_cvx_implicit_qr CASADI_PREFIX(cvx_implicit_qr)
-#define casadi_cvx_scalar CASADI_PREFIX(cvx_scalar)
-#define casadi_cvx_symm_schur CASADI_PREFIX(cvx_symm_schur)
-#define casadi_cvx_tri CASADI_PREFIX(cvx_tri)
 #define casadi_dot CASADI_PREFIX(dot)
 #define casadi_f0 CASADI_PREFIX(f0)
 #define casadi_f0_alloc_mem CASADI_PREFIX(f0_alloc_mem)
@@ -91,7 +76,6 @@ casadi_int paper_input_nlp_casadi_sqp_qp_flag = 0;
 #define casadi_fmin CASADI_PREFIX(fmin)
 #define casadi_house CASADI_PREFIX(house)
 #define casadi_if_else CASADI_PREFIX(if_else)
-#define casadi_lb_eig CASADI_PREFIX(lb_eig)
 #define casadi_max CASADI_PREFIX(max)
 #define casadi_max_viol CASADI_PREFIX(max_viol)
 #define casadi_mv CASADI_PREFIX(mv)
@@ -106,7 +90,6 @@ casadi_int paper_input_nlp_casadi_sqp_qp_flag = 0;
 #define casadi_norm_inf CASADI_PREFIX(norm_inf)
 #define casadi_oracle_data CASADI_PREFIX(oracle_data)
 #define casadi_oracle_set_work CASADI_PREFIX(oracle_set_work)
-#define casadi_project CASADI_PREFIX(project)
 #define casadi_qp_data CASADI_PREFIX(qp_data)
 #define casadi_qp_prob CASADI_PREFIX(qp_prob)
 #define casadi_qp_set_work CASADI_PREFIX(qp_set_work)
@@ -156,7 +139,6 @@ casadi_int paper_input_nlp_casadi_sqp_qp_flag = 0;
 #define casadi_qrqp_take_step CASADI_PREFIX(qrqp_take_step)
 #define casadi_qrqp_work CASADI_PREFIX(qrqp_work)
 #define casadi_qrqp_zero_blocking CASADI_PREFIX(qrqp_zero_blocking)
-#define casadi_regularize CASADI_PREFIX(regularize)
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s10 CASADI_PREFIX(s10)
@@ -166,8 +148,6 @@ casadi_int paper_input_nlp_casadi_sqp_qp_flag = 0;
 #define casadi_s14 CASADI_PREFIX(s14)
 #define casadi_s15 CASADI_PREFIX(s15)
 #define casadi_s16 CASADI_PREFIX(s16)
-#define casadi_s17 CASADI_PREFIX(s17)
-#define casadi_s18 CASADI_PREFIX(s18)
 #define casadi_s2 CASADI_PREFIX(s2)
 #define casadi_s3 CASADI_PREFIX(s3)
 #define casadi_s4 CASADI_PREFIX(s4)
@@ -219,6 +199,24 @@ casadi_real casadi_fmax(casadi_real x, casadi_real y) {
   return x>y ? x : y;
 #else
   return fmax(x, y);
+#endif
+}
+
+casadi_real casadi_fabs(casadi_real x) {
+/* Pre-c99 compatibility */
+#if __STDC_VERSION__ < 199901L
+  return x>0 ? x : -x;
+#else
+  return fabs(x);
+#endif
+}
+
+casadi_real casadi_fmin(casadi_real x, casadi_real y) {
+/* Pre-c99 compatibility */
+#if __STDC_VERSION__ < 199901L
+  return x<y ? x : y;
+#else
+  return fmin(x, y);
 #endif
 }
 
@@ -450,24 +448,6 @@ void casadi_qr_colcomb(casadi_real* v, const casadi_real* nz_r, const casadi_int
 
 casadi_int casadi_max(casadi_int x, casadi_int y) {
   return x>y ? x : y;
-}
-
-casadi_real casadi_fmin(casadi_real x, casadi_real y) {
-/* Pre-c99 compatibility */
-#if __STDC_VERSION__ < 199901L
-  return x<y ? x : y;
-#else
-  return fmin(x, y);
-#endif
-}
-
-casadi_real casadi_fabs(casadi_real x) {
-/* Pre-c99 compatibility */
-#if __STDC_VERSION__ < 199901L
-  return x>0 ? x : -x;
-#else
-  return fabs(x);
-#endif
 }
 
 void casadi_trans(const casadi_real* x, const casadi_int* sp_x, casadi_real* y,
@@ -1729,450 +1709,6 @@ casadi_real casadi_norm_inf(casadi_int n, const casadi_real* x) {
   return ret;
 }
 
-casadi_real casadi_cvx_house(casadi_real* v, casadi_real* beta, casadi_int nv) {
-  casadi_int i;
-  casadi_real v0, sigma, s, v02;
-  v0 = v[0];
-  sigma=0;
-  for (i=1; i<nv; ++i) sigma += v[i]*v[i];
-  s = sqrt(v0*v0 + sigma);
-  if (sigma==0) {
-    *beta = 2*(v0<0);
-    v[0] = v0<0;
-  } else {
-    if (v0<=0) {
-      v0 = v0 - s;
-    } else {
-      v0 = -sigma/(v0+s);
-    }
-    v02 = v0*v0;
-    *beta = 2*v02/(sigma+v02);
-    v[0] = 1;
-    for (i=1;i<nv;++i) v[i] /= v0;
-  }
-  return s;
-}
-void casadi_cvx_house_apply_symm(casadi_int n, casadi_int k, casadi_real* A, casadi_real* p, casadi_real* v, casadi_real beta) {
-  casadi_int i, j, stride, N;
-  casadi_real *a;
-  stride = k+1;
-  A+= k+1+n*k;
-  N = n-k-1;
-  casadi_clear(p, N);
-  a = A+n;
-  for (i=0;i<N;++i) {
-    p[i] += beta*(*a++)*v[i];
-    for (j=i+1;j<N;++j) {
-      p[j] += beta*(*a)*v[i];
-      p[i] += beta*(*a++)*v[j];
-    }
-    a += stride+i+1;
-  }
-  casadi_axpy(N, -beta*casadi_dot(N, p, v)/2, v, p);
-  a = A+n;
-  for (i=0;i<N;++i) {
-    *a++ -= 2*v[i]*p[i];
-    for (j=i+1;j<N;++j) {
-      *a++ -= v[i]*p[j]+v[j]*p[i];
-    }
-    a += stride+i+1;
-  }
-}
-void casadi_cvx_tri(casadi_real* A, casadi_int n, casadi_real* p) {
-  casadi_int k, N;
-  casadi_real *A_base, *v, beta;
-  for (k=0;k<n-2;++k) {
-    A_base = A+k+1+n*k;
-    N = n-k-1;
-    v = A+N*n;
-    casadi_copy(A_base, N, v);
-    *A_base = casadi_cvx_house(v, &beta, N);
-    casadi_cvx_house_apply_symm(n, k, A, p, v, beta);
-  }
-}
-casadi_real casadi_cvx_beta(const casadi_real* v, casadi_int nv) {
-  return v[0]==0 ? 0 : 2/casadi_dot(nv, v, v);
-}
-void casadi_cvx_givens(casadi_real a, casadi_real b, casadi_real* c, casadi_real* s) {
-  casadi_real r;
-  if (b==0) {
-    *c = 1;
-    *s = 0;
-  } else {
-    if (casadi_fabs(b)>casadi_fabs(a)) {
-      r = -a/b;
-      *s = 1/sqrt(1+r*r);
-      *c = (*s)*r;
-    } else {
-      r = -b/a;
-      *c = 1/sqrt(1+r*r);
-      *s = (*c)*r;
-    }
-  }
-}
-void casadi_cvx_implicit_qr(casadi_int n, casadi_real* t_diag, casadi_real* t_off, casadi_real* cs) {
-  casadi_real d, mu, to2, x, z, c, s, t1, t2, d0, d1, o0, o1, sd;
-  casadi_int i;
-  d = 0.5*(t_diag[n-2]-t_diag[n-1]);
-  to2 = t_off[n-2]*t_off[n-2];
-  sd = 1;
-  if (d<0) sd = -1;
-  mu = t_diag[n-1]-to2/(d+sd*sqrt(d*d+to2));
-  x = t_diag[0]-mu;
-  z = t_off[0];
-  for (i=0;i<n-1;++i) {
-    casadi_cvx_givens(x, z, &c, &s);
-    d0 = t_diag[i];
-    d1 = t_diag[i+1];
-    o0 = t_off[i];
-    o1 = t_off[i+1];
-    t1 = d0*c-o0*s;
-    t2 = o0*c-d1*s;
-    t_diag[i]   = c*t1-s*t2;
-    t_off[i]    = s*t1+c*t2;
-    t_diag[i+1] = d0*s*s+2*s*o0*c+d1*c*c;
-    t_off[i+1] *= c;
-    if (i>0) {
-      t_off[i-1] = t_off[i-1]*c-z*s;
-    }
-    x = t_off[i];
-    z = -s*o1;
-    if (cs) {
-      *cs++ = c;
-      *cs++ = s;
-    }
-  }
-}
-int casadi_cvx_symm_schur(casadi_int n, casadi_real* t_diag, casadi_real* t_off, casadi_real tol, casadi_int max_iter,
-    casadi_int* trace_meta, casadi_real* trace) {
-  casadi_int i, p, q, sp, sq, trace_offset, nn;
-  casadi_int* n_iter;
-  n_iter = trace_meta++;
-  trace_offset = 0;
-  q = 0;
-  *n_iter = 0;
-  while (q<n) {
-    if (*n_iter==max_iter) return 1;
-    for (i=0;i<n-1;++i) {
-      if (casadi_fabs(t_off[i])<=tol*(casadi_fabs(t_diag[i])+casadi_fabs(t_diag[i+1]))) {
-        t_off[i] = 0;
-      }
-    }
-    p = 0;
-    q = 0;
-    sp = 0;
-    sq = 0;
-    for (i=0;i<n-1;++i) {
-      if (t_off[n-i-2]==0 && sq==0) {
-        q++;
-      } else {
-        sq = 1;
-      }
-      if (t_off[i]==0 && sp==0) {
-        p++;
-      } else {
-        sp = 1;
-      }
-      if (q==n-1) {
-        q = n;
-        p = 0;
-      }
-    }
-    nn = n-q-p;
-    if (q<n) {
-      casadi_cvx_implicit_qr(nn, t_diag+p, t_off+p, trace ? trace+trace_offset : 0);
-      trace_offset += 2*(nn-1);
-      if (trace_meta) {
-        *trace_meta++ = nn;
-        *trace_meta++ = p;
-        *trace_meta++ = trace_offset;
-      }
-      (*n_iter)++;
-    }
-  }
-  return 0;
-}
-void casadi_cvx_givens_apply(casadi_int n, casadi_real* q, casadi_real c, casadi_real s, casadi_int p) {
-  casadi_real t1, t2, t3, t4, a, b;
-  casadi_int i;
-  casadi_real *m = q;
-  m += p;
-  for (i=0;i<p;++i) {
-    a = m[0];
-    b = m[1];
-    m[0] = c*a+s*b;
-    m[1] = c*b-s*a;
-    m+=n;
-  }
-  t1 = c*m[0]+s*m[1];
-  t2 = c*m[1]+s*m[n+1];
-  t3 = c*m[1]-s*m[0];
-  t4 = c*m[n+1]-s*m[1];
-  m[0] = c*t1+s*t2;
-  m[1] = c*t2-s*t1;
-  m[n+1] = c*t4-s*t3;
-  m = q+n*p+p+2;
-  for (i=0;i<n-p-2;++i) {
-    a = m[0];
-    b = m[n];
-    m[0] = c*a+s*b;
-    m[n] = c*b-s*a;
-    m++;
-  }
-}
-void casadi_cvx_house_apply(casadi_int n, casadi_int m, casadi_int s, casadi_real* A,
-    casadi_real* p, const casadi_real* v, casadi_real beta) {
-  casadi_int i, j;
-  casadi_real *a;
-  casadi_clear(p, n);
-  a = A;
-  for (i=0;i<n;++i) {
-    p[i] += beta*a[0];
-    for (j=1;j<m;++j) {
-      p[i] += beta*a[j]*v[j];
-    }
-    a += s;
-  }
-  a = A;
-  for (i=0;i<n;++i) {
-    a[0] -= p[i];
-    for (j=1;j<m;++j) {
-      a[j] -= v[j]*p[i];
-    }
-    a += s;
-  }
-}
-casadi_real casadi_cvx_scalar(casadi_real epsilon, casadi_int reflect, casadi_real eig) {
-  return casadi_fmax(epsilon, reflect ? casadi_fabs(eig) : eig);
-}
-int casadi_cvx(casadi_int n, casadi_real *A, casadi_real epsilon, casadi_real tol, casadi_int reflect, casadi_int max_iter,
-    casadi_real* w, casadi_int* iw) {
-  casadi_int i, j, k, n_iter, nn, p, trace_offset;
-  casadi_int *t_meta;
-  casadi_real c, s, t_off0, beta;
-  casadi_real *cs, *t_diag, *t_off;
-  if (n==0) return 0;
-  if (n==1) {
-    A[0] = casadi_cvx_scalar(epsilon, reflect, A[0]);
-    return 0;
-  }
-  casadi_cvx_tri(A, n, w);
-  for (i=0;i<n;++i) {
-    for (j=0;j<n;++j) {
-      if (i-j>=2) {
-        A[i+j*n] = 0;
-      }
-    }
-  }
-  t_off0 = A[1];
-  t_diag = A;
-  t_off = A+n;
-  for (i=1;i<n;++i) {
-    t_diag[i] = A[i+n*i];
-  }
-  t_off[0] = t_off0;
-  for (i=1;i<n-1;++i) {
-    t_off[i] = A[i+1+n*i];
-  }
-  if (casadi_cvx_symm_schur(n, t_diag, t_off, tol, max_iter, iw, w)) return 1;
-  for (i=0;i<n;++i) {
-    A[i+n*i] = casadi_cvx_scalar(epsilon, reflect, t_diag[i]);
-  }
-  for (i=0;i<n;++i) {
-    for (j=i+1;j<n;++j) A[j+i*n] = 0;
-  }
-  n_iter = iw[0];
-  t_meta = iw+3*(n_iter-1)+1;
-  for (i=0;i<n_iter;++i) {
-    nn = *t_meta++;
-    p = *t_meta++;
-    trace_offset = *t_meta++;
-    cs = w+trace_offset;
-    t_meta-= 6;
-    for (j=0;j<nn-1;j++) {
-      s = *--cs;
-      c = *--cs;
-      casadi_cvx_givens_apply(n, A, c, s, p+nn-j-2);
-    }
-  }
-  for (k = n-3; k>=0; --k) {
-    casadi_int N = n-k-1;
-    casadi_real *v = A+N*n;
-    beta = casadi_cvx_beta(v, N);
-    casadi_cvx_house_apply_symm(n, k, A, w, v, beta);
-    casadi_cvx_house_apply(k+1, N, n, A+k+1, w, v, beta);
-  }
-  return 0;
-}
-
-void casadi_project(const casadi_real* x, const casadi_int* sp_x, casadi_real* y, const casadi_int* sp_y, casadi_real* w) {
-  casadi_int ncol_x, ncol_y, i, el;
-  const casadi_int *colind_x, *row_x, *colind_y, *row_y;
-  ncol_x = sp_x[1];
-  colind_x = sp_x+2; row_x = sp_x + 2 + ncol_x+1;
-  ncol_y = sp_y[1];
-  colind_y = sp_y+2; row_y = sp_y + 2 + ncol_y+1;
-  for (i=0; i<ncol_x; ++i) {
-    for (el=colind_y[i]; el<colind_y[i+1]; ++el) w[row_y[el]] = 0;
-    for (el=colind_x[i]; el<colind_x[i+1]; ++el) w[row_x[el]] = x[el];
-    for (el=colind_y[i]; el<colind_y[i+1]; ++el) y[el] = w[row_y[el]];
-  }
-}
-
-casadi_real casadi_lb_eig(const casadi_int* sp_h, const casadi_real* h) {
-  casadi_int ncol, c, k;
-  casadi_real center, radius;
-  const casadi_int *colind, *row;
-  casadi_real lb_eig = 0;
-  ncol = sp_h[1];
-  colind = sp_h+2; row = sp_h+ncol+3;
-  for (c=0; c<ncol; ++c) {
-    center = 0;
-    radius = 0;
-    for (k=colind[c]; k<colind[c+1]; ++k) {
-      if (row[k]==c) {
-        center = h[k];
-      } else {
-        radius += casadi_fabs(h[k]);
-      }
-    }
-    if (c==0) {
-      lb_eig = center - radius;
-    } else {
-      lb_eig = casadi_fmin(lb_eig, center - radius);
-    }
-  }
-  return lb_eig;
-}
-void casadi_regularize(const casadi_int* sp_h, casadi_real* h, casadi_real reg) {
-  casadi_int ncol, c, k;
-  const casadi_int *colind, *row;
-  ncol = sp_h[1];
-  colind = sp_h+2; row = sp_h+ncol+3;
-  for (c=0; c<ncol; ++c) {
-    for (k=colind[c]; k<colind[c+1]; ++k) {
-      if (row[k]==c) h[k] += reg;
-    }
-  }
-}
-
-typedef enum {
-  CVX_REGULARIZE,
-  CVX_EIGEN_CLIP,
-  CVX_EIGEN_REFLECT
-} casadi_convexify_strategy_t;
-typedef enum {
-  CVX_SYMM, CVX_TRIL, CVX_TRIU
-} casadi_convexify_type_in_t;
-struct casadi_convexify_config {
-  casadi_convexify_strategy_t strategy;
-  casadi_convexify_type_in_t type_in;
-  const casadi_int * Hsp;
-  const casadi_int * Hrsp;
-  casadi_real margin;
-  int Hsp_project;
-  int scc_transform;
-  const casadi_int *scc_offset;
-  const casadi_int *scc_mapping;
-  casadi_int scc_offset_size;
-  casadi_int max_iter_eig;
-  int verbose;
-};
-int casadi_convexify_eval(const struct casadi_convexify_config* c, const casadi_real* Hin, casadi_real* Hout, casadi_int* iw, casadi_real* w) {
-    casadi_int i, j, k, kk, block_size, offset;
-    int ret;
-    casadi_real reg, e;
-    casadi_real *H_block, *w_cvx;
-    casadi_int Hrsp_nnz = c->Hrsp[2+c->Hrsp[1]];
-    casadi_int nnz = c->Hsp[2+c->Hsp[1]];
-    if (c->Hsp_project) {
-      if (Hin==Hout) {
-        casadi_copy(Hin, Hrsp_nnz, w);
-        casadi_project(w, c->Hrsp, Hout, c->Hsp, w+Hrsp_nnz);
-      } else {
-        casadi_project(Hin, c->Hrsp, Hout, c->Hsp, w);
-      }
-    } else {
-      if (Hin!=Hout) casadi_copy(Hin, nnz, Hout);
-    }
-    if (c->strategy==CVX_REGULARIZE) {
-      reg = c->margin-casadi_lb_eig(c->Hsp, Hout);
-      if (reg > 0) casadi_regularize(c->Hsp, Hout, reg);
-    } else if (c->strategy==CVX_EIGEN_REFLECT || c->strategy==CVX_EIGEN_CLIP) {
-      offset = 0;
-      for (k=0;k<c->scc_offset_size-1;++k) {
-        block_size = c->scc_offset[k+1]-c->scc_offset[k];
-        H_block = w;
-        w_cvx = w;
-        if (c->scc_transform) {
-          kk=0;
-          if (c->type_in==CVX_SYMM) {
-            for (i=0;i<block_size;++i) {
-              for (j=0;j<block_size;++j, ++kk) {
-                H_block[kk] = Hout[c->scc_mapping[offset+kk]];
-              }
-            }
-          } else if (c->type_in==CVX_TRIU) {
-            for (i=0;i<block_size;++i) {
-              for (j=0;j<i+1;++j, ++kk) {
-                  e = Hout[c->scc_mapping[offset+kk]];
-                  H_block[i*block_size+j] = e;
-                  H_block[i+block_size*j] = e;
-              }
-            }
-          } else {
-            for (i=0;i<block_size;++i) {
-              for (j=i;j<block_size;++j, ++kk) {
-                e = Hout[c->scc_mapping[offset+kk]];
-                H_block[i*block_size+j] = e;
-                H_block[i+block_size*j] = e;
-              }
-            }
-          }
-          w_cvx += block_size*block_size;
-        } else {
-          H_block = Hout+offset;
-        }
-        ret = casadi_cvx(block_size, H_block, c->margin, 1e-10,
-          c->strategy==CVX_EIGEN_REFLECT, c->max_iter_eig, w_cvx, iw);
-        if (ret) return ret;
-        for (i=0;i<block_size;++i) {
-          for (j=0;j<i+1;++j) {
-            H_block[block_size*i+j] = H_block[block_size*j+i];
-          }
-        }
-        if (c->scc_transform) {
-          kk=0;
-          if (c->type_in==CVX_SYMM) {
-            for (i=0;i<block_size;++i) {
-              for (j=0;j<block_size;++j, ++kk) {
-                Hout[c->scc_mapping[offset+kk]] = H_block[kk];
-              }
-            }
-          } else if (c->type_in==CVX_TRIU) {
-            for (i=0;i<block_size;++i) {
-              for (j=0;j<i+1;++j, ++kk) {
-                Hout[c->scc_mapping[offset+kk]] = H_block[block_size*i+j];
-              }
-            }
-          } else {
-            for (i=0;i<block_size;++i) {
-              for (j=i;j<block_size;++j, ++kk) {
-                Hout[c->scc_mapping[offset+kk]] = H_block[block_size*i+j];
-              }
-            }
-          }
-        }
-        if (c->type_in==CVX_SYMM) {
-          offset += block_size*block_size;
-        } else {
-          offset += block_size*(block_size+1)/2;
-        }
-      }
-    }
-    return 0;
-  }
-
 casadi_real casadi_sum_viol(casadi_int n, const casadi_real* x, const casadi_real* lb, const casadi_real* ub) {
   casadi_real r;
   casadi_int i;
@@ -2791,35 +2327,15 @@ static const casadi_int casadi_s7[161] =
   12, 83, 19, 88, 26, 93, 33, 98,
   40, 103, 47, 108, 54, 113, 61, 68,
   118};
-static const casadi_int casadi_s8[70] = 
-  {0, 1, 2, 3, 4, 5, 6, 7,
-  8, 9, 10, 11, 12, 13, 14, 15,
-  16, 17, 18, 19, 20, 21, 22, 23,
-  24, 25, 26, 27, 28, 29, 30, 31,
-  32, 33, 34, 35, 36, 37, 38, 39,
-  40, 41, 42, 43, 44, 45, 46, 47,
-  48, 49, 50, 51, 52, 53, 54, 55,
-  56, 57, 58, 59, 60, 61, 62, 63,
-  64, 65, 67, 68, 69, 70};
-static const casadi_int casadi_s9[72] = 
-  {0, 1, 2, 3, 4, 5, 6, 7,
-  8, 9, 10, 11, 12, 13, 14, 15,
-  16, 17, 18, 19, 20, 21, 22, 23,
-  24, 25, 26, 27, 28, 29, 30, 31,
-  32, 33, 34, 35, 36, 37, 38, 39,
-  40, 41, 42, 43, 44, 45, 46, 47,
-  48, 49, 50, 51, 52, 53, 54, 55,
-  56, 57, 58, 59, 60, 61, 62, 63,
-  64, 65, 66, 67, 68, 69, 70, 71};
-static const casadi_int casadi_s10[3] = {70, 1, 1};
-static const casadi_int casadi_s11[3] = {14, 1, 1};
-static const casadi_int casadi_s12[3] = {91, 1, 1};
-static const casadi_int casadi_s13[3] = {1, 1, 1};
-static const casadi_int casadi_s14[3] = {20, 1, 1};
-static const casadi_int casadi_s15[3] = {2, 1, 1};
-static const casadi_int casadi_s16[3] = {2, 2, 1};
-static const casadi_int casadi_s17[3] = {10, 2, 1};
-static const casadi_int casadi_s18[3] = {10, 1, 1};
+static const casadi_int casadi_s8[3] = {70, 1, 1};
+static const casadi_int casadi_s9[3] = {14, 1, 1};
+static const casadi_int casadi_s10[3] = {91, 1, 1};
+static const casadi_int casadi_s11[3] = {1, 1, 1};
+static const casadi_int casadi_s12[3] = {20, 1, 1};
+static const casadi_int casadi_s13[3] = {2, 1, 1};
+static const casadi_int casadi_s14[3] = {2, 2, 1};
+static const casadi_int casadi_s15[3] = {10, 2, 1};
+static const casadi_int casadi_s16[3] = {10, 1, 1};
 
 /* nlp_grad:(x[70],p[14],lam_f,lam_g[91])->(f,g[91],grad_gamma_x[70],grad_gamma_p[14]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
@@ -7883,767 +7399,1264 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* nlp_hess_l:(x[70],p[14],lam_f,lam_g[91])->(hess_gamma_x_x[70x70,72nz]) */
+/* hess_blockwise:(i0[70],i1[14],i2,i3[91])->(o0[70x70,72nz]) */
 static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  casadi_real a12, a13, a14, a15;
+  casadi_real a12, a13, a14, a15, a16, a17;
   a00=2.0000000000000001e-01;
   a01=arg[2]? arg[2][0] : 0;
   a02=(a00*a01);
+  a03=1.;
+  a04=9.9999999999999995e-08;
+  a05=(a04<=a02);
+  a05=(a03&&a05);
+  a05=(!a05);
+  a06=0.;
+  a07=(a04-a02);
+  a07=casadi_fmax(a06,a07);
+  a05=(a05?a07:0);
+  a02=(a02+a05);
   if (res[0]!=0) res[0][0]=a02;
   a02=-6.4800000000000010e-02;
-  a03=arg[3]? arg[3][4] : 0;
-  a03=(a02*a03);
-  a04=arg[3]? arg[3][2] : 0;
-  a04=(a02*a04);
-  a03=(a03+a04);
-  a04=1.0000000000000001e-01;
-  a05=(a04*a01);
-  a03=(a03+a05);
-  a05=(a04*a01);
-  a03=(a03+a05);
-  if (res[0]!=0) res[0][1]=a03;
-  a03=(a00*a01);
-  if (res[0]!=0) res[0][2]=a03;
-  a03=2.0000000000000000e-02;
-  a05=(a03*a01);
-  if (res[0]!=0) res[0][3]=a05;
-  a05=10.;
-  a06=(a05*a01);
-  a07=0.;
-  a08=arg[0]? arg[0][4] : 0;
-  a09=(a07<=a08);
-  a10=(a08<=a07);
-  a10=(a09+a10);
-  a09=(a09/a10);
-  a10=1.6448536269514722e+00;
-  a11=arg[3]? arg[3][50] : 0;
-  a11=(a10*a11);
-  a12=casadi_fmax(a08,a07);
-  a13=9.9999999999999998e-13;
-  a12=(a12+a13);
-  a12=sqrt(a12);
-  a14=(2.*a12);
-  a11=(a11/a14);
-  a11=(a11/a14);
-  a14=(a07<=a08);
-  a08=(a08<=a07);
-  a08=(a14+a08);
-  a14=(a14/a08);
-  a12=(2.*a12);
-  a14=(a14/a12);
-  a14=(2.*a14);
-  a11=(a11*a14);
-  a09=(a09*a11);
-  a06=(a06-a09);
-  if (res[0]!=0) res[0][4]=a06;
-  a06=20.;
-  a09=(a06*a01);
-  if (res[0]!=0) res[0][5]=a09;
-  a09=(a05*a01);
-  a11=arg[0]? arg[0][6] : 0;
-  a14=(a07<=a11);
-  a12=(a11<=a07);
-  a12=(a14+a12);
-  a14=(a14/a12);
-  a12=arg[3]? arg[3][51] : 0;
-  a12=(a10*a12);
-  a08=casadi_fmax(a11,a07);
-  a08=(a08+a13);
-  a08=sqrt(a08);
-  a15=(2.*a08);
-  a12=(a12/a15);
-  a12=(a12/a15);
-  a15=(a07<=a11);
-  a11=(a11<=a07);
-  a11=(a15+a11);
-  a15=(a15/a11);
-  a08=(2.*a08);
-  a15=(a15/a08);
-  a15=(2.*a15);
-  a12=(a12*a15);
-  a14=(a14*a12);
-  a09=(a09-a14);
-  if (res[0]!=0) res[0][6]=a09;
-  a09=(a00*a01);
-  if (res[0]!=0) res[0][7]=a09;
-  a09=arg[3]? arg[3][9] : 0;
-  a09=(a02*a09);
-  a14=arg[3]? arg[3][7] : 0;
-  a14=(a02*a14);
-  a09=(a09+a14);
-  a14=(a04*a01);
-  a09=(a09+a14);
-  a14=(a04*a01);
-  a09=(a09+a14);
-  if (res[0]!=0) res[0][8]=a09;
-  a09=(a00*a01);
-  if (res[0]!=0) res[0][9]=a09;
-  a09=(a03*a01);
-  if (res[0]!=0) res[0][10]=a09;
-  a09=(a05*a01);
-  a14=arg[0]? arg[0][11] : 0;
-  a12=(a07<=a14);
-  a15=(a14<=a07);
-  a15=(a12+a15);
-  a12=(a12/a15);
-  a15=arg[3]? arg[3][52] : 0;
-  a15=(a10*a15);
-  a08=casadi_fmax(a14,a07);
-  a08=(a08+a13);
-  a08=sqrt(a08);
-  a11=(2.*a08);
-  a15=(a15/a11);
-  a15=(a15/a11);
-  a11=(a07<=a14);
-  a14=(a14<=a07);
-  a14=(a11+a14);
-  a11=(a11/a14);
-  a08=(2.*a08);
-  a11=(a11/a08);
-  a11=(2.*a11);
-  a15=(a15*a11);
-  a12=(a12*a15);
-  a09=(a09-a12);
-  if (res[0]!=0) res[0][11]=a09;
-  a09=(a06*a01);
-  if (res[0]!=0) res[0][12]=a09;
-  a09=(a05*a01);
-  a12=arg[0]? arg[0][13] : 0;
-  a15=(a07<=a12);
-  a11=(a12<=a07);
-  a11=(a15+a11);
-  a15=(a15/a11);
-  a11=arg[3]? arg[3][53] : 0;
-  a11=(a10*a11);
-  a08=casadi_fmax(a12,a07);
-  a08=(a08+a13);
-  a08=sqrt(a08);
-  a14=(2.*a08);
-  a11=(a11/a14);
-  a11=(a11/a14);
-  a14=(a07<=a12);
-  a12=(a12<=a07);
-  a12=(a14+a12);
-  a14=(a14/a12);
-  a08=(2.*a08);
-  a14=(a14/a08);
-  a14=(2.*a14);
-  a11=(a11*a14);
-  a15=(a15*a11);
-  a09=(a09-a15);
-  if (res[0]!=0) res[0][13]=a09;
-  a09=(a00*a01);
-  if (res[0]!=0) res[0][14]=a09;
-  a09=arg[3]? arg[3][14] : 0;
-  a09=(a02*a09);
-  a15=arg[3]? arg[3][12] : 0;
-  a15=(a02*a15);
-  a09=(a09+a15);
-  a15=(a04*a01);
-  a09=(a09+a15);
-  a15=(a04*a01);
-  a09=(a09+a15);
-  if (res[0]!=0) res[0][15]=a09;
-  a09=(a00*a01);
-  if (res[0]!=0) res[0][16]=a09;
-  a09=(a03*a01);
-  if (res[0]!=0) res[0][17]=a09;
-  a09=(a05*a01);
-  a15=arg[0]? arg[0][18] : 0;
-  a11=(a07<=a15);
-  a14=(a15<=a07);
-  a14=(a11+a14);
-  a11=(a11/a14);
-  a14=arg[3]? arg[3][54] : 0;
-  a14=(a10*a14);
-  a08=casadi_fmax(a15,a07);
-  a08=(a08+a13);
-  a08=sqrt(a08);
-  a12=(2.*a08);
-  a14=(a14/a12);
-  a14=(a14/a12);
-  a12=(a07<=a15);
-  a15=(a15<=a07);
-  a15=(a12+a15);
-  a12=(a12/a15);
-  a08=(2.*a08);
-  a12=(a12/a08);
-  a12=(2.*a12);
-  a14=(a14*a12);
-  a11=(a11*a14);
-  a09=(a09-a11);
-  if (res[0]!=0) res[0][18]=a09;
-  a09=(a06*a01);
-  if (res[0]!=0) res[0][19]=a09;
-  a09=(a05*a01);
-  a11=arg[0]? arg[0][20] : 0;
-  a14=(a07<=a11);
-  a12=(a11<=a07);
-  a12=(a14+a12);
-  a14=(a14/a12);
-  a12=arg[3]? arg[3][55] : 0;
-  a12=(a10*a12);
-  a08=casadi_fmax(a11,a07);
-  a08=(a08+a13);
-  a08=sqrt(a08);
-  a15=(2.*a08);
-  a12=(a12/a15);
-  a12=(a12/a15);
-  a15=(a07<=a11);
-  a11=(a11<=a07);
-  a11=(a15+a11);
-  a15=(a15/a11);
-  a08=(2.*a08);
-  a15=(a15/a08);
-  a15=(2.*a15);
-  a12=(a12*a15);
-  a14=(a14*a12);
-  a09=(a09-a14);
-  if (res[0]!=0) res[0][20]=a09;
-  a09=(a00*a01);
-  if (res[0]!=0) res[0][21]=a09;
-  a09=arg[3]? arg[3][19] : 0;
-  a09=(a02*a09);
-  a14=arg[3]? arg[3][17] : 0;
-  a14=(a02*a14);
-  a09=(a09+a14);
-  a14=(a04*a01);
-  a09=(a09+a14);
-  a14=(a04*a01);
-  a09=(a09+a14);
-  if (res[0]!=0) res[0][22]=a09;
-  a09=(a00*a01);
-  if (res[0]!=0) res[0][23]=a09;
-  a09=(a03*a01);
-  if (res[0]!=0) res[0][24]=a09;
-  a09=(a05*a01);
-  a14=arg[0]? arg[0][25] : 0;
-  a12=(a07<=a14);
-  a15=(a14<=a07);
-  a15=(a12+a15);
-  a12=(a12/a15);
-  a15=arg[3]? arg[3][56] : 0;
-  a15=(a10*a15);
-  a08=casadi_fmax(a14,a07);
-  a08=(a08+a13);
-  a08=sqrt(a08);
-  a11=(2.*a08);
-  a15=(a15/a11);
-  a15=(a15/a11);
-  a11=(a07<=a14);
-  a14=(a14<=a07);
-  a14=(a11+a14);
-  a11=(a11/a14);
-  a08=(2.*a08);
-  a11=(a11/a08);
-  a11=(2.*a11);
-  a15=(a15*a11);
-  a12=(a12*a15);
-  a09=(a09-a12);
-  if (res[0]!=0) res[0][25]=a09;
-  a09=(a06*a01);
-  if (res[0]!=0) res[0][26]=a09;
-  a09=(a05*a01);
-  a12=arg[0]? arg[0][27] : 0;
-  a15=(a07<=a12);
-  a11=(a12<=a07);
-  a11=(a15+a11);
-  a15=(a15/a11);
-  a11=arg[3]? arg[3][57] : 0;
-  a11=(a10*a11);
-  a08=casadi_fmax(a12,a07);
-  a08=(a08+a13);
-  a08=sqrt(a08);
-  a14=(2.*a08);
-  a11=(a11/a14);
-  a11=(a11/a14);
-  a14=(a07<=a12);
-  a12=(a12<=a07);
-  a12=(a14+a12);
-  a14=(a14/a12);
-  a08=(2.*a08);
-  a14=(a14/a08);
-  a14=(2.*a14);
-  a11=(a11*a14);
-  a15=(a15*a11);
-  a09=(a09-a15);
-  if (res[0]!=0) res[0][27]=a09;
-  a09=(a00*a01);
-  if (res[0]!=0) res[0][28]=a09;
-  a09=arg[3]? arg[3][24] : 0;
-  a09=(a02*a09);
-  a15=arg[3]? arg[3][22] : 0;
-  a15=(a02*a15);
-  a09=(a09+a15);
-  a15=(a04*a01);
-  a09=(a09+a15);
-  a15=(a04*a01);
-  a09=(a09+a15);
-  if (res[0]!=0) res[0][29]=a09;
-  a09=(a00*a01);
-  if (res[0]!=0) res[0][30]=a09;
-  a09=(a03*a01);
-  if (res[0]!=0) res[0][31]=a09;
-  a09=(a05*a01);
-  a15=arg[0]? arg[0][32] : 0;
-  a11=(a07<=a15);
-  a14=(a15<=a07);
-  a14=(a11+a14);
-  a11=(a11/a14);
-  a14=arg[3]? arg[3][58] : 0;
-  a14=(a10*a14);
-  a08=casadi_fmax(a15,a07);
-  a08=(a08+a13);
-  a08=sqrt(a08);
-  a12=(2.*a08);
-  a14=(a14/a12);
-  a14=(a14/a12);
-  a12=(a07<=a15);
-  a15=(a15<=a07);
-  a15=(a12+a15);
-  a12=(a12/a15);
-  a08=(2.*a08);
-  a12=(a12/a08);
-  a12=(2.*a12);
-  a14=(a14*a12);
-  a11=(a11*a14);
-  a09=(a09-a11);
-  if (res[0]!=0) res[0][32]=a09;
-  a09=(a06*a01);
-  if (res[0]!=0) res[0][33]=a09;
-  a09=(a05*a01);
-  a11=arg[0]? arg[0][34] : 0;
-  a14=(a07<=a11);
-  a12=(a11<=a07);
-  a12=(a14+a12);
-  a14=(a14/a12);
-  a12=arg[3]? arg[3][59] : 0;
-  a12=(a10*a12);
-  a08=casadi_fmax(a11,a07);
-  a08=(a08+a13);
-  a08=sqrt(a08);
-  a15=(2.*a08);
-  a12=(a12/a15);
-  a12=(a12/a15);
-  a15=(a07<=a11);
-  a11=(a11<=a07);
-  a11=(a15+a11);
-  a15=(a15/a11);
-  a08=(2.*a08);
-  a15=(a15/a08);
-  a15=(2.*a15);
-  a12=(a12*a15);
-  a14=(a14*a12);
-  a09=(a09-a14);
-  if (res[0]!=0) res[0][34]=a09;
-  a09=(a00*a01);
-  if (res[0]!=0) res[0][35]=a09;
-  a09=arg[3]? arg[3][29] : 0;
-  a09=(a02*a09);
-  a14=arg[3]? arg[3][27] : 0;
-  a14=(a02*a14);
-  a09=(a09+a14);
-  a14=(a04*a01);
-  a09=(a09+a14);
-  a14=(a04*a01);
-  a09=(a09+a14);
-  if (res[0]!=0) res[0][36]=a09;
-  a09=(a00*a01);
-  if (res[0]!=0) res[0][37]=a09;
-  a09=(a03*a01);
-  if (res[0]!=0) res[0][38]=a09;
-  a09=(a05*a01);
-  a14=arg[0]? arg[0][39] : 0;
-  a12=(a07<=a14);
-  a15=(a14<=a07);
-  a15=(a12+a15);
-  a12=(a12/a15);
-  a15=arg[3]? arg[3][60] : 0;
-  a15=(a10*a15);
-  a08=casadi_fmax(a14,a07);
-  a08=(a08+a13);
-  a08=sqrt(a08);
-  a11=(2.*a08);
-  a15=(a15/a11);
-  a15=(a15/a11);
-  a11=(a07<=a14);
-  a14=(a14<=a07);
-  a14=(a11+a14);
-  a11=(a11/a14);
-  a08=(2.*a08);
-  a11=(a11/a08);
-  a11=(2.*a11);
-  a15=(a15*a11);
-  a12=(a12*a15);
-  a09=(a09-a12);
-  if (res[0]!=0) res[0][39]=a09;
-  a09=(a06*a01);
-  if (res[0]!=0) res[0][40]=a09;
-  a09=(a05*a01);
-  a12=arg[0]? arg[0][41] : 0;
-  a15=(a07<=a12);
-  a11=(a12<=a07);
-  a11=(a15+a11);
-  a15=(a15/a11);
-  a11=arg[3]? arg[3][61] : 0;
-  a11=(a10*a11);
-  a08=casadi_fmax(a12,a07);
-  a08=(a08+a13);
-  a08=sqrt(a08);
-  a14=(2.*a08);
-  a11=(a11/a14);
-  a11=(a11/a14);
-  a14=(a07<=a12);
-  a12=(a12<=a07);
-  a12=(a14+a12);
-  a14=(a14/a12);
-  a08=(2.*a08);
-  a14=(a14/a08);
-  a14=(2.*a14);
-  a11=(a11*a14);
-  a15=(a15*a11);
-  a09=(a09-a15);
-  if (res[0]!=0) res[0][41]=a09;
-  a09=(a00*a01);
-  if (res[0]!=0) res[0][42]=a09;
-  a09=arg[3]? arg[3][34] : 0;
-  a09=(a02*a09);
-  a15=arg[3]? arg[3][32] : 0;
-  a15=(a02*a15);
-  a09=(a09+a15);
-  a15=(a04*a01);
-  a09=(a09+a15);
-  a15=(a04*a01);
-  a09=(a09+a15);
-  if (res[0]!=0) res[0][43]=a09;
-  a09=(a00*a01);
-  if (res[0]!=0) res[0][44]=a09;
-  a09=(a03*a01);
-  if (res[0]!=0) res[0][45]=a09;
-  a09=(a05*a01);
-  a15=arg[0]? arg[0][46] : 0;
-  a11=(a07<=a15);
-  a14=(a15<=a07);
-  a14=(a11+a14);
-  a11=(a11/a14);
-  a14=arg[3]? arg[3][62] : 0;
-  a14=(a10*a14);
-  a08=casadi_fmax(a15,a07);
-  a08=(a08+a13);
-  a08=sqrt(a08);
-  a12=(2.*a08);
-  a14=(a14/a12);
-  a14=(a14/a12);
-  a12=(a07<=a15);
-  a15=(a15<=a07);
-  a15=(a12+a15);
-  a12=(a12/a15);
-  a08=(2.*a08);
-  a12=(a12/a08);
-  a12=(2.*a12);
-  a14=(a14*a12);
-  a11=(a11*a14);
-  a09=(a09-a11);
-  if (res[0]!=0) res[0][46]=a09;
-  a09=(a06*a01);
-  if (res[0]!=0) res[0][47]=a09;
-  a09=(a05*a01);
-  a11=arg[0]? arg[0][48] : 0;
-  a14=(a07<=a11);
-  a12=(a11<=a07);
-  a12=(a14+a12);
-  a14=(a14/a12);
-  a12=arg[3]? arg[3][63] : 0;
-  a12=(a10*a12);
-  a08=casadi_fmax(a11,a07);
-  a08=(a08+a13);
-  a08=sqrt(a08);
-  a15=(2.*a08);
-  a12=(a12/a15);
-  a12=(a12/a15);
-  a15=(a07<=a11);
-  a11=(a11<=a07);
-  a11=(a15+a11);
-  a15=(a15/a11);
-  a08=(2.*a08);
-  a15=(a15/a08);
-  a15=(2.*a15);
-  a12=(a12*a15);
-  a14=(a14*a12);
-  a09=(a09-a14);
-  if (res[0]!=0) res[0][48]=a09;
-  a09=(a00*a01);
-  if (res[0]!=0) res[0][49]=a09;
-  a09=arg[3]? arg[3][39] : 0;
-  a09=(a02*a09);
-  a14=arg[3]? arg[3][37] : 0;
-  a14=(a02*a14);
-  a09=(a09+a14);
-  a14=(a04*a01);
-  a09=(a09+a14);
-  a14=(a04*a01);
-  a09=(a09+a14);
-  if (res[0]!=0) res[0][50]=a09;
-  a09=(a00*a01);
-  if (res[0]!=0) res[0][51]=a09;
-  a09=(a03*a01);
-  if (res[0]!=0) res[0][52]=a09;
-  a09=(a05*a01);
-  a14=arg[0]? arg[0][53] : 0;
-  a12=(a07<=a14);
-  a15=(a14<=a07);
-  a15=(a12+a15);
-  a12=(a12/a15);
-  a15=arg[3]? arg[3][64] : 0;
-  a15=(a10*a15);
-  a08=casadi_fmax(a14,a07);
-  a08=(a08+a13);
-  a08=sqrt(a08);
-  a11=(2.*a08);
-  a15=(a15/a11);
-  a15=(a15/a11);
-  a11=(a07<=a14);
-  a14=(a14<=a07);
-  a14=(a11+a14);
-  a11=(a11/a14);
-  a08=(2.*a08);
-  a11=(a11/a08);
-  a11=(2.*a11);
-  a15=(a15*a11);
-  a12=(a12*a15);
-  a09=(a09-a12);
-  if (res[0]!=0) res[0][53]=a09;
-  a09=(a06*a01);
-  if (res[0]!=0) res[0][54]=a09;
-  a09=(a05*a01);
-  a12=arg[0]? arg[0][55] : 0;
-  a15=(a07<=a12);
-  a11=(a12<=a07);
-  a11=(a15+a11);
-  a15=(a15/a11);
-  a11=arg[3]? arg[3][65] : 0;
-  a11=(a10*a11);
-  a08=casadi_fmax(a12,a07);
-  a08=(a08+a13);
-  a08=sqrt(a08);
-  a14=(2.*a08);
-  a11=(a11/a14);
-  a11=(a11/a14);
-  a14=(a07<=a12);
-  a12=(a12<=a07);
-  a12=(a14+a12);
-  a14=(a14/a12);
-  a08=(2.*a08);
-  a14=(a14/a08);
-  a14=(2.*a14);
-  a11=(a11*a14);
-  a15=(a15*a11);
-  a09=(a09-a15);
-  if (res[0]!=0) res[0][55]=a09;
-  a09=(a00*a01);
-  if (res[0]!=0) res[0][56]=a09;
-  a09=arg[3]? arg[3][44] : 0;
-  a09=(a02*a09);
-  a15=arg[3]? arg[3][42] : 0;
-  a15=(a02*a15);
-  a09=(a09+a15);
-  a15=(a04*a01);
-  a09=(a09+a15);
-  a15=(a04*a01);
-  a09=(a09+a15);
-  if (res[0]!=0) res[0][57]=a09;
-  a09=(a00*a01);
-  if (res[0]!=0) res[0][58]=a09;
-  a03=(a03*a01);
-  if (res[0]!=0) res[0][59]=a03;
-  a03=(a05*a01);
-  a09=arg[0]? arg[0][60] : 0;
-  a15=(a07<=a09);
-  a11=(a09<=a07);
-  a11=(a15+a11);
-  a15=(a15/a11);
-  a11=arg[3]? arg[3][66] : 0;
-  a11=(a10*a11);
-  a14=casadi_fmax(a09,a07);
-  a14=(a14+a13);
+  a05=arg[3]? arg[3][4] : 0;
+  a05=(a02*a05);
+  a07=arg[3]? arg[3][2] : 0;
+  a07=(a02*a07);
+  a05=(a05+a07);
+  a07=1.0000000000000001e-01;
+  a08=(a07*a01);
+  a05=(a05+a08);
+  a08=(a07*a01);
+  a05=(a05+a08);
+  a08=(a04<=a05);
+  a08=(a03&&a08);
+  a08=(!a08);
+  a09=(a04-a05);
+  a09=casadi_fmax(a06,a09);
+  a08=(a08?a09:0);
+  a05=(a05+a08);
+  if (res[0]!=0) res[0][1]=a05;
+  a05=(a00*a01);
+  a08=(a04<=a05);
+  a08=(a03&&a08);
+  a08=(!a08);
+  a09=(a04-a05);
+  a09=casadi_fmax(a06,a09);
+  a08=(a08?a09:0);
+  a05=(a05+a08);
+  if (res[0]!=0) res[0][2]=a05;
+  a05=2.0000000000000000e-02;
+  a08=(a05*a01);
+  a09=(a04<=a08);
+  a09=(a03&&a09);
+  a09=(!a09);
+  a10=(a04-a08);
+  a10=casadi_fmax(a06,a10);
+  a09=(a09?a10:0);
+  a08=(a08+a09);
+  if (res[0]!=0) res[0][3]=a08;
+  a08=10.;
+  a09=(a08*a01);
+  a10=arg[0]? arg[0][4] : 0;
+  a11=(a06<=a10);
+  a12=(a10<=a06);
+  a12=(a11+a12);
+  a11=(a11/a12);
+  a12=1.6448536269514722e+00;
+  a13=arg[3]? arg[3][50] : 0;
+  a13=(a12*a13);
+  a14=casadi_fmax(a10,a06);
+  a15=9.9999999999999998e-13;
+  a14=(a14+a15);
   a14=sqrt(a14);
-  a08=(2.*a14);
-  a11=(a11/a08);
-  a11=(a11/a08);
-  a08=(a07<=a09);
-  a09=(a09<=a07);
-  a09=(a08+a09);
-  a08=(a08/a09);
+  a16=(2.*a14);
+  a13=(a13/a16);
+  a13=(a13/a16);
+  a16=(a06<=a10);
+  a10=(a10<=a06);
+  a10=(a16+a10);
+  a16=(a16/a10);
   a14=(2.*a14);
-  a08=(a08/a14);
-  a08=(2.*a08);
-  a11=(a11*a08);
-  a15=(a15*a11);
-  a03=(a03-a15);
-  if (res[0]!=0) res[0][60]=a03;
-  a06=(a06*a01);
-  if (res[0]!=0) res[0][61]=a06;
-  a05=(a05*a01);
-  a06=arg[0]? arg[0][62] : 0;
-  a03=(a07<=a06);
-  a15=(a06<=a07);
-  a15=(a03+a15);
-  a03=(a03/a15);
-  a15=arg[3]? arg[3][67] : 0;
-  a15=(a10*a15);
-  a11=casadi_fmax(a06,a07);
+  a16=(a16/a14);
+  a16=(2.*a16);
+  a13=(a13*a16);
+  a11=(a11*a13);
+  a09=(a09-a11);
+  a11=(a04<=a09);
+  a11=(a03&&a11);
+  a11=(!a11);
+  a13=(a04-a09);
+  a13=casadi_fmax(a06,a13);
+  a11=(a11?a13:0);
+  a09=(a09+a11);
+  if (res[0]!=0) res[0][4]=a09;
+  a09=20.;
+  a11=(a09*a01);
+  a13=(a04<=a11);
+  a13=(a03&&a13);
+  a13=(!a13);
+  a16=(a04-a11);
+  a16=casadi_fmax(a06,a16);
+  a13=(a13?a16:0);
   a11=(a11+a13);
-  a11=sqrt(a11);
-  a08=(2.*a11);
-  a15=(a15/a08);
-  a15=(a15/a08);
-  a08=(a07<=a06);
-  a06=(a06<=a07);
-  a06=(a08+a06);
-  a08=(a08/a06);
-  a11=(2.*a11);
-  a08=(a08/a11);
-  a08=(2.*a08);
-  a15=(a15*a08);
-  a03=(a03*a15);
-  a05=(a05-a03);
-  if (res[0]!=0) res[0][62]=a05;
+  if (res[0]!=0) res[0][5]=a11;
+  a11=(a08*a01);
+  a13=arg[0]? arg[0][6] : 0;
+  a16=(a06<=a13);
+  a14=(a13<=a06);
+  a14=(a16+a14);
+  a16=(a16/a14);
+  a14=arg[3]? arg[3][51] : 0;
+  a14=(a12*a14);
+  a10=casadi_fmax(a13,a06);
+  a10=(a10+a15);
+  a10=sqrt(a10);
+  a17=(2.*a10);
+  a14=(a14/a17);
+  a14=(a14/a17);
+  a17=(a06<=a13);
+  a13=(a13<=a06);
+  a13=(a17+a13);
+  a17=(a17/a13);
+  a10=(2.*a10);
+  a17=(a17/a10);
+  a17=(2.*a17);
+  a14=(a14*a17);
+  a16=(a16*a14);
+  a11=(a11-a16);
+  a16=(a04<=a11);
+  a16=(a03&&a16);
+  a16=(!a16);
+  a14=(a04-a11);
+  a14=casadi_fmax(a06,a14);
+  a16=(a16?a14:0);
+  a11=(a11+a16);
+  if (res[0]!=0) res[0][6]=a11;
+  a11=(a00*a01);
+  a16=(a04<=a11);
+  a16=(a03&&a16);
+  a16=(!a16);
+  a14=(a04-a11);
+  a14=casadi_fmax(a06,a14);
+  a16=(a16?a14:0);
+  a11=(a11+a16);
+  if (res[0]!=0) res[0][7]=a11;
+  a11=arg[3]? arg[3][9] : 0;
+  a11=(a02*a11);
+  a16=arg[3]? arg[3][7] : 0;
+  a16=(a02*a16);
+  a11=(a11+a16);
+  a16=(a07*a01);
+  a11=(a11+a16);
+  a16=(a07*a01);
+  a11=(a11+a16);
+  a16=(a04<=a11);
+  a16=(a03&&a16);
+  a16=(!a16);
+  a14=(a04-a11);
+  a14=casadi_fmax(a06,a14);
+  a16=(a16?a14:0);
+  a11=(a11+a16);
+  if (res[0]!=0) res[0][8]=a11;
+  a11=(a00*a01);
+  a16=(a04<=a11);
+  a16=(a03&&a16);
+  a16=(!a16);
+  a14=(a04-a11);
+  a14=casadi_fmax(a06,a14);
+  a16=(a16?a14:0);
+  a11=(a11+a16);
+  if (res[0]!=0) res[0][9]=a11;
+  a11=(a05*a01);
+  a16=(a04<=a11);
+  a16=(a03&&a16);
+  a16=(!a16);
+  a14=(a04-a11);
+  a14=casadi_fmax(a06,a14);
+  a16=(a16?a14:0);
+  a11=(a11+a16);
+  if (res[0]!=0) res[0][10]=a11;
+  a11=(a08*a01);
+  a16=arg[0]? arg[0][11] : 0;
+  a14=(a06<=a16);
+  a17=(a16<=a06);
+  a17=(a14+a17);
+  a14=(a14/a17);
+  a17=arg[3]? arg[3][52] : 0;
+  a17=(a12*a17);
+  a10=casadi_fmax(a16,a06);
+  a10=(a10+a15);
+  a10=sqrt(a10);
+  a13=(2.*a10);
+  a17=(a17/a13);
+  a17=(a17/a13);
+  a13=(a06<=a16);
+  a16=(a16<=a06);
+  a16=(a13+a16);
+  a13=(a13/a16);
+  a10=(2.*a10);
+  a13=(a13/a10);
+  a13=(2.*a13);
+  a17=(a17*a13);
+  a14=(a14*a17);
+  a11=(a11-a14);
+  a14=(a04<=a11);
+  a14=(a03&&a14);
+  a14=(!a14);
+  a17=(a04-a11);
+  a17=casadi_fmax(a06,a17);
+  a14=(a14?a17:0);
+  a11=(a11+a14);
+  if (res[0]!=0) res[0][11]=a11;
+  a11=(a09*a01);
+  a14=(a04<=a11);
+  a14=(a03&&a14);
+  a14=(!a14);
+  a17=(a04-a11);
+  a17=casadi_fmax(a06,a17);
+  a14=(a14?a17:0);
+  a11=(a11+a14);
+  if (res[0]!=0) res[0][12]=a11;
+  a11=(a08*a01);
+  a14=arg[0]? arg[0][13] : 0;
+  a17=(a06<=a14);
+  a13=(a14<=a06);
+  a13=(a17+a13);
+  a17=(a17/a13);
+  a13=arg[3]? arg[3][53] : 0;
+  a13=(a12*a13);
+  a10=casadi_fmax(a14,a06);
+  a10=(a10+a15);
+  a10=sqrt(a10);
+  a16=(2.*a10);
+  a13=(a13/a16);
+  a13=(a13/a16);
+  a16=(a06<=a14);
+  a14=(a14<=a06);
+  a14=(a16+a14);
+  a16=(a16/a14);
+  a10=(2.*a10);
+  a16=(a16/a10);
+  a16=(2.*a16);
+  a13=(a13*a16);
+  a17=(a17*a13);
+  a11=(a11-a17);
+  a17=(a04<=a11);
+  a17=(a03&&a17);
+  a17=(!a17);
+  a13=(a04-a11);
+  a13=casadi_fmax(a06,a13);
+  a17=(a17?a13:0);
+  a11=(a11+a17);
+  if (res[0]!=0) res[0][13]=a11;
+  a11=(a00*a01);
+  a17=(a04<=a11);
+  a17=(a03&&a17);
+  a17=(!a17);
+  a13=(a04-a11);
+  a13=casadi_fmax(a06,a13);
+  a17=(a17?a13:0);
+  a11=(a11+a17);
+  if (res[0]!=0) res[0][14]=a11;
+  a11=arg[3]? arg[3][14] : 0;
+  a11=(a02*a11);
+  a17=arg[3]? arg[3][12] : 0;
+  a17=(a02*a17);
+  a11=(a11+a17);
+  a17=(a07*a01);
+  a11=(a11+a17);
+  a17=(a07*a01);
+  a11=(a11+a17);
+  a17=(a04<=a11);
+  a17=(a03&&a17);
+  a17=(!a17);
+  a13=(a04-a11);
+  a13=casadi_fmax(a06,a13);
+  a17=(a17?a13:0);
+  a11=(a11+a17);
+  if (res[0]!=0) res[0][15]=a11;
+  a11=(a00*a01);
+  a17=(a04<=a11);
+  a17=(a03&&a17);
+  a17=(!a17);
+  a13=(a04-a11);
+  a13=casadi_fmax(a06,a13);
+  a17=(a17?a13:0);
+  a11=(a11+a17);
+  if (res[0]!=0) res[0][16]=a11;
+  a11=(a05*a01);
+  a17=(a04<=a11);
+  a17=(a03&&a17);
+  a17=(!a17);
+  a13=(a04-a11);
+  a13=casadi_fmax(a06,a13);
+  a17=(a17?a13:0);
+  a11=(a11+a17);
+  if (res[0]!=0) res[0][17]=a11;
+  a11=(a08*a01);
+  a17=arg[0]? arg[0][18] : 0;
+  a13=(a06<=a17);
+  a16=(a17<=a06);
+  a16=(a13+a16);
+  a13=(a13/a16);
+  a16=arg[3]? arg[3][54] : 0;
+  a16=(a12*a16);
+  a10=casadi_fmax(a17,a06);
+  a10=(a10+a15);
+  a10=sqrt(a10);
+  a14=(2.*a10);
+  a16=(a16/a14);
+  a16=(a16/a14);
+  a14=(a06<=a17);
+  a17=(a17<=a06);
+  a17=(a14+a17);
+  a14=(a14/a17);
+  a10=(2.*a10);
+  a14=(a14/a10);
+  a14=(2.*a14);
+  a16=(a16*a14);
+  a13=(a13*a16);
+  a11=(a11-a13);
+  a13=(a04<=a11);
+  a13=(a03&&a13);
+  a13=(!a13);
+  a16=(a04-a11);
+  a16=casadi_fmax(a06,a16);
+  a13=(a13?a16:0);
+  a11=(a11+a13);
+  if (res[0]!=0) res[0][18]=a11;
+  a11=(a09*a01);
+  a13=(a04<=a11);
+  a13=(a03&&a13);
+  a13=(!a13);
+  a16=(a04-a11);
+  a16=casadi_fmax(a06,a16);
+  a13=(a13?a16:0);
+  a11=(a11+a13);
+  if (res[0]!=0) res[0][19]=a11;
+  a11=(a08*a01);
+  a13=arg[0]? arg[0][20] : 0;
+  a16=(a06<=a13);
+  a14=(a13<=a06);
+  a14=(a16+a14);
+  a16=(a16/a14);
+  a14=arg[3]? arg[3][55] : 0;
+  a14=(a12*a14);
+  a10=casadi_fmax(a13,a06);
+  a10=(a10+a15);
+  a10=sqrt(a10);
+  a17=(2.*a10);
+  a14=(a14/a17);
+  a14=(a14/a17);
+  a17=(a06<=a13);
+  a13=(a13<=a06);
+  a13=(a17+a13);
+  a17=(a17/a13);
+  a10=(2.*a10);
+  a17=(a17/a10);
+  a17=(2.*a17);
+  a14=(a14*a17);
+  a16=(a16*a14);
+  a11=(a11-a16);
+  a16=(a04<=a11);
+  a16=(a03&&a16);
+  a16=(!a16);
+  a14=(a04-a11);
+  a14=casadi_fmax(a06,a14);
+  a16=(a16?a14:0);
+  a11=(a11+a16);
+  if (res[0]!=0) res[0][20]=a11;
+  a11=(a00*a01);
+  a16=(a04<=a11);
+  a16=(a03&&a16);
+  a16=(!a16);
+  a14=(a04-a11);
+  a14=casadi_fmax(a06,a14);
+  a16=(a16?a14:0);
+  a11=(a11+a16);
+  if (res[0]!=0) res[0][21]=a11;
+  a11=arg[3]? arg[3][19] : 0;
+  a11=(a02*a11);
+  a16=arg[3]? arg[3][17] : 0;
+  a16=(a02*a16);
+  a11=(a11+a16);
+  a16=(a07*a01);
+  a11=(a11+a16);
+  a16=(a07*a01);
+  a11=(a11+a16);
+  a16=(a04<=a11);
+  a16=(a03&&a16);
+  a16=(!a16);
+  a14=(a04-a11);
+  a14=casadi_fmax(a06,a14);
+  a16=(a16?a14:0);
+  a11=(a11+a16);
+  if (res[0]!=0) res[0][22]=a11;
+  a11=(a00*a01);
+  a16=(a04<=a11);
+  a16=(a03&&a16);
+  a16=(!a16);
+  a14=(a04-a11);
+  a14=casadi_fmax(a06,a14);
+  a16=(a16?a14:0);
+  a11=(a11+a16);
+  if (res[0]!=0) res[0][23]=a11;
+  a11=(a05*a01);
+  a16=(a04<=a11);
+  a16=(a03&&a16);
+  a16=(!a16);
+  a14=(a04-a11);
+  a14=casadi_fmax(a06,a14);
+  a16=(a16?a14:0);
+  a11=(a11+a16);
+  if (res[0]!=0) res[0][24]=a11;
+  a11=(a08*a01);
+  a16=arg[0]? arg[0][25] : 0;
+  a14=(a06<=a16);
+  a17=(a16<=a06);
+  a17=(a14+a17);
+  a14=(a14/a17);
+  a17=arg[3]? arg[3][56] : 0;
+  a17=(a12*a17);
+  a10=casadi_fmax(a16,a06);
+  a10=(a10+a15);
+  a10=sqrt(a10);
+  a13=(2.*a10);
+  a17=(a17/a13);
+  a17=(a17/a13);
+  a13=(a06<=a16);
+  a16=(a16<=a06);
+  a16=(a13+a16);
+  a13=(a13/a16);
+  a10=(2.*a10);
+  a13=(a13/a10);
+  a13=(2.*a13);
+  a17=(a17*a13);
+  a14=(a14*a17);
+  a11=(a11-a14);
+  a14=(a04<=a11);
+  a14=(a03&&a14);
+  a14=(!a14);
+  a17=(a04-a11);
+  a17=casadi_fmax(a06,a17);
+  a14=(a14?a17:0);
+  a11=(a11+a14);
+  if (res[0]!=0) res[0][25]=a11;
+  a11=(a09*a01);
+  a14=(a04<=a11);
+  a14=(a03&&a14);
+  a14=(!a14);
+  a17=(a04-a11);
+  a17=casadi_fmax(a06,a17);
+  a14=(a14?a17:0);
+  a11=(a11+a14);
+  if (res[0]!=0) res[0][26]=a11;
+  a11=(a08*a01);
+  a14=arg[0]? arg[0][27] : 0;
+  a17=(a06<=a14);
+  a13=(a14<=a06);
+  a13=(a17+a13);
+  a17=(a17/a13);
+  a13=arg[3]? arg[3][57] : 0;
+  a13=(a12*a13);
+  a10=casadi_fmax(a14,a06);
+  a10=(a10+a15);
+  a10=sqrt(a10);
+  a16=(2.*a10);
+  a13=(a13/a16);
+  a13=(a13/a16);
+  a16=(a06<=a14);
+  a14=(a14<=a06);
+  a14=(a16+a14);
+  a16=(a16/a14);
+  a10=(2.*a10);
+  a16=(a16/a10);
+  a16=(2.*a16);
+  a13=(a13*a16);
+  a17=(a17*a13);
+  a11=(a11-a17);
+  a17=(a04<=a11);
+  a17=(a03&&a17);
+  a17=(!a17);
+  a13=(a04-a11);
+  a13=casadi_fmax(a06,a13);
+  a17=(a17?a13:0);
+  a11=(a11+a17);
+  if (res[0]!=0) res[0][27]=a11;
+  a11=(a00*a01);
+  a17=(a04<=a11);
+  a17=(a03&&a17);
+  a17=(!a17);
+  a13=(a04-a11);
+  a13=casadi_fmax(a06,a13);
+  a17=(a17?a13:0);
+  a11=(a11+a17);
+  if (res[0]!=0) res[0][28]=a11;
+  a11=arg[3]? arg[3][24] : 0;
+  a11=(a02*a11);
+  a17=arg[3]? arg[3][22] : 0;
+  a17=(a02*a17);
+  a11=(a11+a17);
+  a17=(a07*a01);
+  a11=(a11+a17);
+  a17=(a07*a01);
+  a11=(a11+a17);
+  a17=(a04<=a11);
+  a17=(a03&&a17);
+  a17=(!a17);
+  a13=(a04-a11);
+  a13=casadi_fmax(a06,a13);
+  a17=(a17?a13:0);
+  a11=(a11+a17);
+  if (res[0]!=0) res[0][29]=a11;
+  a11=(a00*a01);
+  a17=(a04<=a11);
+  a17=(a03&&a17);
+  a17=(!a17);
+  a13=(a04-a11);
+  a13=casadi_fmax(a06,a13);
+  a17=(a17?a13:0);
+  a11=(a11+a17);
+  if (res[0]!=0) res[0][30]=a11;
+  a11=(a05*a01);
+  a17=(a04<=a11);
+  a17=(a03&&a17);
+  a17=(!a17);
+  a13=(a04-a11);
+  a13=casadi_fmax(a06,a13);
+  a17=(a17?a13:0);
+  a11=(a11+a17);
+  if (res[0]!=0) res[0][31]=a11;
+  a11=(a08*a01);
+  a17=arg[0]? arg[0][32] : 0;
+  a13=(a06<=a17);
+  a16=(a17<=a06);
+  a16=(a13+a16);
+  a13=(a13/a16);
+  a16=arg[3]? arg[3][58] : 0;
+  a16=(a12*a16);
+  a10=casadi_fmax(a17,a06);
+  a10=(a10+a15);
+  a10=sqrt(a10);
+  a14=(2.*a10);
+  a16=(a16/a14);
+  a16=(a16/a14);
+  a14=(a06<=a17);
+  a17=(a17<=a06);
+  a17=(a14+a17);
+  a14=(a14/a17);
+  a10=(2.*a10);
+  a14=(a14/a10);
+  a14=(2.*a14);
+  a16=(a16*a14);
+  a13=(a13*a16);
+  a11=(a11-a13);
+  a13=(a04<=a11);
+  a13=(a03&&a13);
+  a13=(!a13);
+  a16=(a04-a11);
+  a16=casadi_fmax(a06,a16);
+  a13=(a13?a16:0);
+  a11=(a11+a13);
+  if (res[0]!=0) res[0][32]=a11;
+  a11=(a09*a01);
+  a13=(a04<=a11);
+  a13=(a03&&a13);
+  a13=(!a13);
+  a16=(a04-a11);
+  a16=casadi_fmax(a06,a16);
+  a13=(a13?a16:0);
+  a11=(a11+a13);
+  if (res[0]!=0) res[0][33]=a11;
+  a11=(a08*a01);
+  a13=arg[0]? arg[0][34] : 0;
+  a16=(a06<=a13);
+  a14=(a13<=a06);
+  a14=(a16+a14);
+  a16=(a16/a14);
+  a14=arg[3]? arg[3][59] : 0;
+  a14=(a12*a14);
+  a10=casadi_fmax(a13,a06);
+  a10=(a10+a15);
+  a10=sqrt(a10);
+  a17=(2.*a10);
+  a14=(a14/a17);
+  a14=(a14/a17);
+  a17=(a06<=a13);
+  a13=(a13<=a06);
+  a13=(a17+a13);
+  a17=(a17/a13);
+  a10=(2.*a10);
+  a17=(a17/a10);
+  a17=(2.*a17);
+  a14=(a14*a17);
+  a16=(a16*a14);
+  a11=(a11-a16);
+  a16=(a04<=a11);
+  a16=(a03&&a16);
+  a16=(!a16);
+  a14=(a04-a11);
+  a14=casadi_fmax(a06,a14);
+  a16=(a16?a14:0);
+  a11=(a11+a16);
+  if (res[0]!=0) res[0][34]=a11;
+  a11=(a00*a01);
+  a16=(a04<=a11);
+  a16=(a03&&a16);
+  a16=(!a16);
+  a14=(a04-a11);
+  a14=casadi_fmax(a06,a14);
+  a16=(a16?a14:0);
+  a11=(a11+a16);
+  if (res[0]!=0) res[0][35]=a11;
+  a11=arg[3]? arg[3][29] : 0;
+  a11=(a02*a11);
+  a16=arg[3]? arg[3][27] : 0;
+  a16=(a02*a16);
+  a11=(a11+a16);
+  a16=(a07*a01);
+  a11=(a11+a16);
+  a16=(a07*a01);
+  a11=(a11+a16);
+  a16=(a04<=a11);
+  a16=(a03&&a16);
+  a16=(!a16);
+  a14=(a04-a11);
+  a14=casadi_fmax(a06,a14);
+  a16=(a16?a14:0);
+  a11=(a11+a16);
+  if (res[0]!=0) res[0][36]=a11;
+  a11=(a00*a01);
+  a16=(a04<=a11);
+  a16=(a03&&a16);
+  a16=(!a16);
+  a14=(a04-a11);
+  a14=casadi_fmax(a06,a14);
+  a16=(a16?a14:0);
+  a11=(a11+a16);
+  if (res[0]!=0) res[0][37]=a11;
+  a11=(a05*a01);
+  a16=(a04<=a11);
+  a16=(a03&&a16);
+  a16=(!a16);
+  a14=(a04-a11);
+  a14=casadi_fmax(a06,a14);
+  a16=(a16?a14:0);
+  a11=(a11+a16);
+  if (res[0]!=0) res[0][38]=a11;
+  a11=(a08*a01);
+  a16=arg[0]? arg[0][39] : 0;
+  a14=(a06<=a16);
+  a17=(a16<=a06);
+  a17=(a14+a17);
+  a14=(a14/a17);
+  a17=arg[3]? arg[3][60] : 0;
+  a17=(a12*a17);
+  a10=casadi_fmax(a16,a06);
+  a10=(a10+a15);
+  a10=sqrt(a10);
+  a13=(2.*a10);
+  a17=(a17/a13);
+  a17=(a17/a13);
+  a13=(a06<=a16);
+  a16=(a16<=a06);
+  a16=(a13+a16);
+  a13=(a13/a16);
+  a10=(2.*a10);
+  a13=(a13/a10);
+  a13=(2.*a13);
+  a17=(a17*a13);
+  a14=(a14*a17);
+  a11=(a11-a14);
+  a14=(a04<=a11);
+  a14=(a03&&a14);
+  a14=(!a14);
+  a17=(a04-a11);
+  a17=casadi_fmax(a06,a17);
+  a14=(a14?a17:0);
+  a11=(a11+a14);
+  if (res[0]!=0) res[0][39]=a11;
+  a11=(a09*a01);
+  a14=(a04<=a11);
+  a14=(a03&&a14);
+  a14=(!a14);
+  a17=(a04-a11);
+  a17=casadi_fmax(a06,a17);
+  a14=(a14?a17:0);
+  a11=(a11+a14);
+  if (res[0]!=0) res[0][40]=a11;
+  a11=(a08*a01);
+  a14=arg[0]? arg[0][41] : 0;
+  a17=(a06<=a14);
+  a13=(a14<=a06);
+  a13=(a17+a13);
+  a17=(a17/a13);
+  a13=arg[3]? arg[3][61] : 0;
+  a13=(a12*a13);
+  a10=casadi_fmax(a14,a06);
+  a10=(a10+a15);
+  a10=sqrt(a10);
+  a16=(2.*a10);
+  a13=(a13/a16);
+  a13=(a13/a16);
+  a16=(a06<=a14);
+  a14=(a14<=a06);
+  a14=(a16+a14);
+  a16=(a16/a14);
+  a10=(2.*a10);
+  a16=(a16/a10);
+  a16=(2.*a16);
+  a13=(a13*a16);
+  a17=(a17*a13);
+  a11=(a11-a17);
+  a17=(a04<=a11);
+  a17=(a03&&a17);
+  a17=(!a17);
+  a13=(a04-a11);
+  a13=casadi_fmax(a06,a13);
+  a17=(a17?a13:0);
+  a11=(a11+a17);
+  if (res[0]!=0) res[0][41]=a11;
+  a11=(a00*a01);
+  a17=(a04<=a11);
+  a17=(a03&&a17);
+  a17=(!a17);
+  a13=(a04-a11);
+  a13=casadi_fmax(a06,a13);
+  a17=(a17?a13:0);
+  a11=(a11+a17);
+  if (res[0]!=0) res[0][42]=a11;
+  a11=arg[3]? arg[3][34] : 0;
+  a11=(a02*a11);
+  a17=arg[3]? arg[3][32] : 0;
+  a17=(a02*a17);
+  a11=(a11+a17);
+  a17=(a07*a01);
+  a11=(a11+a17);
+  a17=(a07*a01);
+  a11=(a11+a17);
+  a17=(a04<=a11);
+  a17=(a03&&a17);
+  a17=(!a17);
+  a13=(a04-a11);
+  a13=casadi_fmax(a06,a13);
+  a17=(a17?a13:0);
+  a11=(a11+a17);
+  if (res[0]!=0) res[0][43]=a11;
+  a11=(a00*a01);
+  a17=(a04<=a11);
+  a17=(a03&&a17);
+  a17=(!a17);
+  a13=(a04-a11);
+  a13=casadi_fmax(a06,a13);
+  a17=(a17?a13:0);
+  a11=(a11+a17);
+  if (res[0]!=0) res[0][44]=a11;
+  a11=(a05*a01);
+  a17=(a04<=a11);
+  a17=(a03&&a17);
+  a17=(!a17);
+  a13=(a04-a11);
+  a13=casadi_fmax(a06,a13);
+  a17=(a17?a13:0);
+  a11=(a11+a17);
+  if (res[0]!=0) res[0][45]=a11;
+  a11=(a08*a01);
+  a17=arg[0]? arg[0][46] : 0;
+  a13=(a06<=a17);
+  a16=(a17<=a06);
+  a16=(a13+a16);
+  a13=(a13/a16);
+  a16=arg[3]? arg[3][62] : 0;
+  a16=(a12*a16);
+  a10=casadi_fmax(a17,a06);
+  a10=(a10+a15);
+  a10=sqrt(a10);
+  a14=(2.*a10);
+  a16=(a16/a14);
+  a16=(a16/a14);
+  a14=(a06<=a17);
+  a17=(a17<=a06);
+  a17=(a14+a17);
+  a14=(a14/a17);
+  a10=(2.*a10);
+  a14=(a14/a10);
+  a14=(2.*a14);
+  a16=(a16*a14);
+  a13=(a13*a16);
+  a11=(a11-a13);
+  a13=(a04<=a11);
+  a13=(a03&&a13);
+  a13=(!a13);
+  a16=(a04-a11);
+  a16=casadi_fmax(a06,a16);
+  a13=(a13?a16:0);
+  a11=(a11+a13);
+  if (res[0]!=0) res[0][46]=a11;
+  a11=(a09*a01);
+  a13=(a04<=a11);
+  a13=(a03&&a13);
+  a13=(!a13);
+  a16=(a04-a11);
+  a16=casadi_fmax(a06,a16);
+  a13=(a13?a16:0);
+  a11=(a11+a13);
+  if (res[0]!=0) res[0][47]=a11;
+  a11=(a08*a01);
+  a13=arg[0]? arg[0][48] : 0;
+  a16=(a06<=a13);
+  a14=(a13<=a06);
+  a14=(a16+a14);
+  a16=(a16/a14);
+  a14=arg[3]? arg[3][63] : 0;
+  a14=(a12*a14);
+  a10=casadi_fmax(a13,a06);
+  a10=(a10+a15);
+  a10=sqrt(a10);
+  a17=(2.*a10);
+  a14=(a14/a17);
+  a14=(a14/a17);
+  a17=(a06<=a13);
+  a13=(a13<=a06);
+  a13=(a17+a13);
+  a17=(a17/a13);
+  a10=(2.*a10);
+  a17=(a17/a10);
+  a17=(2.*a17);
+  a14=(a14*a17);
+  a16=(a16*a14);
+  a11=(a11-a16);
+  a16=(a04<=a11);
+  a16=(a03&&a16);
+  a16=(!a16);
+  a14=(a04-a11);
+  a14=casadi_fmax(a06,a14);
+  a16=(a16?a14:0);
+  a11=(a11+a16);
+  if (res[0]!=0) res[0][48]=a11;
+  a11=(a00*a01);
+  a16=(a04<=a11);
+  a16=(a03&&a16);
+  a16=(!a16);
+  a14=(a04-a11);
+  a14=casadi_fmax(a06,a14);
+  a16=(a16?a14:0);
+  a11=(a11+a16);
+  if (res[0]!=0) res[0][49]=a11;
+  a11=arg[3]? arg[3][39] : 0;
+  a11=(a02*a11);
+  a16=arg[3]? arg[3][37] : 0;
+  a16=(a02*a16);
+  a11=(a11+a16);
+  a16=(a07*a01);
+  a11=(a11+a16);
+  a16=(a07*a01);
+  a11=(a11+a16);
+  a16=(a04<=a11);
+  a16=(a03&&a16);
+  a16=(!a16);
+  a14=(a04-a11);
+  a14=casadi_fmax(a06,a14);
+  a16=(a16?a14:0);
+  a11=(a11+a16);
+  if (res[0]!=0) res[0][50]=a11;
+  a11=(a00*a01);
+  a16=(a04<=a11);
+  a16=(a03&&a16);
+  a16=(!a16);
+  a14=(a04-a11);
+  a14=casadi_fmax(a06,a14);
+  a16=(a16?a14:0);
+  a11=(a11+a16);
+  if (res[0]!=0) res[0][51]=a11;
+  a11=(a05*a01);
+  a16=(a04<=a11);
+  a16=(a03&&a16);
+  a16=(!a16);
+  a14=(a04-a11);
+  a14=casadi_fmax(a06,a14);
+  a16=(a16?a14:0);
+  a11=(a11+a16);
+  if (res[0]!=0) res[0][52]=a11;
+  a11=(a08*a01);
+  a16=arg[0]? arg[0][53] : 0;
+  a14=(a06<=a16);
+  a17=(a16<=a06);
+  a17=(a14+a17);
+  a14=(a14/a17);
+  a17=arg[3]? arg[3][64] : 0;
+  a17=(a12*a17);
+  a10=casadi_fmax(a16,a06);
+  a10=(a10+a15);
+  a10=sqrt(a10);
+  a13=(2.*a10);
+  a17=(a17/a13);
+  a17=(a17/a13);
+  a13=(a06<=a16);
+  a16=(a16<=a06);
+  a16=(a13+a16);
+  a13=(a13/a16);
+  a10=(2.*a10);
+  a13=(a13/a10);
+  a13=(2.*a13);
+  a17=(a17*a13);
+  a14=(a14*a17);
+  a11=(a11-a14);
+  a14=(a04<=a11);
+  a14=(a03&&a14);
+  a14=(!a14);
+  a17=(a04-a11);
+  a17=casadi_fmax(a06,a17);
+  a14=(a14?a17:0);
+  a11=(a11+a14);
+  if (res[0]!=0) res[0][53]=a11;
+  a11=(a09*a01);
+  a14=(a04<=a11);
+  a14=(a03&&a14);
+  a14=(!a14);
+  a17=(a04-a11);
+  a17=casadi_fmax(a06,a17);
+  a14=(a14?a17:0);
+  a11=(a11+a14);
+  if (res[0]!=0) res[0][54]=a11;
+  a11=(a08*a01);
+  a14=arg[0]? arg[0][55] : 0;
+  a17=(a06<=a14);
+  a13=(a14<=a06);
+  a13=(a17+a13);
+  a17=(a17/a13);
+  a13=arg[3]? arg[3][65] : 0;
+  a13=(a12*a13);
+  a10=casadi_fmax(a14,a06);
+  a10=(a10+a15);
+  a10=sqrt(a10);
+  a16=(2.*a10);
+  a13=(a13/a16);
+  a13=(a13/a16);
+  a16=(a06<=a14);
+  a14=(a14<=a06);
+  a14=(a16+a14);
+  a16=(a16/a14);
+  a10=(2.*a10);
+  a16=(a16/a10);
+  a16=(2.*a16);
+  a13=(a13*a16);
+  a17=(a17*a13);
+  a11=(a11-a17);
+  a17=(a04<=a11);
+  a17=(a03&&a17);
+  a17=(!a17);
+  a13=(a04-a11);
+  a13=casadi_fmax(a06,a13);
+  a17=(a17?a13:0);
+  a11=(a11+a17);
+  if (res[0]!=0) res[0][55]=a11;
+  a11=(a00*a01);
+  a17=(a04<=a11);
+  a17=(a03&&a17);
+  a17=(!a17);
+  a13=(a04-a11);
+  a13=casadi_fmax(a06,a13);
+  a17=(a17?a13:0);
+  a11=(a11+a17);
+  if (res[0]!=0) res[0][56]=a11;
+  a11=arg[3]? arg[3][44] : 0;
+  a11=(a02*a11);
+  a17=arg[3]? arg[3][42] : 0;
+  a17=(a02*a17);
+  a11=(a11+a17);
+  a17=(a07*a01);
+  a11=(a11+a17);
+  a17=(a07*a01);
+  a11=(a11+a17);
+  a17=(a04<=a11);
+  a17=(a03&&a17);
+  a17=(!a17);
+  a13=(a04-a11);
+  a13=casadi_fmax(a06,a13);
+  a17=(a17?a13:0);
+  a11=(a11+a17);
+  if (res[0]!=0) res[0][57]=a11;
+  a11=(a00*a01);
+  a17=(a04<=a11);
+  a17=(a03&&a17);
+  a17=(!a17);
+  a13=(a04-a11);
+  a13=casadi_fmax(a06,a13);
+  a17=(a17?a13:0);
+  a11=(a11+a17);
+  if (res[0]!=0) res[0][58]=a11;
+  a05=(a05*a01);
+  a11=(a04<=a05);
+  a11=(a03&&a11);
+  a11=(!a11);
+  a17=(a04-a05);
+  a17=casadi_fmax(a06,a17);
+  a11=(a11?a17:0);
+  a05=(a05+a11);
+  if (res[0]!=0) res[0][59]=a05;
+  a05=(a08*a01);
+  a11=arg[0]? arg[0][60] : 0;
+  a17=(a06<=a11);
+  a13=(a11<=a06);
+  a13=(a17+a13);
+  a17=(a17/a13);
+  a13=arg[3]? arg[3][66] : 0;
+  a13=(a12*a13);
+  a16=casadi_fmax(a11,a06);
+  a16=(a16+a15);
+  a16=sqrt(a16);
+  a10=(2.*a16);
+  a13=(a13/a10);
+  a13=(a13/a10);
+  a10=(a06<=a11);
+  a11=(a11<=a06);
+  a11=(a10+a11);
+  a10=(a10/a11);
+  a16=(2.*a16);
+  a10=(a10/a16);
+  a10=(2.*a10);
+  a13=(a13*a10);
+  a17=(a17*a13);
+  a05=(a05-a17);
+  a17=(a04<=a05);
+  a17=(a03&&a17);
+  a17=(!a17);
+  a13=(a04-a05);
+  a13=casadi_fmax(a06,a13);
+  a17=(a17?a13:0);
+  a05=(a05+a17);
+  if (res[0]!=0) res[0][60]=a05;
+  a09=(a09*a01);
+  a05=(a04<=a09);
+  a05=(a03&&a05);
+  a05=(!a05);
+  a17=(a04-a09);
+  a17=casadi_fmax(a06,a17);
+  a05=(a05?a17:0);
+  a09=(a09+a05);
+  if (res[0]!=0) res[0][61]=a09;
+  a08=(a08*a01);
+  a09=arg[0]? arg[0][62] : 0;
+  a05=(a06<=a09);
+  a17=(a09<=a06);
+  a17=(a05+a17);
+  a05=(a05/a17);
+  a17=arg[3]? arg[3][67] : 0;
+  a17=(a12*a17);
+  a13=casadi_fmax(a09,a06);
+  a13=(a13+a15);
+  a13=sqrt(a13);
+  a10=(2.*a13);
+  a17=(a17/a10);
+  a17=(a17/a10);
+  a10=(a06<=a09);
+  a09=(a09<=a06);
+  a09=(a10+a09);
+  a10=(a10/a09);
+  a13=(2.*a13);
+  a10=(a10/a13);
+  a10=(2.*a10);
+  a17=(a17*a10);
+  a05=(a05*a17);
+  a08=(a08-a05);
+  a05=(a04<=a08);
+  a05=(a03&&a05);
+  a05=(!a05);
+  a17=(a04-a08);
+  a17=casadi_fmax(a06,a17);
+  a05=(a05?a17:0);
+  a08=(a08+a05);
+  if (res[0]!=0) res[0][62]=a08;
   a00=(a00*a01);
+  a08=(a04<=a00);
+  a08=(a03&&a08);
+  a08=(!a08);
+  a05=(a04-a00);
+  a05=casadi_fmax(a06,a05);
+  a08=(a08?a05:0);
+  a00=(a00+a08);
   if (res[0]!=0) res[0][63]=a00;
   a00=arg[3]? arg[3][49] : 0;
   a00=(a02*a00);
-  a05=arg[3]? arg[3][47] : 0;
-  a02=(a02*a05);
+  a08=arg[3]? arg[3][47] : 0;
+  a02=(a02*a08);
   a00=(a00+a02);
-  a02=(a04*a01);
+  a02=(a07*a01);
   a00=(a00+a02);
-  a04=(a04*a01);
-  a00=(a00+a04);
+  a07=(a07*a01);
+  a00=(a00+a07);
+  a07=(a04<=a00);
+  a07=(a03&&a07);
+  a07=(!a07);
+  a02=(a04-a00);
+  a02=casadi_fmax(a06,a02);
+  a07=(a07?a02:0);
+  a00=(a00+a07);
   if (res[0]!=0) res[0][64]=a00;
   a00=4.1229279279556769e-01;
   a00=(a00*a01);
+  a07=(a04<=a00);
+  a07=(a03&&a07);
+  a02=3.2525993228458755e-01;
+  a02=(a02*a01);
+  a08=2.0450941298629755e-01;
+  a08=(a08*a01);
+  a05=(a08/a00);
+  a05=casadi_sq(a05);
+  a05=(a05*a00);
+  a05=(a02-a05);
+  a05=(a04<=a05);
+  a07=(a07&&a05);
+  a07=(!a07);
+  a05=casadi_fabs(a08);
+  a05=(a00-a05);
+  a17=casadi_fabs(a08);
+  a17=(a02-a17);
+  a05=casadi_fmin(a05,a17);
+  a05=(a04-a05);
+  a05=casadi_fmax(a06,a05);
+  a07=(a07?a05:0);
+  a00=(a00+a07);
   if (res[0]!=0) res[0][65]=a00;
-  a00=2.0450941298629755e-01;
-  a00=(a00*a01);
-  if (res[0]!=0) res[0][66]=a00;
-  if (res[0]!=0) res[0][67]=a00;
-  a00=3.2525993228458755e-01;
-  a00=(a00*a01);
-  if (res[0]!=0) res[0][68]=a00;
-  a00=25.;
-  a04=(a00*a01);
-  a02=arg[0]? arg[0][67] : 0;
-  a05=(a07<=a02);
-  a03=(a02<=a07);
-  a03=(a05+a03);
-  a05=(a05/a03);
-  a03=9.9957683670509556e-01;
-  a15=arg[3]? arg[3][89] : 0;
-  a03=(a03*a15);
-  a15=9.9908728065284436e-01;
-  a08=arg[3]? arg[3][87] : 0;
-  a15=(a15*a08);
-  a03=(a03+a15);
-  a15=9.9902232421213744e-01;
-  a08=arg[3]? arg[3][85] : 0;
-  a15=(a15*a08);
-  a03=(a03+a15);
-  a15=9.8574457504699209e-01;
-  a08=arg[3]? arg[3][83] : 0;
-  a15=(a15*a08);
-  a03=(a03+a15);
-  a15=8.9648618157185067e-01;
-  a08=arg[3]? arg[3][81] : 0;
-  a15=(a15*a08);
-  a03=(a03+a15);
-  a15=7.4194160896824601e-01;
-  a08=arg[3]? arg[3][79] : 0;
-  a15=(a15*a08);
-  a03=(a03+a15);
-  a15=7.0710678118654757e-01;
-  a08=arg[3]? arg[3][77] : 0;
-  a08=(a15*a08);
-  a03=(a03+a08);
-  a08=arg[3]? arg[3][70] : 0;
-  a03=(a03+a08);
-  a08=arg[3]? arg[3][68] : 0;
-  a03=(a03+a08);
-  a03=(a10*a03);
-  a08=casadi_fmax(a02,a07);
-  a08=(a08+a13);
-  a08=sqrt(a08);
-  a11=(2.*a08);
-  a03=(a03/a11);
-  a03=(a03/a11);
-  a11=(a07<=a02);
-  a02=(a02<=a07);
-  a02=(a11+a02);
-  a11=(a11/a02);
-  a08=(2.*a08);
-  a11=(a11/a08);
-  a11=(2.*a11);
-  a03=(a03*a11);
-  a05=(a05*a03);
-  a04=(a04-a05);
-  if (res[0]!=0) res[0][69]=a04;
-  a04=50.;
-  a04=(a04*a01);
-  if (res[0]!=0) res[0][70]=a04;
-  a00=(a00*a01);
-  a01=arg[0]? arg[0][69] : 0;
-  a04=(a07<=a01);
-  a05=(a01<=a07);
-  a05=(a04+a05);
-  a04=(a04/a05);
-  a05=9.9977972920487179e-01;
-  a03=arg[3]? arg[3][90] : 0;
-  a05=(a05*a03);
-  a03=9.9976572111248674e-01;
-  a11=arg[3]? arg[3][88] : 0;
-  a03=(a03*a11);
-  a05=(a05+a03);
-  a03=9.9656869695045891e-01;
-  a11=arg[3]? arg[3][86] : 0;
-  a03=(a03*a11);
-  a05=(a05+a03);
-  a03=9.7207541226814964e-01;
-  a11=arg[3]? arg[3][84] : 0;
-  a03=(a03*a11);
-  a05=(a05+a03);
-  a03=9.1434699707565492e-01;
-  a11=arg[3]? arg[3][82] : 0;
-  a03=(a03*a11);
-  a05=(a05+a03);
-  a03=8.9731123116422296e-01;
-  a11=arg[3]? arg[3][80] : 0;
-  a03=(a03*a11);
-  a05=(a05+a03);
-  a03=arg[3]? arg[3][78] : 0;
-  a15=(a15*a03);
-  a05=(a05+a15);
-  a15=arg[3]? arg[3][71] : 0;
-  a05=(a05+a15);
-  a15=arg[3]? arg[3][69] : 0;
-  a05=(a05+a15);
-  a10=(a10*a05);
-  a05=casadi_fmax(a01,a07);
-  a05=(a05+a13);
-  a05=sqrt(a05);
-  a13=(2.*a05);
-  a10=(a10/a13);
-  a10=(a10/a13);
-  a13=(a07<=a01);
-  a01=(a01<=a07);
-  a01=(a13+a01);
-  a13=(a13/a01);
-  a05=(2.*a05);
-  a13=(a13/a05);
+  if (res[0]!=0) res[0][66]=a08;
+  if (res[0]!=0) res[0][67]=a08;
+  a02=(a02+a07);
+  if (res[0]!=0) res[0][68]=a02;
+  a02=25.;
+  a07=(a02*a01);
+  a08=arg[0]? arg[0][67] : 0;
+  a00=(a06<=a08);
+  a05=(a08<=a06);
+  a05=(a00+a05);
+  a00=(a00/a05);
+  a05=9.9957683670509556e-01;
+  a17=arg[3]? arg[3][89] : 0;
+  a05=(a05*a17);
+  a17=9.9908728065284436e-01;
+  a10=arg[3]? arg[3][87] : 0;
+  a17=(a17*a10);
+  a05=(a05+a17);
+  a17=9.9902232421213744e-01;
+  a10=arg[3]? arg[3][85] : 0;
+  a17=(a17*a10);
+  a05=(a05+a17);
+  a17=9.8574457504699209e-01;
+  a10=arg[3]? arg[3][83] : 0;
+  a17=(a17*a10);
+  a05=(a05+a17);
+  a17=8.9648618157185067e-01;
+  a10=arg[3]? arg[3][81] : 0;
+  a17=(a17*a10);
+  a05=(a05+a17);
+  a17=7.4194160896824601e-01;
+  a10=arg[3]? arg[3][79] : 0;
+  a17=(a17*a10);
+  a05=(a05+a17);
+  a17=7.0710678118654757e-01;
+  a10=arg[3]? arg[3][77] : 0;
+  a10=(a17*a10);
+  a05=(a05+a10);
+  a10=arg[3]? arg[3][70] : 0;
+  a05=(a05+a10);
+  a10=arg[3]? arg[3][68] : 0;
+  a05=(a05+a10);
+  a05=(a12*a05);
+  a10=casadi_fmax(a08,a06);
+  a10=(a10+a15);
+  a10=sqrt(a10);
+  a13=(2.*a10);
+  a05=(a05/a13);
+  a05=(a05/a13);
+  a13=(a06<=a08);
+  a08=(a08<=a06);
+  a08=(a13+a08);
+  a13=(a13/a08);
+  a10=(2.*a10);
+  a13=(a13/a10);
   a13=(2.*a13);
-  a10=(a10*a13);
-  a04=(a04*a10);
-  a00=(a00-a04);
-  if (res[0]!=0) res[0][71]=a00;
+  a05=(a05*a13);
+  a00=(a00*a05);
+  a07=(a07-a00);
+  a00=(a04<=a07);
+  a00=(a03&&a00);
+  a00=(!a00);
+  a05=(a04-a07);
+  a05=casadi_fmax(a06,a05);
+  a00=(a00?a05:0);
+  a07=(a07+a00);
+  if (res[0]!=0) res[0][69]=a07;
+  a07=50.;
+  a07=(a07*a01);
+  a00=(a04<=a07);
+  a00=(a03&&a00);
+  a00=(!a00);
+  a05=(a04-a07);
+  a05=casadi_fmax(a06,a05);
+  a00=(a00?a05:0);
+  a07=(a07+a00);
+  if (res[0]!=0) res[0][70]=a07;
+  a02=(a02*a01);
+  a01=arg[0]? arg[0][69] : 0;
+  a07=(a06<=a01);
+  a00=(a01<=a06);
+  a00=(a07+a00);
+  a07=(a07/a00);
+  a00=9.9977972920487179e-01;
+  a05=arg[3]? arg[3][90] : 0;
+  a00=(a00*a05);
+  a05=9.9976572111248674e-01;
+  a13=arg[3]? arg[3][88] : 0;
+  a05=(a05*a13);
+  a00=(a00+a05);
+  a05=9.9656869695045891e-01;
+  a13=arg[3]? arg[3][86] : 0;
+  a05=(a05*a13);
+  a00=(a00+a05);
+  a05=9.7207541226814964e-01;
+  a13=arg[3]? arg[3][84] : 0;
+  a05=(a05*a13);
+  a00=(a00+a05);
+  a05=9.1434699707565492e-01;
+  a13=arg[3]? arg[3][82] : 0;
+  a05=(a05*a13);
+  a00=(a00+a05);
+  a05=8.9731123116422296e-01;
+  a13=arg[3]? arg[3][80] : 0;
+  a05=(a05*a13);
+  a00=(a00+a05);
+  a05=arg[3]? arg[3][78] : 0;
+  a17=(a17*a05);
+  a00=(a00+a17);
+  a17=arg[3]? arg[3][71] : 0;
+  a00=(a00+a17);
+  a17=arg[3]? arg[3][69] : 0;
+  a00=(a00+a17);
+  a12=(a12*a00);
+  a00=casadi_fmax(a01,a06);
+  a00=(a00+a15);
+  a00=sqrt(a00);
+  a15=(2.*a00);
+  a12=(a12/a15);
+  a12=(a12/a15);
+  a15=(a06<=a01);
+  a01=(a01<=a06);
+  a01=(a15+a01);
+  a15=(a15/a01);
+  a00=(2.*a00);
+  a15=(a15/a00);
+  a15=(2.*a15);
+  a12=(a12*a15);
+  a07=(a07*a12);
+  a02=(a02-a07);
+  a07=(a04<=a02);
+  a03=(a03&&a07);
+  a03=(!a03);
+  a04=(a04-a02);
+  a06=casadi_fmax(a06,a04);
+  a03=(a03?a06:0);
+  a02=(a02+a03);
+  if (res[0]!=0) res[0][71]=a02;
   return 0;
 }
 
@@ -8754,7 +8767,6 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   casadi_real F_sens, du_inf, dx_norminf, fk_cand, l1, l1_cand, l1_infeas, pr_inf, sigma=0.0, t=0.0, tl1;
   const casadi_real one=1;
   int ret;
-  struct casadi_convexify_config cvx_config;
   struct casadi_nlpsol_data d_nlp;
   struct casadi_nlpsol_prob p_nlp;
   struct casadi_oracle_data d_oracle;
@@ -8859,19 +8871,6 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
     d->arg[3] = d_nlp.lam+70;
     d->res[0] = d->Bk;
     if (casadi_f4(d->arg, d->res, d->iw, d->w, 0)) return 1;
-    cvx_config.strategy = CVX_EIGEN_CLIP;
-    cvx_config.type_in = CVX_SYMM;
-    cvx_config.Hsp = casadi_s1;
-    cvx_config.Hrsp = casadi_s1;
-    cvx_config.margin = 1e-07;
-    cvx_config.Hsp_project = 0;
-    cvx_config.scc_transform = 1;
-    cvx_config.scc_offset = casadi_s8;
-    cvx_config.scc_mapping = casadi_s9;
-    cvx_config.scc_offset_size = 70;
-    cvx_config.max_iter_eig = 200;
-    cvx_config.verbose = 0;
-    if (casadi_convexify_eval(&cvx_config, d->Bk,d->Bk,d->iw,w)) { paper_input_nlp_casadi_sqp_exit = 4; return 1; }
     /* Formulate the QP */
     casadi_copy(d_nlp.lbz, 161, d->lbdz);
     casadi_axpy(161, -1.0, d_nlp.z, d->lbdz);
@@ -9100,26 +9099,26 @@ CASADI_SYMBOL_EXPORT const char* paper_input_nlp_cs_nlp_name_out(casadi_int i) {
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_cs_nlp_sparsity_in(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s10;
-    case 1: return casadi_s11;
-    case 2: return casadi_s10;
-    case 3: return casadi_s10;
-    case 4: return casadi_s12;
-    case 5: return casadi_s12;
-    case 6: return casadi_s10;
-    case 7: return casadi_s12;
+    case 0: return casadi_s8;
+    case 1: return casadi_s9;
+    case 2: return casadi_s8;
+    case 3: return casadi_s8;
+    case 4: return casadi_s10;
+    case 5: return casadi_s10;
+    case 6: return casadi_s8;
+    case 7: return casadi_s10;
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_cs_nlp_sparsity_out(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s10;
-    case 1: return casadi_s13;
-    case 2: return casadi_s12;
-    case 3: return casadi_s10;
-    case 4: return casadi_s12;
-    case 5: return casadi_s11;
+    case 0: return casadi_s8;
+    case 1: return casadi_s11;
+    case 2: return casadi_s10;
+    case 3: return casadi_s8;
+    case 4: return casadi_s10;
+    case 5: return casadi_s9;
     default: return 0;
   }
 }
@@ -10730,18 +10729,18 @@ CASADI_SYMBOL_EXPORT const char* paper_input_nlp_cs_kkt_name_out(casadi_int i) {
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_cs_kkt_sparsity_in(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s10;
-    case 1: return casadi_s11;
-    case 2: return casadi_s10;
-    case 3: return casadi_s12;
+    case 0: return casadi_s8;
+    case 1: return casadi_s9;
+    case 2: return casadi_s8;
+    case 3: return casadi_s10;
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_cs_kkt_sparsity_out(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s10;
-    case 1: return casadi_s10;
+    case 0: return casadi_s8;
+    case 1: return casadi_s8;
     default: return 0;
   }
 }
@@ -11112,15 +11111,15 @@ CASADI_SYMBOL_EXPORT const char* paper_input_nlp_cs_guess_name_out(casadi_int i)
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_cs_guess_sparsity_in(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s14;
-    case 1: return casadi_s11;
+    case 0: return casadi_s12;
+    case 1: return casadi_s9;
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_cs_guess_sparsity_out(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s10;
+    case 0: return casadi_s8;
     default: return 0;
   }
 }
@@ -11243,19 +11242,19 @@ CASADI_SYMBOL_EXPORT const char* paper_input_nlp_cs_estimator_name_out(casadi_in
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_cs_estimator_sparsity_in(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s15;
-    case 1: return casadi_s15;
-    case 2: return casadi_s15;
-    case 3: return casadi_s15;
-    case 4: return casadi_s16;
+    case 0: return casadi_s13;
+    case 1: return casadi_s13;
+    case 2: return casadi_s13;
+    case 3: return casadi_s13;
+    case 4: return casadi_s14;
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_cs_estimator_sparsity_out(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s15;
-    case 1: return casadi_s16;
+    case 0: return casadi_s13;
+    case 1: return casadi_s14;
     default: return 0;
   }
 }
@@ -11353,16 +11352,16 @@ CASADI_SYMBOL_EXPORT const char* paper_input_nlp_cs_sigma_ref_name_out(casadi_in
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_cs_sigma_ref_sparsity_in(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s15;
-    case 1: return casadi_s15;
-    case 2: return casadi_s15;
+    case 0: return casadi_s13;
+    case 1: return casadi_s13;
+    case 2: return casadi_s13;
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_cs_sigma_ref_sparsity_out(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s16;
+    case 0: return casadi_s14;
     default: return 0;
   }
 }
@@ -11454,17 +11453,17 @@ CASADI_SYMBOL_EXPORT const char* paper_input_nlp_cs_sensing_name_out(casadi_int 
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_cs_sensing_sparsity_in(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s15;
-    case 1: return casadi_s15;
-    case 2: return casadi_s15;
+    case 0: return casadi_s13;
+    case 1: return casadi_s13;
+    case 2: return casadi_s13;
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_cs_sensing_sparsity_out(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s16;
-    case 1: return casadi_s16;
+    case 0: return casadi_s14;
+    case 1: return casadi_s14;
     default: return 0;
   }
 }
@@ -11650,16 +11649,16 @@ CASADI_SYMBOL_EXPORT const char* paper_input_nlp_cs_stage1_name_out(casadi_int i
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_cs_stage1_sparsity_in(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s15;
-    case 1: return casadi_s11;
+    case 0: return casadi_s13;
+    case 1: return casadi_s9;
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_cs_stage1_sparsity_out(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s17;
-    case 1: return casadi_s18;
+    case 0: return casadi_s15;
+    case 1: return casadi_s16;
     default: return 0;
   }
 }

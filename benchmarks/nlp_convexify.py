@@ -1,0 +1,127 @@
+"""The nlp backend's Hessian convexification options, measured (docs/nlp.md records the numbers).
+
+    python benchmarks/nlp_convexify.py [--seeds 3] [--bench-repeats 3] [--only NAME ...] [--json OUT]
+    python benchmarks/nlp_convexify.py --bench-only --bench-repeats 5 --only "eigen-clip (" blockwise
+
+For each variant (a ``pacgen.codegen.options`` setting), on tests/specs/lane_keeping.toml and the
+three built-in examples: what `pacgen validate SPEC --backend nlp --seeds SEEDS` computes (the same
+functions: tight-IPOPT reference closed loops, replayed step by step, then the C controller's own
+closed loop), plus the SQP iterations and the workspace; then on paper_input what `pacgen bench
+paper_input --backend reference nlp --json` computes (the ratio of the median step time to the
+reference's), BENCH_REPEATS times. --bench-only: only the benchmark, the variants interleaved
+round by round (on a shared machine the reference's time drifts between rounds). Not a test:
+timings depend on the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pacgen import bench, codegen, runtime, spec
+from pacgen.validate import reference_runs, validate_backend
+
+SPECS = [str(Path(__file__).resolve().parent.parent / "tests" / "specs" / "lane_keeping.toml"),
+         "paper_input", "paper_state", "paper_kalman"]
+VARIANTS = {
+    "eigen-clip (CasADi, max_iter_eig 200)": {"convexify": "eigen-clip"},
+    "eigen-clip, max_iter_eig 1000": {"convexify": "eigen-clip", "max_iter_eig": 1000},
+    "eigen-clip, max_iter_eig 20000": {"convexify": "eigen-clip", "max_iter_eig": 20000},
+    "regularize (CasADi)": {"convexify": "regularize"},
+    "gauss-newton": {"convexify": "gauss-newton"},
+    "blockwise": {"convexify": "blockwise"},
+}
+
+
+class Counting:
+    """A controller wrapper that records the iterations of every solve."""
+
+    def __init__(self, ctrl):
+        self.c, self.iterations = ctrl, []
+        self.backend, self.meta, self.r_x, self.r_u = ctrl.backend, ctrl.meta, ctrl.r_x, ctrl.r_u
+
+    def reset(self):
+        self.c.reset()
+
+    def solve(self, x, mu, Sigma):
+        res = self.c.solve(x, mu, Sigma)
+        self.iterations.append(res.iterations)
+        return res
+
+
+def validate_variant(problem, runs, settings, out: Path) -> dict:
+    with codegen.options(**settings):
+        built = codegen.build(problem, "nlp", out)
+    ctrl = Counting(runtime.load(built.directory))
+    rep = validate_backend(problem, ctrl, runs)
+    it = np.array(ctrl.iterations)
+    return {"passed": rep.passed, "max_abs_du": rep.max_abs_du, "max_abs_dx": rep.max_abs_dx_closed_loop,
+            "statuses": rep.statuses, "details": rep.extra["details"], "sqp_iterations_median": float(np.median(it)),
+            "sqp_iterations_max": int(it.max()), "workspace_bytes": built.workspace_bytes}
+
+
+def bench_variant(settings, repeats: int) -> list:
+    out = []
+    problem = spec.load("paper_input")
+    for _ in range(repeats):
+        with codegen.options(**settings):
+            rep = bench.run(problem, ["reference", "nlp"])
+        row = next(r for r in rep["results"] if r["backend"] == "nlp")
+        out.append({"ratio": row["ratio_to_reference"], "median_us": row["median_us"],
+                    "reference_median_us": next(r for r in rep["results"] if r["backend"] == "reference")["median_us"],
+                    "iterations_median": row["iterations_median"], "statuses": row["statuses"],
+                    "workspace_bytes": row["workspace_bytes"], "date_utc": rep["machine"]["date_utc"]})
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--bench-repeats", type=int, default=3)
+    ap.add_argument("--only", nargs="*", help="variant names (substrings) to run")
+    ap.add_argument("--json", help="write the results to this file")
+    ap.add_argument("--bench-only", action="store_true", help="only the benchmark, variants interleaved")
+    args = ap.parse_args(argv)
+    variants = {k: v for k, v in VARIANTS.items() if not args.only or any(o in k for o in args.only)}
+    if args.bench_only:
+        results = {k: {"settings": v, "bench_paper_input": []} for k, v in variants.items()}
+        for _ in range(args.bench_repeats):
+            for vname, settings in variants.items():
+                b = bench_variant(settings, 1)[0]
+                results[vname]["bench_paper_input"].append(b)
+                print(f"{vname:40s} ratio {b['ratio']:.4f}: nlp median {b['median_us']:.1f} us, reference "
+                      f"{b['reference_median_us']:.1f} us", file=sys.stderr, flush=True)
+        if args.json:
+            Path(args.json).write_text(json.dumps(results, indent=1) + "\n")
+        return 0
+    problems = {name: spec.load(name) for name in SPECS}
+    t0 = time.time()
+    runs = {name: reference_runs(p, p.steps, args.seeds) for name, p in problems.items()}
+    print(f"reference runs: {time.time() - t0:.0f} s", file=sys.stderr, flush=True)
+    results = {}
+    with tempfile.TemporaryDirectory(prefix="pacgen-convexify-") as tmp:
+        for vname, settings in variants.items():
+            row = {"settings": settings, "specs": {}}
+            for i, (name, p) in enumerate(problems.items()):
+                row["specs"][p.name] = validate_variant(p, runs[name], settings, Path(tmp) / f"{len(results)}_{i}")
+                r = row["specs"][p.name]
+                print(f"{vname:40s} {p.name:13s} {'PASS' if r['passed'] else 'FAIL'} du {r['max_abs_du']:.2e} "
+                      f"statuses {r['statuses']} details {r['details']} SQP it median {r['sqp_iterations_median']:.0f} "
+                      f"max {r['sqp_iterations_max']} ws {r['workspace_bytes']} B", file=sys.stderr, flush=True)
+            row["bench_paper_input"] = bench_variant(settings, args.bench_repeats)
+            print(f"{vname:40s} bench ratios " + ", ".join(f"{b['ratio']:.4f}" for b in row["bench_paper_input"]),
+                  file=sys.stderr, flush=True)
+            results[vname] = row
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,104 @@
+"""The nlp backend's Hessian convexification ("blockwise", pacgen.codegen.lagrangian_hessian).
+
+tests/specs/lane_keeping.toml is the regression spec: with CasADi's eigen-clip the eigenvalue
+iteration ran out on its per-stage Hessian blocks (near-repeated eigenvalues from the two
+symmetric boundaries with equal variances) and the C controller fell back at the first steps
+where IPOPT solved every step (docs/nlp.md; the failure itself is in tests/test_detail.py).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import pacgen
+from pacgen import codegen, spec
+from pacgen import status as st
+from pacgen.design import terminal
+from pacgen.ocp import OCP
+from pacgen.simulate import simulate
+from pacgen.validate import reference_runs
+
+LANE_KEEPING = Path(__file__).resolve().parent / "specs" / "lane_keeping.toml"
+
+
+@pytest.fixture(scope="module")
+def lane_keeping():
+    return spec.load(str(LANE_KEEPING))
+
+
+def test_lane_keeping_never_falls_back_where_ipopt_solved(lane_keeping, tmp_path):
+    """IPOPT (the tight settings of pacgen validate) solves all 40 steps; the nlp controller, fed
+    the same states (replay) and in its own closed loop from the same noise, never falls back
+    where IPOPT solved, and agrees with it to the validate tolerance."""
+    p = lane_keeping
+    assert codegen.SQP_OPTIONS["convexify"] == "blockwise"
+    (noise, ref), = reference_runs(p, p.steps, 1)
+    assert np.all(ref.status >= 0)
+    ctrl = pacgen.load(codegen.build(p, "nlp", tmp_path).directory)
+    ctrl.reset()
+    replay = [ctrl.solve(ref.x[k], ref.mu[k], ref.Sigma[k]) for k in range(p.steps)]
+    assert [r.status for r in replay] == [st.OK] * p.steps, [(r.status, r.detail_message) for r in replay]
+    assert max(float(np.max(np.abs(r.u - ref.u[k]))) for k, r in enumerate(replay)) <= 1e-5
+    own = simulate(p, ctrl, steps=p.steps, noise=noise)
+    assert np.all(own.status[ref.status >= 0] >= 0), own.status
+    assert np.max(np.abs(own.x - ref.x)) <= 1e-5
+
+
+def _hessians(problem, seed=0):
+    ocp = OCP(problem, terminal(problem))
+    lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", ocp.g_sym.shape[0])
+    H = ca.hessian(lam_f * ocp.f_sym + ca.dot(lam_g, ocp.g_sym), ocp.w_sym)[0]
+    exact = ca.Function("exact", [ocp.w_sym, ocp.p_sym, lam_f, lam_g], [H])
+    return ocp, exact, codegen.lagrangian_hessian(ocp, "blockwise")
+
+
+@pytest.mark.parametrize("name", ["lane_keeping", "paper_state"])
+def test_blockwise_hessian_is_positive_definite_and_exact_where_it_can_be(name, lane_keeping):
+    """With any multipliers the blockwise Hessian has every eigenvalue >= the margin (up to
+    rounding); at multipliers that leave the exact Hessian positive definite it is the exact one."""
+    p = lane_keeping if name == "lane_keeping" else spec.load(name)
+    ocp, exact, blockwise = _hessians(p)
+    rng = np.random.default_rng(1)
+    prm = ocp.pack_params(p.x0, p.mu0, p.Sigma0, p.r_x, p.r_u, ocp.model.sigma_ref(p.r_x, p.r_u, p.mu0))
+    w = ocp.forward_guess(prm)
+    ng = ocp.g_sym.shape[0]
+    for scale in (1.0, 10.0, 100.0):
+        H = np.array(ca.densify(blockwise(w, prm, 1.0, scale * rng.standard_normal(ng))))
+        assert np.allclose(H, H.T)
+        lo = np.min(np.linalg.eigvalsh(H))
+        assert lo >= codegen.CONVEXIFY_MARGIN * (1 - 1e-3) - 1e-12 * np.max(np.abs(H)), lo
+    # at IPOPT's solution of the first step, with its multipliers
+    ipopt = ca.nlpsol("ipopt", "ipopt", ocp.nlp, {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"})
+    sol = ipopt(x0=w, p=prm, lbx=ocp.lbw, ubx=ocp.ubw, lbg=ocp.lbg, ubg=ocp.ubg)
+    assert ipopt.stats()["success"]
+    He = np.array(ca.densify(exact(sol["x"], prm, 1.0, sol["lam_g"])))
+    Hb = np.array(ca.densify(blockwise(sol["x"], prm, 1.0, sol["lam_g"])))
+    if np.min(np.linalg.eigvalsh(He)) > codegen.CONVEXIFY_MARGIN:
+        np.testing.assert_array_equal(Hb, He)
+    else:   # some block is not positive definite there: only its diagonal moves
+        off = ~np.eye(ocp.nw, dtype=bool)
+        np.testing.assert_array_equal(Hb[off], He[off])
+        assert np.all(np.diag(Hb) >= np.diag(He))
+
+
+def test_gauss_newton_hessian_is_the_cost_hessian(lane_keeping):
+    ocp, exact, _ = _hessians(lane_keeping)
+    gn = codegen.lagrangian_hessian(ocp, "gauss-newton")
+    ng = ocp.g_sym.shape[0]
+    w = np.ones(ocp.nw)
+    prm = np.ones(ocp.np_)
+    np.testing.assert_array_equal(np.array(ca.densify(gn(w, prm, 1.0, np.ones(ng)))),
+                                  np.array(ca.densify(exact(w, prm, 1.0, np.zeros(ng)))))
+
+
+def test_convexify_option_is_checked():
+    with pytest.raises(KeyError):
+        with codegen.options(convexify="cholesky"):
+            pass
+    with pytest.raises(KeyError):
+        with codegen.options(no_such_option=1):
+            pass
