@@ -2,6 +2,7 @@
 
     python benchmarks/nlp_convexify.py [--seeds 3] [--bench-repeats 3] [--only NAME ...] [--json OUT]
     python benchmarks/nlp_convexify.py --bench-only --bench-repeats 5 --only "eigen-clip (" blockwise
+    python benchmarks/nlp_convexify.py --eig-blocks
 
 For each variant (a ``pacgen.codegen.options`` setting), on tests/specs/lane_keeping.toml and the
 three built-in examples: what `pacgen validate SPEC --backend nlp --seeds SEEDS` computes (the same
@@ -9,8 +10,11 @@ functions: tight-IPOPT reference closed loops, replayed step by step, then the C
 closed loop), plus the SQP iterations and the workspace; then on paper_input what `pacgen bench
 paper_input --backend reference nlp --json` computes (the ratio of the median step time to the
 reference's), BENCH_REPEATS times. --bench-only: only the benchmark, the variants interleaved
-round by round (on a shared machine the reference's time drifts between rounds). Not a test:
-timings depend on the machine.
+round by round (on a shared machine the reference's time drifts between rounds). --eig-blocks:
+the diagnosis in Python: lane_keeping's first step, one SQP iteration with CasADi's sqpmethod,
+then per block of the Lagrangian Hessian there its eigenvalues, the off-diagonal of its
+tridiagonal form, and the smallest max_iter_eig (of 50, 200, 1000, 4000, 20000) with which
+CasADi's eigen-clip succeeds on it. Not a test: timings depend on the machine.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ VARIANTS = {
     "eigen-clip, max_iter_eig 1000": {"convexify": "eigen-clip", "max_iter_eig": 1000},
     "eigen-clip, max_iter_eig 20000": {"convexify": "eigen-clip", "max_iter_eig": 20000},
     "regularize (CasADi)": {"convexify": "regularize"},
+    "none (exact Hessian as it is)": {"convexify": "none"},
     "gauss-newton": {"convexify": "gauss-newton"},
     "blockwise": {"convexify": "blockwise"},
 }
@@ -80,6 +85,48 @@ def bench_variant(settings, repeats: int) -> list:
     return out
 
 
+def eig_blocks() -> None:
+    import casadi as ca
+    import scipy.linalg
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    from pacgen.design import terminal
+    from pacgen.ocp import OCP
+
+    p = spec.load(SPECS[0])
+    ocp = OCP(p, terminal(p))
+    prm = ocp.pack_params(p.x0, p.mu0, p.Sigma0, p.r_x, p.r_u, ocp.model.sigma_ref(p.r_x, p.r_u, p.mu0))
+    opts = {k: v for k, v in codegen.SQP_OPTIONS.items() if k != "convexify"}
+    one = ca.nlpsol("one", "sqpmethod", ocp.nlp, {**opts, "convexify_strategy": "eigen-clip", "max_iter": 1})
+    sol = one(x0=ocp.forward_guess(prm), p=prm, lbx=ocp.lbw, ubx=ocp.ubw, lbg=ocp.lbg, ubg=ocp.ubg)
+    lam_g = ca.SX.sym("lam_g", ocp.g_sym.shape[0])
+    hess = ca.Function("h", [ocp.w_sym, ocp.p_sym, lam_g],
+                       [ca.hessian(ocp.f_sym + ca.dot(lam_g, ocp.g_sym), ocp.w_sym)[0]])
+    H = np.array(ca.densify(hess(sol["x"], prm, sol["lam_g"])))
+    n, label = connected_components(sp.csr_matrix(H != 0), directed=False)
+    print(f"lane_keeping, step 0 after one SQP iteration: {n} blocks, smallest eigenvalue {np.linalg.eigvalsh(H).min():.4g}")
+    for b in range(n):
+        idx = np.flatnonzero(label == b)
+        if len(idx) < 3:
+            continue
+        B = H[np.ix_(idx, idx)]
+        Hm = ca.MX.sym("Hm", len(idx), len(idx))
+        need = None
+        for m in (50, 200, 1000, 4000, 20000):
+            f = ca.Function("cvx", [Hm], [ca.convexify(Hm, {"strategy": "eigen-clip", "margin": 1e-7, "max_iter_eig": m})])
+            try:
+                f(ca.DM(B))
+            except RuntimeError:
+                continue
+            need = m
+            break
+        off = np.diag(scipy.linalg.hessenberg(B), -1)
+        print(f"block {b:2d} (size {len(idx)}): eigenvalues {np.array2string(np.linalg.eigvalsh(B), precision=4)}, "
+              f"tridiagonal off-diagonal {np.array2string(off, precision=2)}, eigen-clip succeeds from max_iter_eig "
+              f"{need if need else '> 20000'}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=3)
@@ -87,7 +134,11 @@ def main(argv=None) -> int:
     ap.add_argument("--only", nargs="*", help="variant names (substrings) to run")
     ap.add_argument("--json", help="write the results to this file")
     ap.add_argument("--bench-only", action="store_true", help="only the benchmark, variants interleaved")
+    ap.add_argument("--eig-blocks", action="store_true", help="the eigen-clip diagnosis on lane_keeping")
     args = ap.parse_args(argv)
+    if args.eig_blocks:
+        eig_blocks()
+        return 0
     variants = {k: v for k, v in VARIANTS.items() if not args.only or any(o in k for o in args.only)}
     if args.bench_only:
         results = {k: {"settings": v, "bench_paper_input": []} for k, v in variants.items()}
