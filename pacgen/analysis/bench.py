@@ -196,7 +196,8 @@ class Entry:
         }
 
 
-def make_entry(problem: Problem, backend: str, build_dir: Path, cache: dict | None = None) -> Entry:
+def make_entry(problem: Problem, backend: str, build_dir: Path, cache: dict | None = None,
+               options: dict | None = None) -> Entry:
     """The controller for one (backend, horizon), built and compiled into ``build_dir`` once."""
     key = (backend, problem.horizon)
     if cache is not None and key in cache:
@@ -206,7 +207,7 @@ def make_entry(problem: Problem, backend: str, build_dir: Path, cache: dict | No
     else:
         from pacgen.controllers.cffi_loader import load_controller
 
-        built = backends.build(problem, backend, build_dir / f"N{problem.horizon}")
+        built = backends.build(problem, backend, build_dir / f"N{problem.horizon}", options=options)
         lib_a = built.directory / f"lib{built.prefix}.a"
         ctrl = load_controller(built.directory)
         entry = Entry(backend, problem.horizon, ctrl, workspace_bytes=int(ctrl.workspace_size),
@@ -220,10 +221,12 @@ def make_entry(problem: Problem, backend: str, build_dir: Path, cache: dict | No
 # ----------------------------------------------------------------------------- the benchmark
 
 def run(problem: Problem, backends, steps: int | None = None, repeat: int = 5, horizons=None,
-        cores="default", warmup: int = 1, build_dir: str | Path | None = None, log=None) -> dict:
+        cores="default", warmup: int = 1, build_dir: str | Path | None = None, log=None,
+        options: dict | None = None) -> dict:
     """Build every (backend, horizon), pin, warm up, then time interleaved closed loops.
 
-    ``cores``: "default" (one core), ``None`` (no pinning) or a list of CPU ids.
+    ``cores``: "default" (one core), ``None`` (no pinning) or a list of CPU ids; ``options``:
+    build options per backend name (``{"nlp": {...}}``).
     Returns ``{"machine", "settings", "results"}`` with one result row per (horizon, backend).
     """
     backends = select_backends(backends)
@@ -249,7 +252,7 @@ def run(problem: Problem, backends, steps: int | None = None, repeat: int = 5, h
             entries = []
             for b in backends:
                 log(f"preparing {b} at N = {n} ...")
-                entries.append(make_entry(prob_n, b, root, cache))
+                entries.append(make_entry(prob_n, b, root, cache, (options or {}).get(b)))
             groups.append((prob_n, entries))
         before = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
         try:

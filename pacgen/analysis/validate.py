@@ -59,7 +59,7 @@ def reference_runs(problem: Problem, steps: int, seeds: int, reference: Referenc
 
 def validate_backend(problem: Problem, controller, runs, tolerance: float | None = None) -> BackendReport:
     """Compare one C controller with the reference runs."""
-    du, dx, statuses, steps = 0.0, 0.0, Counter(), 0
+    du, dx, statuses, details, steps = 0.0, 0.0, Counter(), Counter(), 0
     pairs = []
     replay, cost_increase = [], []
     for noise, ref in runs:
@@ -67,6 +67,8 @@ def validate_backend(problem: Problem, controller, runs, tolerance: float | None
         for k in range(ref.u.shape[0]):
             res = controller.solve(ref.x[k], ref.mu[k], ref.Sigma[k])
             statuses[int(res.status)] += 1
+            if res.detail != st.DETAIL_NONE:
+                details[st.detail_name(int(res.detail))] += 1
             step_du = float(np.max(np.abs(res.u - ref.u[k])))
             du = max(du, step_du)
             replay.append(ReplayStep(k, int(ref.status[k]), int(res.status), step_du, failure_reason(res)))
@@ -81,7 +83,7 @@ def validate_backend(problem: Problem, controller, runs, tolerance: float | None
         tol = FLOAT_DU_TOLERANCE
     else:
         tol = DU_TOLERANCE.get(controller.backend, 1e-5)
-    extra = {"tolerance_du": tol}
+    extra = {"tolerance_du": tol, "details": dict(sorted(details.items()))}  # replayed steps with a detail
     if controller.backend == "rti":
         passed, more = rti_criteria(problem, controller, pairs, du, tol)
         extra.update(more)
@@ -108,7 +110,7 @@ def failure_reason(result) -> str:
     if result.status == st.OK:
         return ""
     text = st.message(int(result.status))
-    detail = getattr(result, "detail_text", "")
+    detail = st.detail_message(int(result.detail)) if result.detail != st.DETAIL_NONE else ""
     return f"{text} [{detail}]" if detail else text
 
 

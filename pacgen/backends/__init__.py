@@ -37,7 +37,7 @@ class Backend:
 
 REGISTRY = {
     "nlp": Backend("nlp", "pacgen.backends.nlp", "exact NLP: CasADi sqpmethod + qrqp, generated C",
-                   du_tolerance=1e-5, float_capable=True, has_options=False),
+                   du_tolerance=1e-5, float_capable=True, has_options=True),
     "rti": Backend("rti", "pacgen.backends.rti", "real-time iteration: one OSQP QP per step, generated C",
                    du_tolerance=1e-3, float_capable=False, has_options=True),
 }
@@ -106,8 +106,9 @@ def build(problem, backend: str, out, prefix: str | None = None, compile: bool =
         Terminal ingredients; designed from the problem when None.
     precision : {"double", "float"}
         Arithmetic of the generated solver (float only where the backend supports it).
-    options : RtiOptions or dict, optional
-        Backend options (rti only).
+    options : dict, optional
+        Backend options: nlp, keys of ``nlp.SQP_OPTIONS``; rti, of ``rti.DEFAULTS`` / ``rti.OSQP_SETTINGS``
+        (or an ``RtiOptions``).
     compile_timeout : float, optional
         Seconds the compiler may take (no limit by default).
 
@@ -141,10 +142,6 @@ def build(problem, backend: str, out, prefix: str | None = None, compile: bool =
     if options is not None:
         if not spec.has_options:
             raise SpecError("options", f"the {backend} backend takes no build options")
-        if isinstance(options, dict):
-            from pacgen.backends.rti import RtiOptions
-
-            options = RtiOptions.make(**options)
         kwargs["options"] = options
     out_dir = Path(out) / prefix
     files = spec.generator()(problem, out_dir, prefix, terminal, **kwargs)

@@ -150,10 +150,23 @@ def status_cases() -> str:
     return "\n".join(f'    case {c}: return "{st.message(c)}";' for c in codes)
 
 
+def detail_cases() -> str:
+    """The cases of ``P_detail_message``: the texts of pacgen.status.DETAILS."""
+    return "\n".join(f'    case {c}: return "{st.detail_message(c)}";' for c in sorted(st.DETAILS))
+
+
+def detail_defines(prefix: str) -> str:
+    """The header's ``P_DETAIL_*`` macros, one per entry of pacgen.status.DETAILS."""
+    width = max(len(name) for name, _ in st.DETAILS.values())
+    return "\n".join(f"#define {prefix}_DETAIL_{name.ljust(width)} {c}" for c, (name, _) in sorted(st.DETAILS.items()))
+
+
+
 def common_values(problem: Problem, prefix: str, backend: str) -> dict:
     p = problem
     return dict(prefix=prefix, P=prefix, name=p.name, version=__version__, backend=backend,
-                nx=p.nx, nu=p.nu, ne=p.ne, nye=p.nye, N=p.horizon, nc=p.nc, nzeta=p.nzeta, npsi=p.npsi)
+                nx=p.nx, nu=p.nu, ne=p.ne, nye=p.nye, N=p.horizon, nc=p.nc, nzeta=p.nzeta, npsi=p.npsi,
+                detail_defines=detail_defines(prefix), detail_cases=detail_cases())
 
 
 def io_sizes(funcs: dict) -> str:

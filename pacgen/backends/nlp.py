@@ -9,10 +9,14 @@ is copied unchanged from the package's ``c_runtime/``. Output is deterministic: 
 
 from __future__ import annotations
 
+import re
 import shutil
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 from pacgen.backends.common import (
     GEN_SILENCE,
@@ -33,7 +37,7 @@ from pacgen.backends.common import (
 from pacgen.controllers import fallback
 from pacgen.design import Terminal
 from pacgen.design import terminal as design_terminal
-from pacgen.errors import SolverError
+from pacgen.errors import SolverError, SpecError
 from pacgen.ocp import OCP
 from pacgen.problem.spec import Problem
 
@@ -42,8 +46,22 @@ SQP_OPTIONS = {
     "qpsol_options": {"print_iter": False, "print_header": False, "error_on_fail": False},
     "print_header": False, "print_iteration": False, "print_status": False, "print_time": False,
     "error_on_fail": False, "max_iter": 100, "tol_pr": 1e-9, "tol_du": 1e-9, "min_step_size": 1e-16,
-    "convexify_strategy": "eigen-clip",
+    "convexify": "blockwise",
 }
+
+# How the QP of each SQP step gets a positive definite Hessian ("convexify", a pacgen key: docs/nlp.md).
+#   "blockwise": the exact Lagrangian Hessian; each diagonal block (connected component of its
+#       sparsity) is kept where an LDL^T factorization shows it positive definite, else shifted by its
+#       Gershgorin bound; straight-line code, nothing that can fail or run out of iterations.
+#   "gauss-newton": the Hessian of the cost (21)-(22) alone, which is constant (the cost is exactly
+#       quadratic in w), plus CONVEXIFY_MARGIN on the variables the cost does not contain.
+#   CasADi's own strategies on the exact Hessian: "eigen-clip" and "eigen-reflect" (an eigenvalue
+#       iteration per block, which can fail: sqpmethod then stops), "regularize" (one Gershgorin
+#       shift of the whole Hessian), "none".
+CONVEXIFY_CHOICES = ("blockwise", "gauss-newton", "eigen-clip", "eigen-reflect", "regularize", "none")
+
+CONVEXIFY_MARGIN = 1e-7     # smallest eigenvalue (pivot) the convexified Hessian keeps, as CasADi's default
+
 # Single precision (`--float`): about 7 significant digits, so the SQP and pacgen's convergence
 # check stop at what float can resolve (chosen so that paper_input converges at every step).
 FLOAT_SQP = {"tol_pr": 1e-5, "tol_du": 1e-5, "min_step_size": 1e-7,
@@ -54,15 +72,117 @@ TOLERANCES = {"double": {"primal": 1e-7, "kkt": 1e-6}, "float": {"primal": 1e-4,
 # ----------------------------------------------------------------------------- CasADi functions
 
 
-def sqp_options(real: str = "double") -> dict:
-    return {**SQP_OPTIONS, **(FLOAT_SQP if real == "float" else {})}
+def sqp_options(real: str = "double", overrides: dict | None = None) -> dict:
+    """The options of CasADi's sqpmethod for one build (``real``: "double" or "float")."""
+    return {**SQP_OPTIONS, **(FLOAT_SQP if real == "float" else {}), **(overrides or {})}
 
 
-def casadi_functions(ocp: OCP, prefix: str, real: str = "double") -> dict:
+def check_options(overrides: dict | None) -> dict:
+    """The nlp build options: keys of SQP_OPTIONS (and CasADi's ``max_iter_eig``).
+
+    Raises
+    ------
+    SpecError
+        For an unknown key or an unknown ``convexify``.
+    """
+    overrides = dict(overrides or {})
+    unknown = sorted(set(overrides) - set(SQP_OPTIONS) - {"max_iter_eig"})
+    if unknown:
+        raise SpecError("nlp option", f"unknown nlp option(s) {unknown}; known: {sorted(SQP_OPTIONS)}, max_iter_eig")
+    if overrides.get("convexify", "blockwise") not in CONVEXIFY_CHOICES:
+        raise SpecError("nlp option", f"unknown convexify {overrides['convexify']!r} "
+                        f"(one of {', '.join(CONVEXIFY_CHOICES)})")
+    return overrides
+
+
+def lagrangian_hessian(ocp: OCP, convexify: str) -> ca.Function:
+    """The positive definite Hessian the QP of each SQP step uses (sqpmethod's ``hess_lag``).
+
+    Parameters
+    ----------
+    ocp : OCP
+        The OCP (8); its cost (21)-(22) is exactly quadratic in the decision vector w.
+    convexify : {"blockwise", "gauss-newton"}
+        "blockwise": the exact Hessian of the Lagrangian lam_f f + lam_g' g; every diagonal block
+        (connected component of its sparsity) that depends on (w, p, lam) is kept where all pivots
+        of its L D L^T factorization are >= CONVEXIFY_MARGIN, else its diagonal is raised by its
+        Gershgorin bound so that every eigenvalue is >= CONVEXIFY_MARGIN; a constant block (the
+        cost alone) is checked once here. "gauss-newton": the constant Hessian of the cost, with
+        CONVEXIFY_MARGIN on the diagonal of the variables the cost does not contain.
+
+    Returns
+    -------
+    casadi.Function
+        (w, p, lam_f, lam_g) -> H, symmetric, with the whole diagonal in its sparsity.
+    """
+    w, prm = ocp.w_sym, ocp.p_sym
+    lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", ocp.g_sym.shape[0])
+    nw, margin = ocp.nw, CONVEXIFY_MARGIN
+    H_cost = np.array(ca.evalf(ca.hessian(ocp.f_sym, w)[0]))   # constant: the cost is quadratic in w
+    if convexify == "gauss-newton":
+        Hc = ca.sparsify(ca.DM(H_cost))
+        zero = np.diag(H_cost) == 0     # variables the cost does not contain (Sigma-hat of (8c))
+        H = lam_f * Hc + ca.DM(ca.Sparsity.diag(nw), np.where(zero, margin, 0.0))
+        return ca.Function("hess_gauss_newton", [w, prm, lam_f, lam_g],
+                           [ca.project(H, Hc.sparsity() + ca.Sparsity.diag(nw))])
+    H = ca.hessian(lam_f * ocp.f_sym + ca.dot(lam_g, ocp.g_sym), w)[0]
+    pattern = H.sparsity() + ca.Sparsity.diag(nw)
+    H = ca.project(H, pattern)
+    # diagonal blocks: connected components of the pattern (what CasADi's eigen-clip also splits into)
+    rows, cols = pattern.get_triplet()
+    n_blocks, label = connected_components(sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(nw, nw)),
+                                           directed=False)
+    shift = [ca.SX(0)] * nw
+    symbols = ca.vertcat(w, prm, lam_f, lam_g)
+    for b in range(n_blocks):
+        idx = [int(i) for i in np.flatnonzero(label == b)]
+        B = ca.densify(H[idx, idx])
+        if not ca.depends_on(B, symbols):          # a block of the cost alone: fixed once here
+            lo = float(np.min(np.linalg.eigvalsh(np.array(ca.evalf(B)))))
+            for i in idx:
+                shift[i] = ca.SX(max(0.0, margin - lo))
+            continue
+        # positive definite <=> every pivot of B = L D L^T is positive (no pivoting: exact for SPD)
+        n = len(idx)
+        L = [[None] * n for _ in range(n)]
+        d, pd = [], ca.SX(1)
+        for k in range(n):
+            dk = B[k, k] - sum((L[k][j] * L[k][j] * d[j] for j in range(k)), ca.SX(0))
+            d.append(dk)
+            pd = ca.logic_and(pd, dk >= margin)
+            for i in range(k + 1, n):
+                L[i][k] = (B[i, k] - sum((L[i][j] * L[k][j] * d[j] for j in range(k)), ca.SX(0))) / dk
+        # Gershgorin: every eigenvalue of B is >= min_i (B_ii - sum_j!=i |B_ij|)
+        radius = [B[i, i] - sum((ca.fabs(B[i, j]) for j in range(n) if j != i), ca.SX(0)) for i in range(n)]
+        lower = radius[0]
+        for r in radius[1:]:
+            lower = ca.fmin(lower, r)
+        s_b = ca.if_else(pd, 0, ca.fmax(0, margin - lower))
+        for i in idx:
+            shift[i] = s_b
+    H = H + ca.diag(ca.vertcat(*shift))
+    return ca.Function("hess_blockwise", [w, prm, lam_f, lam_g], [ca.project(H, pattern)])
+
+
+def _nlpsol_options(ocp: OCP, real: str, overrides: dict | None) -> dict:
+    """sqp_options translated for CasADi: pacgen's ``convexify`` becomes a hess_lag function or
+    CasADi's convexify_strategy."""
+    opts = sqp_options(real, overrides)
+    convexify = opts.pop("convexify")
+    if convexify in ("blockwise", "gauss-newton"):
+        opts["convexify_strategy"] = "none"
+        opts["hess_lag"] = lagrangian_hessian(ocp, convexify)
+        opts.pop("max_iter_eig", None)
+    else:
+        opts["convexify_strategy"] = convexify
+    return opts
+
+
+def casadi_functions(ocp: OCP, prefix: str, real: str = "double", overrides: dict | None = None) -> dict:
     """All CasADi functions the C glue calls, keyed by their C name."""
     p, model = ocp.problem, ocp.model
     w, prm = ocp.w_sym, ocp.p_sym
-    nlp = ca.nlpsol(f"{prefix}_cs_nlp", "sqpmethod", ocp.nlp, sqp_options(real))
+    nlp = ca.nlpsol(f"{prefix}_cs_nlp", "sqpmethod", ocp.nlp, _nlpsol_options(ocp, real, overrides))
     lam_x, lam_g = ca.SX.sym("lam_x", ocp.nw), ca.SX.sym("lam_g", ocp.g_sym.shape[0])
     lag = ocp.f_sym + ca.dot(lam_g, ocp.g_sym) + ca.dot(lam_x, w)   # CasADi's multiplier sign convention
     kkt = ca.Function(f"{prefix}_cs_kkt", [w, prm, lam_x, lam_g], [ca.gradient(lag, w), ca.gradient(ocp.f_sym, w)])
@@ -98,14 +218,14 @@ def workspace_members(sizes: dict, ocp: OCP, P: str, real: str = "double") -> st
         f"    double x_end[{p.nx}];  /* its predicted terminal state x_N */",
         "    double f;",
         f"    double r_x[{p.nx}], r_u[{p.nu}], sigma_r[{p.ne * p.ne}];",
-        "    int has_plan, steps_since;",
+        "    int has_plan, steps_since, sqp_ret;",
         f"    {P}_info info;",
     ]
     return "\n".join(lines)
 
 
 def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal | None = None,
-             precision: str = "double") -> list:
+             precision: str = "double", options: dict | None = None) -> list:
     """Write the nlp backend's sources into ``out_dir``.
 
     Parameters
@@ -115,6 +235,8 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal | 
         (designed when None).
     precision : {"double", "float"}
         The arithmetic of the CasADi functions; the API stays double.
+    options : dict, optional
+        Overrides of SQP_OPTIONS (``convexify``, ``max_iter``, ...; see ``check_options``).
 
     Returns
     -------
@@ -122,9 +244,10 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal | 
         The written file names, sorted.
     """
     real = precision
+    options = check_options(options)
     terminal = terminal or design_terminal(problem)
     ocp = OCP(problem, terminal)
-    funcs = casadi_functions(ocp, prefix, real)
+    funcs = casadi_functions(ocp, prefix, real, options)
     check_sigma_ref(ocp.model, funcs["sigma_ref"])
     out_dir.mkdir(parents=True, exist_ok=True)
     cg_name = f"{prefix}_casadi"
@@ -133,6 +256,7 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal | 
         cg.add(funcs[key])
     cg.generate(str(out_dir) + "/")
     _patch_iteration_counter(out_dir / f"{cg_name}.c", cg_name)
+    _patch_sqp_exit(out_dir / f"{cg_name}.c", cg_name)
     sizes = {k: max(1, max(int(getattr(f, f"sz_{k}")()) for f in funcs.values()))
              for k in ("arg", "res", "iw", "w")}
     sizes["buf"] = conversion_buffer(funcs)
@@ -158,6 +282,7 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal | 
                 real=real, io_sizes=io_sizes({k: funcs[k] for k in ("nlp", "kkt", "guess", "sigma_ref", "stage1")}),
                 fallback=fallback_source(funcs["stage1"], prefix, f"call({prefix}_cs_stage1, IO_stage1, ws)"),
                 primal_tol="%g" % TOLERANCES[real]["primal"],
+                **{f"sqp_exit_{k}": v for k, v in SQP_EXIT.items()},
                 kkt_tol="%g" % TOLERANCES[real]["kkt"])
     files[f"{prefix}.c"] = glue_source("nlp_glue.c", glue)
     build_vals = dict(values, own_sources=f"{prefix}.c", gen_sources=f"{cg_name}.c",
@@ -168,7 +293,7 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal | 
     files["main.c"] = render("main.c", **values, **main_values(problem))
     files["problem.json"] = problem_json(problem, terminal, "nlp", {
         "prefix": prefix, "nw": ocp.nw, "ng": int(ocp.g_sym.shape[0]), "np": ocp.np_,
-        "sqp_options": sqp_options(real), "sigma_r_uses_mu": bool(ocp.model.sensing_uses_xe), "real": real})
+        "sqp_options": sqp_options(real, options), "sigma_r_uses_mu": bool(ocp.model.sensing_uses_xe), "real": real})
     for name, text in files.items():
         (out_dir / name).write_text(text)
     shutil.copyfile(runtime_header(), out_dir / "pacgen_rt.h")
@@ -189,3 +314,52 @@ def _patch_iteration_counter(path: Path, cg_name: str) -> None:
         decl_anchor, decl_anchor + f"\n/* pacgen: SQP iteration count of the last solve */\n"
                                    f"casadi_int {cg_name}_sqp_iterations = 0;\n")
     path.write_text(text)
+
+
+# Why the generated SQP stopped, recorded by _patch_sqp_exit in <prefix>_casadi_sqp_exit (the glue
+# maps it to a pacgen.status detail): "inside" is the value while it runs, so it remains when the
+# SQP returned from inside its loop (a failed function evaluation).
+SQP_EXIT = {"inside": 0, "converged": 1, "iteration_limit": 2, "small_step": 3, "convexify": 4}
+
+_SQP_BREAK = re.compile(r"^(?P<indent>[ \t]*)if \((?P<cond>iter_count >= [^\n]*)\) break;$", re.M)
+
+_SQP_CONVEXIFY = re.compile(r"^(?P<indent>[ \t]*)if \((?P<call>casadi_convexify_eval\([^\n]*\))\) return 1;$", re.M)
+
+_SQP_QP = re.compile(r"^(?P<indent>[ \t]*)ret = (?P<call>casadi_f\d+\(d->arg, d->res, d->iw, d->w, 0\));\n"
+                     r"(?P=indent)if \(ret == -1000\) return -1000;$", re.M)
+
+
+
+def _patch_sqp_exit(path: Path, cg_name: str) -> None:
+    """Expose why the generated SQP stopped: CasADi's generated sqpmethod returns 0 for every way out
+    of its loop (converged, iteration limit, small step) and ignores its QP's return flag.
+
+    Two prefixed counters are added: ``<cg>_sqp_exit`` (SQP_EXIT, set at each exit of the loop) and
+    ``<cg>_sqp_qp_flag`` (the return flag of the last QP). The build fails loudly if CasADi's code
+    changes shape.
+    """
+    text = path.read_text()
+    exit_var, flag_var = f"{cg_name}_sqp_exit", f"{cg_name}_sqp_qp_flag"
+    breaks = list(_SQP_BREAK.finditer(text))
+    kinds = ["converged" if "pr_inf" in m["cond"] else "small_step" if "dx_norminf" in m["cond"] else "iteration_limit"
+             for m in breaks]
+    qp = list(_SQP_QP.finditer(text))
+    convexify = list(_SQP_CONVEXIFY.finditer(text))
+    anchor = f"casadi_int {cg_name}_sqp_iterations = 0;\n"
+    if sorted(kinds) != ["converged", "iteration_limit", "small_step"] or len(qp) != 1 or len(convexify) > 1 \
+            or text.count(anchor) != 1:
+        raise SolverError(f"unexpected CasADi output in {path.name}: cannot attach the SQP exit flags")
+
+    def on_break(m):
+        kind = "converged" if "pr_inf" in m["cond"] else "small_step" if "dx_norminf" in m["cond"] else "iteration_limit"
+        return f"{m['indent']}if ({m['cond']}) {{ {exit_var} = {SQP_EXIT[kind]}; break; }}"
+
+    text = _SQP_BREAK.sub(on_break, text)
+    text = _SQP_CONVEXIFY.sub(lambda m: f"{m['indent']}if ({m['call']}) {{ {exit_var} = {SQP_EXIT['convexify']}; "
+                                        f"return 1; }}", text)
+    text = _SQP_QP.sub(lambda m: f"{m['indent']}ret = {m['call']};\n{m['indent']}{flag_var} = ret;\n"
+                                 f"{m['indent']}if (ret == -1000) return -1000;", text)
+    text = text.replace(anchor, anchor + f"/* pacgen: why the last SQP stopped, and the return flag of its last QP */\n"
+                                         f"casadi_int {exit_var} = 0;\ncasadi_int {flag_var} = 0;\n")
+    path.write_text(text)
+

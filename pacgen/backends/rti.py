@@ -369,12 +369,12 @@ def _osqp_sources(out_dir: Path) -> list:
 # ----------------------------------------------------------------------------- files
 
 def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal | None = None,
-             options: RtiOptions | None = None) -> list:
+             options: RtiOptions | dict | None = None) -> list:
     """Write the rti backend's sources into ``out_dir``; returns the written file names."""
     terminal = terminal or design_terminal(problem)
     ocp = OCP(problem, terminal)
     p = problem
-    opts = options if options is not None else RtiOptions.make()
+    opts = options if isinstance(options, RtiOptions) else RtiOptions.make(**(options or {}))
     iterations, startup = int(opts["iterations"]), int(opts["startup_iterations"])
     qp = RtiQP(ocp, prefix, opts["rho_prox"], opts["slack_penalty"], opts["tangent"])
     model = ocp.model
@@ -528,5 +528,6 @@ def _workspace_members(sizes: dict, qp: RtiQP, ocp: OCP, P: str) -> str:
         "    double timing[5];  /* last solve: linearization, matrix update, vector update, OSQP, ADMM iterations */",
         f"    double z_lin[{qp.nz}], y_lin[{qp.m}];  /* this step's linearization point and duals (for the retry) */",
         "    int has_plan, steps_since, iterations, startup_iterations, fresh, relax, admm_budget;",
+        f"    int qp_detail;  /* why the last QP (or step attempt) was not solved: a {P}_DETAIL_* code */",
         f"    {P}_info info;",
     ])

@@ -12,7 +12,7 @@ import sys
 
 from pacgen.errors import PacgenError
 
-COMMANDS = ("problem", "simulate", "design", "build", "validate", "bench", "montecarlo")
+COMMANDS = ("problem", "random_spec", "simulate", "design", "build", "validate", "bench", "montecarlo", "conformance")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -10,6 +10,7 @@ from pathlib import Path
 from pacgen import backends
 from pacgen.cli.build import add_rti_arguments, build_options
 from pacgen.cli.common import add_backend, add_spec
+from pacgen.controllers import status as st
 from pacgen.errors import SpecError
 from pacgen.problem import spec
 
@@ -40,6 +41,10 @@ def cmd_validate(args) -> int:
             print(f"{r.backend}: max |du| = {r.max_abs_du:.3e} (tolerance {r.extra['tolerance_du']:.0e}), "
                   f"closed-loop max |dx| = {r.max_abs_dx_closed_loop:.3e}, {r.steps} steps, "
                   f"statuses {r.statuses}: {'PASS' if r.passed else 'FAIL'}")
+            if r.extra.get("details"):
+                print("  details of the replayed steps: " + ", ".join(
+                    f"{n} x {name} ({st.detail_message(getattr(st, 'DETAIL_' + name))})"
+                    for name, n in r.extra["details"].items()))
             if r.backend == "rti":
                 e = r.extra
                 print(f"  rti ({e['rti_iterations']} QP/step): chance constraints "

@@ -70,6 +70,7 @@ class ReferenceController:
             self.ocp.shifted_guess(self.w_prev, self.prm_prev, prm)
         t0 = time.perf_counter()
         w, cost, code, iters, ret = self._ipopt(self.solver, guess, prm)
+        first_ret = ret  # a failed step reports its first attempt (pacgen.controllers.status)
         if code is None and self.retry is not None:
             w, cost, code, more, ret = self._ipopt(self.retry, guess, prm)
             iters += more
@@ -80,8 +81,10 @@ class ReferenceController:
             code = None if code is None else st.TERMINAL_RELAXED
         elapsed = time.perf_counter() - t0
         if code is None:
-            result = self._fallback(x, st.SOLVER_FAILED, elapsed, iters, prm)
-            result.solver_status = ret
+            detail = st.ipopt_detail(first_ret)
+            result = self._fallback(x, st.SOLVER_FAILED, elapsed, iters, prm,
+                                    detail if detail != st.DETAIL_NONE else st.DETAIL_SOLVER_ERROR)
+            result.solver_status = first_ret
             return result
         self.w_prev, self.prm_prev, self.steps_since = w, prm, 0
         return self._result(w, prm, code, iters, elapsed, cost, ret)
@@ -109,9 +112,10 @@ class ReferenceController:
             plan_u=tr["u"], plan_x=tr["x"],
             plan_Sigma=np.array([unvech_np(s, ne) for s in tr["s"]]),
             plan_Sigma_hat=np.array([unvech_np(s, ne) for s in tr["s_hat"]]),
-            plan_gamma=np.asarray(self.ocp.gamma_traj(prm, w)), solver_status=ret)
+            plan_gamma=np.asarray(self.ocp.gamma_traj(prm, w)), solver_status=ret,
+            detail=st.DETAIL_ITERATION_LIMIT if code == st.ITERATION_LIMIT else st.status_detail(code))
 
-    def _fallback(self, x, reason, elapsed, iters, prm=None) -> SolveResult:
+    def _fallback(self, x, reason, elapsed, iters, prm=None, detail=None) -> SolveResult:
         """A safe input inside U: the shifted previous plan, else the terminal controller clipped;
         after a failed solve (valid inputs ``prm``) projected onto the first-stage rows (pacgen.fallback)."""
         self.steps_since += 1
@@ -128,4 +132,7 @@ class ReferenceController:
             if np.any(projected != u):  # not the plan's input: drop the stale plan (as the C backends)
                 self.w_prev = None
             u = projected
-        return SolveResult(u=u, status=code, iterations=iters, cost=float("nan"), solve_time_s=elapsed)
+        if detail is None:
+            detail = st.status_detail(reason)
+        return SolveResult(u=u, status=code, iterations=iters, cost=float("nan"), solve_time_s=elapsed,
+                           detail=st.DETAIL_SOLVER_ERROR if detail is None else detail)

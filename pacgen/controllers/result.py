@@ -6,6 +6,8 @@ import dataclasses
 
 import numpy as np
 
+from pacgen.controllers import status as st
+
 
 @dataclasses.dataclass
 class SolveResult:
@@ -21,4 +23,10 @@ class SolveResult:
     plan_Sigma: np.ndarray | None = None  # (N+1) x ne x ne, (8d)
     plan_Sigma_hat: np.ndarray | None = None  # (N+1) x ne x ne, (8c)
     plan_gamma: np.ndarray | None = None  # (N+1) x nc, gamma(M-hat_j) of (9)
-    solver_status: str = ""
+    solver_status: str = ""         # the solver's own status text (reference: IPOPT's return_status)
+    detail: int = st.DETAIL_NONE    # why the solver stopped (pacgen.controllers.status.DETAILS), as P_info.detail
+
+    @property
+    def detail_message(self) -> str:
+        """The text of ``detail`` (the C ``P_detail_message``)."""
+        return st.detail_message(self.detail)

@@ -1,0 +1,38 @@
+"""``pacgen random-spec --seed S [--out FILE.toml] [--force]``: one draw of the random problem family.
+
+The family is defined in :mod:`pacgen.problems` (and docs/problems.md). Exit codes: 0 written,
+2 bad input (a negative seed, or FILE exists without --force).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from pacgen.errors import SpecError
+
+
+def register(subparsers):
+    p = subparsers.add_parser("random-spec", help="draw a commented spec from the random problem family "
+                              "(docs/problems.md)")
+    p.add_argument("--seed", type=int, required=True, help="non-negative seed; the same seed gives the same text")
+    p.add_argument("--out", metavar="FILE.toml", help="write the spec here instead of printing it")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
+    p.set_defaults(func=cmd_random_spec)
+
+
+def cmd_random_spec(args) -> int:
+    from pacgen import problems
+
+    if args.seed < 0:
+        raise SpecError("--seed", f"must be a non-negative integer, got {args.seed}")
+    text = problems.draw(args.seed)
+    if args.out is None:
+        sys.stdout.write(text)
+        return 0
+    path = Path(args.out)
+    if path.exists() and not args.force:
+        raise SpecError("--out", f"'{path}' exists; use --force to overwrite it")
+    path.write_text(text)
+    print(f"wrote {path}; check it with: pacgen design {path}")
+    return 0
