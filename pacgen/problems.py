@@ -56,9 +56,10 @@ good fraction of the draws has symmetric or repeated structure):
   (gamma the tightening (9) at the end of the scenario, near the reference, with the largest
   predicted mean: the reference is admissible with the margin) and the path level
   max_k (h_s x_k + gamma_k) - push along the LQR closed loop from x0 (predicted mean and
-  covariance, perception input at 0, over steps + N steps), push U(-0.25, 0.5) times the margin:
-  where the push is positive and the path level wins, the MPC has to bend the LQR path, so a
-  good share of the draws has active chance constraints.
+  covariance, perception input at 0, over steps + N steps; gamma_k the larger tightening of
+  M-hat_(k-1) and M-hat_k, so the level holds for "predicted" and "causal" alike), push
+  U(-0.25, 0.5) times the margin: where the push is positive and the path level wins, the MPC
+  has to bend the LQR path, so a good share of the draws has active chance constraints.
 * W_c, P_c: "auto" where Corollary 3 applies (Luenberger gain and theta_Lambda =
   ||Lambda||_F^2 < 1, so (23b) has a solution); otherwise explicit: W_c U(1.5, 4) S_c and P_c
   1.05 times the DARE solution of (A, B, Q, R) (so (23c) holds with M_c = 0).
@@ -90,6 +91,10 @@ NC_RANGE = (1, 4)
 HORIZON_RANGE = (5, 30)
 RADIUS_RANGE = (0.8, 1.2)
 EPS_RANGE = (0.01, 0.2)
+# Size classes: "full" is the family; "small" the same family with fewer states, environment states
+# and stages and the Kalman gain only for ne = 1 (CI-sized campaigns: small generated code).
+SCALES = {"full": {"nx": NX_RANGE, "ne": NE_RANGE, "horizon": HORIZON_RANGE, "kalman_max_ne": 3},
+          "small": {"nx": (1, 3), "ne": (1, 2), "horizon": (5, 12), "kalman_max_ne": 1}}
 STEPS = 40
 PBH_MIN = 0.05        # PBH margin: uncontrollable-looking unstable modes make LQR and O_inf ill-posed
 SIG = 6               # significant digits of the printed entries
@@ -97,13 +102,16 @@ SIG = 6               # significant digits of the printed entries
 
 # ----------------------------------------------------------------------------- public API
 
-def draw(seed: int) -> str:
+def draw(seed: int, scale: str = "full") -> str:
     """The TOML text of one commented spec of the family, reproducible from ``seed`` alone.
 
     Parameters
     ----------
     seed : int
-        Non-negative seed of ``numpy.random.default_rng``; the spec is named ``rand_<seed>``.
+        Non-negative seed of ``numpy.random.default_rng``; the spec is named ``rand_<seed>``
+        (``rand_small_<seed>`` for the small size class).
+    scale : {"full", "small"}
+        The size class (``SCALES``).
 
     Returns
     -------
@@ -114,20 +122,22 @@ def draw(seed: int) -> str:
     Raises
     ------
     SpecError
-        ``seed`` is not a non-negative integer.
+        ``seed`` is not a non-negative integer, or ``scale`` is unknown.
     """
     _check_seed(seed)
-    return _Drawer(seed).text()
+    if scale not in SCALES:
+        raise SpecError("--scale", f"unknown size class {scale!r}; choose one of {', '.join(SCALES)}")
+    return _Drawer(seed, scale).text()
 
 
-def load(seed: int):
+def load(seed: int, scale: str = "full"):
     """The validated :class:`pacgen.problem.spec.Problem` of :func:`draw` (``seed``)."""
     from pacgen.problem import spec
 
-    return spec.from_dict(tomllib.loads(draw(seed)))
+    return spec.from_dict(tomllib.loads(draw(seed, scale)))
 
 
-def keep(seed: int):
+def keep(seed: int, scale: str = "full"):
     """Whether the draw of ``seed`` is a usable problem: its design exists and IPOPT solves step 0.
 
     The family is meant for campaigns over controllers, which only make sense on problems with a
@@ -145,14 +155,16 @@ def keep(seed: int):
         ``(problem, None)`` when kept, ``(None, reason)`` otherwise. Reasons: ``"spec: <field>"``
         (the draw is not a valid spec: a bug of this module), ``"design: <what>"`` (a
         :class:`DesignError` of :func:`pacgen.design.synthesize`, its message up to the first
-        detail), ``"ipopt step 0: status <code> (<IPOPT return status>)"`` and
-        ``"error: <exception type>"`` for anything else.
+        detail, or the field of a :class:`SpecError` raised there),
+        ``"ipopt step 0: status <code> (<IPOPT return status>)"`` (the first solve fell back) and
+        ``"ipopt step 0: <field or error class>"`` (a pacgen error while building or solving).
+        Any other exception propagates: it is a bug, not a property of the draw.
     """
     from pacgen import design
     from pacgen.controllers.reference import ReferenceController
 
     try:
-        problem = load(seed)
+        problem = load(seed, scale)
     except SpecError as exc:
         return None, f"spec: {exc.field}"
     try:
@@ -291,8 +303,10 @@ def _describe(a, sig=3) -> str:
 class _Drawer:
     """One draw: the numbers (already rounded as printed) and the comments that explain them."""
 
-    def __init__(self, seed: int):
+    def __init__(self, seed: int, scale: str = "full"):
         self.seed = int(seed)
+        self.scale = scale
+        self.sizes = SCALES[scale]
         self.rng = np.random.default_rng(self.seed)
         self.notes = {}
         self._sizes()
@@ -308,15 +322,24 @@ class _Drawer:
         self._offsets()
         self._terminal_weights()
 
+    @property
+    def name(self) -> str:
+        return f"rand_{self.seed}" if self.scale == "full" else f"rand_{self.scale}_{self.seed}"
+
+    @property
+    def scale_flag(self) -> str:
+        return "" if self.scale == "full" else f" --scale {self.scale}"
+
     # ------------------------------------------------------------------ sizes and system (11), (12)
     def _sizes(self):
         g = self.rng
-        self.N = int(g.integers(HORIZON_RANGE[0], HORIZON_RANGE[1] + 1))
-        self.nx = int(g.integers(NX_RANGE[0], NX_RANGE[1] + 1))
+        lo_n, hi_n = self.sizes["horizon"]
+        self.N = int(g.integers(lo_n, hi_n + 1))
+        self.nx = int(g.integers(self.sizes["nx"][0], self.sizes["nx"][1] + 1))
         self.perception = bool(g.random() < 0.5)
         self.n_act = int(g.integers(1, min(self.nx, 2, NU_RANGE[1] - self.perception) + 1))
         self.nu = self.n_act + self.perception
-        self.ne = int(g.integers(NE_RANGE[0], NE_RANGE[1] + 1))
+        self.ne = int(g.integers(self.sizes["ne"][0], self.sizes["ne"][1] + 1))
 
     def _system(self):
         g, nx = self.rng, self.nx
@@ -486,7 +509,7 @@ class _Drawer:
     # ------------------------------------------------------------------ environment (19)
     def _environment(self):
         g, ne = self.rng, self.ne
-        self.kalman = bool(g.random() < 0.3)
+        self.kalman = bool(g.random() < 0.3) and self.ne <= self.sizes["kalman_max_ne"]
         if g.random() < 0.5:
             self.Ae, self.notes["Ae"] = np.eye(ne), "identity (static environment, as in the paper)"
         else:
@@ -659,10 +682,11 @@ class _Drawer:
 
     def _offsets(self):
         """h_b of each chance row: the larger of the reference level h_s r^x + gamma_ref + margin
-        (the reference admissible with that margin) and the path level max_k (h_s x_k + gamma_k)
-        - push, where x_k is the LQR closed loop from x0 and gamma the tightening (9) with the
-        predicted mean and covariance (perception input at its reference 0, its noisiest), over
-        steps + N steps. push = U(-0.25, 0.5) margin: when positive and the path level dominates,
+        (the reference admissible with that margin) and the path level
+        max_k (h_s x_k + max(gamma_(k-1), gamma_k)) - push, where x_k is the LQR closed loop from x0
+        and gamma the tightening (9) with the predicted mean and covariance (perception input at
+        its reference 0, its noisiest), over steps + N steps; the larger of the two tightenings
+        makes the level hold for "predicted" and "causal" alike. push = U(-0.25, 0.5) margin: when positive and the path level dominates,
         the LQR path crosses the row and the MPC has to bend it (an active constraint)."""
         g = self.rng
         nc = len(self.eps)
@@ -671,12 +695,14 @@ class _Drawer:
         xt, mu, S = self.x0 - self.r_x, self.mu0.astype(float), self.Sigma0.astype(float)
         path = np.full(nc, -np.inf)
         mean_max = np.full(nc, -np.inf)
+        gam_prev = None
         for k in range(STEPS + self.N + 1):
             var = np.einsum("ij,jk,ik->i", self.h_e, S, self.h_e)
             gam = self.h_e @ mu + z * np.sqrt(np.clip(var, 0.0, None))
             mean_max = np.maximum(mean_max, self.h_e @ mu)
-            if k >= 1:
-                path = np.maximum(path, self.h_s @ (self.r_x + xt) + gam)
+            if k >= 1:  # x_k is tightened with M-hat_k ("predicted") or M-hat_{k-1} ("causal")
+                path = np.maximum(path, self.h_s @ (self.r_x + xt) + np.maximum(gam, gam_prev))
+            gam_prev = gam
             u = self.r_u + self.K @ xt
             S = self._predict(self.r_x + xt, u, mu, S)
             xt, mu = A_K @ xt, self.Ae @ mu
@@ -685,6 +711,7 @@ class _Drawer:
         h_b = np.maximum(ref, path - self.cc_push)
         self.cc_binding = path - self.cc_push > ref
         self.h_b = np.ceil(h_b * 1e4) / 1e4
+        self.cc_cross = path - self.h_b           # > 0: the LQR path crosses the row
 
     # ------------------------------------------------------------------ W_c, P_c
     def _terminal_weights(self):
@@ -704,27 +731,27 @@ class _Drawer:
             self.notes["W"] = f"Corollary 3 does not apply ({why}): W_c = U(1.5, 4) S_c"
 
     def _level_note(self, i):
-        if not self.cc_binding[i]:
-            return f"reference level (margin {self.cc_margin[i]:.3g}; the LQR path stays inside)"
-        push = float(self.cc_push[i])
-        return f"path level: the LQR path {'crosses it by' if push > 0 else 'stays inside by'} {abs(push):.3g}"
+        level = "path level" if self.cc_binding[i] else f"reference level (margin {self.cc_margin[i]:.3g})"
+        cross = float(self.cc_cross[i])
+        return f"{level}; the LQR path {'crosses it by' if cross > 0 else 'stays inside by'} {abs(cross):.3g}"
 
     # ------------------------------------------------------------------ text
     def text(self) -> str:
         n = self.notes
+        lo, hi = self.sizes["horizon"]
         lam_note = ""
         if self.L is not None:
             lam_note = (f"Lambda = A^e + L C^e: spectral radius {spectral_radius(self.Lam):.3g}, "
                         f"||Lambda||_F^2 = {self.theta:.3g}")
         lines = [
-            f"# pacgen problem spec rand_{self.seed}: drawn by `pacgen random-spec --seed {self.seed}` from the",
+            f"# pacgen problem spec {self.name}: drawn by `pacgen random-spec --seed {self.seed}{self.scale_flag}` from the",
             "# random family of pacgen.problems (docs/problems.md). Every number below comes from",
             f"# numpy.random.default_rng({self.seed}); the comments say what was drawn and from which range.",
             f"# nx = {self.nx}, nu = {self.nu} ({self.n_act} actuating"
             + (", 1 perception" if self.perception else "") + f"), ne = {self.ne}, "
             f"{len(self.eps)} chance constraint(s), N = {self.N}.",
-            f'name = "rand_{self.seed}"',
-            f"horizon = {self.N}                # N of the OCP (8), drawn in 5-30",
+            f'name = "{self.name}"',
+            f"horizon = {self.N}                # N of the OCP (8), drawn in {lo}-{hi}",
             "",
             "[system]                    # x+ = A x + B u (11a), y = E x (11b)",
             f"A = {_mat(self.A)}   # {n['A']}",
@@ -765,10 +792,11 @@ class _Drawer:
             lines.append(f"L = {_mat(self.L)}   # {lam_note}")
         lines.append(f"Sigma_y = {_mat(self.Sigma_y)}   # {n['Sigma_y']}")
         lines.append("")
-        lines.append(f"# chance constraints (4): {self.cc_note}. h_b = max(reference level, path level): the")
-        lines.append("# reference level h_s r^x + tightening (9) at the reference + margin (a U(0.1, 0.3) share of the")
-        lines.append("# row's support on the state box); the path level max_k h_s x_k + tightening along the LQR closed")
-        lines.append("# loop from x0, minus a push U(-0.25, 0.5) x margin (push > 0: the MPC must bend the path).")
+        lines += [f"# chance constraints (4): {self.cc_note}.",
+                  "# h_b = max(reference level, path level). Reference level: h_s r^x + tightening (9) near the",
+                  "# reference + margin (a U(0.1, 0.3) share of the row's support on the state box). Path level:",
+                  "# max_k h_s x_k + tightening along the LQR closed loop from x0, minus a push U(-0.25, 0.5) x",
+                  "# margin (push > 0: the MPC must bend the path)."]
         for i in range(len(self.eps)):
             lines += [
                 "",

@@ -3,17 +3,22 @@
 of tests/c/pgbuild.py and cached closed-loop runs.
 
 tests/c is put on sys.path here, so every test module can `import pgbuild`.
-Equation numbers refer to shared/paper/pac-mpc-stability.md.
+Equation numbers refer to the paper (Bonzanini, Mesbah, Di Cairano, On the Stability Properties of
+Perception-aware Chance-constrained MPC in Uncertain Environments).
 """
 
 from __future__ import annotations
 
 import copy
+import os
 import sys
 import tomllib
 from pathlib import Path
 
-import numpy as np
+# one BLAS thread per process: the suite runs solvers in parallel workers on a 2-core machine
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
 import pytest
 
 from pacgen.analysis.simulate import simulate
@@ -25,7 +30,7 @@ import pgbuild  # noqa: E402
 
 
 def base_dict(name: str = "paper_input") -> dict:
-    """A fresh, mutable TOML dict of a built-in example (the schema of issue 2)."""
+    """A fresh, mutable TOML dict of a built-in example."""
     return copy.deepcopy(tomllib.loads(spec.builtin_text(name)))
 
 

@@ -1,4 +1,4 @@
-"""The generated C API (issue 4), exercised from C programs that see only the public header.
+"""The generated C API, exercised from C programs that see only the public header.
 
 * tests/c/closed_loop.c: 40 closed-loop steps with P_estimate and P_solve, linked against
   lib<prefix>.a, fed the noise draws of pacgen.simulate.Noise, compared with the IPOPT reference.

@@ -1,4 +1,4 @@
-"""`pacgen build` / `pacgen validate` and the generated files (issue 4).
+"""`pacgen build` / `pacgen validate` and the generated files.
 
 Determinism (a second build is byte-identical, and reproduces the committed generated/), the
 CLI summary and error paths, the public header (documented, self-contained, C and C++), the

@@ -3,6 +3,8 @@ a CI-sized slice that fails when a backend falls back where IPOPT solved."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -33,7 +35,7 @@ def _outcome(seed, du, ref_solved, fallback, cost, passed, tol=1e-5):
     return conformance.ProblemOutcome(seed, None, [conformance.BackendOutcome(
         "nlp", seed, len(du) + fallback, ref_solved, fallback, len(du), sum(d <= tol for d in du), du, cost,
         passed, [{"seed": seed, "step": 3, "status": -15, "reason": "the solver failed", "abs_du": 0.1}]
-        if fallback else [], tol)])
+        if fallback else [], tol, details={"INFEASIBLE": fallback} if fallback else {})])
 
 
 def test_summary_against_numpy():
@@ -50,6 +52,7 @@ def test_summary_against_numpy():
     assert b["problems_passed"] == 4
     assert [f["seed"] for f in b["problems_failed"]] == [1, 3, 5]
     assert b["worst"][0]["status"] == -15 and b["worst"][0]["reason"]
+    assert b["fallback_details"] == {"INFEASIBLE": 3}
 
 
 def test_reproduce_commands_name_the_seed_and_backend():
@@ -75,3 +78,30 @@ def test_compile_timeout_stops_the_compiler(tmp_path):
     with pytest.raises(SolverError, match="took longer than 0.5 s"):
         compile_dir(tmp_path, "x", timeout=0.5)
     assert time.perf_counter() - t0 < 20
+
+
+def test_reproduce_commands_of_the_small_class():
+    assert conformance.reproduce(3, "nlp", 15, "small") == [
+        "pacgen random-spec --seed 3 --scale small --out rand_small_3.toml",
+        "pacgen validate rand_small_3.toml --backend nlp --steps 15"]
+
+
+def test_unknown_scale_is_a_spec_error():
+    from pacgen.errors import SpecError
+
+    with pytest.raises(SpecError, match="--scale"):
+        conformance.run(1, scale="huge")
+
+
+def test_ci_slice_no_backend_falls_back_where_ipopt_solved():
+    """12 problems of the small class x 15 steps, both backends (the full campaign, 200 problems of
+    the full class x 40 steps, is benchmarks/conformance.py; its table is in docs/conformance.md)."""
+    result = conformance.run(12, seed=0, steps=15, jobs=2, scale="small")
+    assert result["problems"] == 12
+    for b in result["backends"]:
+        assert b["steps_reference_solved"] > 0
+        assert b["fallback_where_reference_solved"] == 0, (b["backend"], b["worst"])
+        assert b["problems_passed"] == 12, (b["backend"], b["problems_failed"])
+    nlp = next(b for b in result["backends"] if b["backend"] == "nlp")
+    assert nlp["agree_fraction"] >= 0.99, nlp["worst"]
+    json.dumps(result)   # the --json output is plain JSON

@@ -2,7 +2,8 @@
 terminal constraint (8h) in the OCP, Lemma 1 along closed loops, feasibility region (Fig. 2).
 
 Every margin of the certificate is re-checked here independently of pacgen.design's own code.
-Equation numbers refer to shared/paper/pac-mpc-stability.md.
+Equation numbers refer to the paper (On the Stability Properties of Perception-aware
+Chance-constrained MPC in Uncertain Environments).
 """
 
 from __future__ import annotations

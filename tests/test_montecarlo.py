@@ -194,7 +194,7 @@ def test_without_terminal_set_causal_is_consistent_at_every_step_and_predicted_i
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "the issue's `passed` needs every upper bound <= eps, but where a chance constraint binds the causal "
+    "the one-sided `passed` needs every upper bound <= eps, but where a chance constraint binds the causal "
     "tightening is exact: the rate equals eps (step 1: 0.0523 [0.0480, 0.0568] over 10,000 runs), so its "
     "upper bound exceeds eps for any number of runs (docs/benchmarks.md)"))
 def test_causal_tightening_passes_on_the_builtin_example(paper_input_causal, causal_dir):
@@ -332,3 +332,14 @@ def test_after_fallback_counts_the_step_each_fallback_input_decides():
     assert "after_fallback" in s.to_dict(per_step=False)
     none = mc_stats.summarize(violated, 0.05, np.zeros((3, 4), int)).after_fallback
     assert none["steps"] == 0 and none["rate"] == [0.0, 0.0]
+
+
+def test_fallback_details_count_only_fallback_steps():
+    from pacgen.analysis.statistics import fallback_details
+    from pacgen.controllers import status as st
+
+    status = np.array([[0, -15, -5], [1, 0, -15]])
+    detail = np.array([[st.DETAIL_NONE, st.DETAIL_INFEASIBLE, st.DETAIL_ITERATION_LIMIT],
+                       [st.DETAIL_ITERATION_LIMIT, st.DETAIL_NONE, st.DETAIL_INFEASIBLE]])
+    assert fallback_details(status, detail) == {"INFEASIBLE": 2, "ITERATION_LIMIT": 1}
+    assert fallback_details(status, None) == {}

@@ -192,7 +192,7 @@ def test_keep_designs_and_solves_step_0():
 
 
 def test_keep_reports_ipopt_failures():
-    p, reason = problems.keep(30)
+    p, reason = problems.keep(19)
     assert p is None
     assert re.fullmatch(r"ipopt step 0: status -1[0-9] \([A-Za-z_]+\)", reason), reason
 
@@ -220,8 +220,8 @@ def test_design_categories_are_short_and_stable():
 
 
 def test_family_counts_every_draw():
-    kept, discarded = problems.family(2, start_seed=30)
-    assert [s for s, _ in kept] == [31] and list(discarded) == ["ipopt step 0: status -15 (Infeasible_Problem_Detected)"]
+    kept, discarded = problems.family(2, start_seed=18)
+    assert [s for s, _ in kept] == [18] and list(discarded) == ["ipopt step 0: status -15 (Infeasible_Problem_Detected)"]
     assert len(kept) + sum(discarded.values()) == 2
 
 

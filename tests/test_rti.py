@@ -1,4 +1,4 @@
-"""The rti backend (issue 5): `pacgen build/validate --backend rti`, pacgen.load, and the C API checks
+"""The rti backend: `pacgen build/validate --backend rti`, pacgen.load, and the C API checks
 of the nlp backend run for this backend too (no heap allocation in P_solve, bad inputs under
 AddressSanitizer, two controllers in one program) with the programs of tests/c and -DPG_RTI (their
 checks of the rti-only API P_rti_set_iterations, P_rti_timing).

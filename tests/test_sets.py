@@ -1,6 +1,7 @@
 """O_inf of (14) by Gilbert-Tan (pacgen.sets), re-checked independently of its construction.
 
-Equation numbers refer to shared/paper/pac-mpc-stability.md.
+Equation numbers refer to the paper (On the Stability Properties of Perception-aware
+Chance-constrained MPC in Uncertain Environments).
 """
 
 from __future__ import annotations

@@ -201,7 +201,7 @@ def test_export_round_trip(suffix, tmp_path, runs):
 
 
 class Scripted:
-    """A pluggable controller (the interface of issue 2): fixed inputs, ignoring the estimate."""
+    """A pluggable controller: fixed inputs, ignoring the estimate."""
 
     name = "scripted"
 

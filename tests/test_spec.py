@@ -1,4 +1,4 @@
-"""Problem specification (issue 2, item 2) and the restricted expression parser for C^e, D^e (19b)."""
+"""Problem specification and the restricted expression parser for C^e, D^e (19b)."""
 
 from __future__ import annotations
 

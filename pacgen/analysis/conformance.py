@@ -51,6 +51,7 @@ class BackendOutcome:
     tolerance_du: float
     error: str = ""                # build/load failure (the problem then counts as failed)
     why: str = ""                  # what made ``validate`` fail, when it did
+    details: dict = dataclasses.field(default_factory=dict)   # replayed fallback steps by detail name
 
 
 @dataclasses.dataclass
@@ -60,11 +61,12 @@ class ProblemOutcome:
     backends: list = dataclasses.field(default_factory=list)
 
 
-def check_problem(seed: int, steps: int, names: tuple, build_timeout: float | None = None) -> ProblemOutcome:
+def check_problem(seed: int, steps: int, names: tuple, build_timeout: float | None = None,
+                  scale: str = "full") -> ProblemOutcome:
     """Draw problem ``seed``, run the reference closed loop and every backend of ``names`` on it."""
     from pacgen.analysis.validate import reference_runs
 
-    problem, reason = problems.keep(seed)
+    problem, reason = problems.keep(seed, scale)
     if problem is None:
         return ProblemOutcome(seed, reason)
     runs = reference_runs(problem, steps, 1)
@@ -104,7 +106,8 @@ def _check_backend(problem, seed: int, name: str, runs, tmp: Path, build_timeout
                              "reason": r.reason or f"|du| = {r.abs_du:.3g} > {tol:g}", "abs_du": r.abs_du})
     return BackendOutcome(name, seed, steps, ref_solved, fallback, both, agree, du_both,
                           max(report.cost_increase), bool(report.passed), failures, tol,
-                          why="" if report.passed else validate_failure(report))
+                          why="" if report.passed else validate_failure(report),
+                          details=dict(Counter(r.detail for r in report.replay if r.status < 0)))
 
 
 def validate_failure(report) -> str:
@@ -127,15 +130,15 @@ def validate_failure(report) -> str:
 
 
 def _worker(task):
-    seed, steps, names, build_timeout = task
+    seed, steps, names, build_timeout, scale = task
     try:
-        return check_problem(seed, steps, names, build_timeout)
+        return check_problem(seed, steps, names, build_timeout, scale)
     except PacgenError as exc:
         return ProblemOutcome(seed, f"error: {type(exc).__name__}")
 
 
 def _kept_outcomes(count: int, seed: int, steps: int, names: tuple, jobs: int, bar: ProgressBar,
-                   build_timeout: float | None):
+                   build_timeout: float | None, scale: str):
     """The first ``count`` kept problems from ``seed`` on, in seed order, and every discarded draw."""
     kept, discarded, next_seed = [], [], seed
     ctx = multiprocessing.get_context("spawn") if jobs > 1 else None
@@ -144,7 +147,7 @@ def _kept_outcomes(count: int, seed: int, steps: int, names: tuple, jobs: int, b
         while len(kept) < count:
             batch = list(range(next_seed, next_seed + max(jobs, count - len(kept))))
             next_seed = batch[-1] + 1
-            tasks = [(s, steps, names, build_timeout) for s in batch]
+            tasks = [(s, steps, names, build_timeout, scale) for s in batch]
             results = pool.imap(_worker, tasks) if pool else map(_worker, tasks)
             for res in results:
                 if res.discarded is not None:
@@ -182,13 +185,14 @@ def summarize_backend(name: str, outcomes: list) -> dict:
         "max_abs_du_p99": float(np.percentile(du, 99)) if du.size else float("nan"),
         "cost_increase_p95": float(np.percentile(costs, 95)) if costs.size else float("nan"),
         "problems_passed": sum(b.passed for b in mine),
+        "fallback_details": dict(sorted(sum((Counter(b.details) for b in mine), Counter()).items())),
         "problems_failed": [{"seed": b.seed, "why": b.error or b.why} for b in mine if not b.passed],
         "worst": failures[:WORST],
     }
 
 
 def run(count: int, seed: int = 0, steps: int = 40, names=backends.NAMES, jobs: int = 1,
-        progress: bool = False, build_timeout: float | None = None) -> dict:
+        progress: bool = False, build_timeout: float | None = None, scale: str = "full") -> dict:
     """The conformance campaign over ``count`` kept problems of the family.
 
     Parameters
@@ -208,6 +212,8 @@ def run(count: int, seed: int = 0, steps: int = 40, names=backends.NAMES, jobs: 
     build_timeout : float, optional
         Seconds the compiler may take per controller; a longer build fails that problem with the
         reason "build: ... took longer than".
+    scale : {"full", "small"}
+        The family's size class (``pacgen.problems.SCALES``).
 
     Returns
     -------
@@ -223,15 +229,18 @@ def run(count: int, seed: int = 0, steps: int = 40, names=backends.NAMES, jobs: 
                                ("--jobs", jobs, 1)):
         if value < low:
             raise SpecError(option, f"must be >= {low}, got {value}")
+    if scale not in problems.SCALES:
+        raise SpecError("--scale", f"unknown size class {scale!r}; choose one of {', '.join(problems.SCALES)}")
     if build_timeout is not None and not build_timeout > 0:
         raise SpecError("--build-timeout", f"must be a positive number of seconds, got {build_timeout}")
     names = tuple(backends.get(n).name for n in names)
     t0 = time.perf_counter()
     bar = ProgressBar(count, "conformance", unit="problems", enabled=progress)
-    kept, discarded = _kept_outcomes(count, seed, steps, names, jobs, bar, build_timeout)
+    kept, discarded = _kept_outcomes(count, seed, steps, names, jobs, bar, build_timeout, scale)
     return {
         "problems": len(kept),
         "first_seed": seed,
+        "scale": scale,
         "seeds": [o.seed for o in kept],
         "steps": steps,
         "build_timeout_s": build_timeout,
@@ -242,15 +251,17 @@ def run(count: int, seed: int = 0, steps: int = 40, names=backends.NAMES, jobs: 
     }
 
 
-def reproduce(seed: int, backend: str, steps: int) -> list:
+def reproduce(seed: int, backend: str, steps: int, scale: str = "full") -> list:
     """The two commands that reproduce one problem's result for one backend."""
-    return [f"pacgen random-spec --seed {seed} --out rand_{seed}.toml",
-            f"pacgen validate rand_{seed}.toml --backend {backend} --steps {steps}"]
+    name = f"rand_{seed}" if scale == "full" else f"rand_{scale}_{seed}"
+    flag = "" if scale == "full" else f" --scale {scale}"
+    return [f"pacgen random-spec --seed {seed}{flag} --out {name}.toml",
+            f"pacgen validate {name}.toml --backend {backend} --steps {steps}"]
 
 
 def text_report(result: dict) -> str:
     """The campaign as text: one block per backend, its worst steps with the reproducing commands."""
-    lines = [f"conformance: {result['problems']} problems (seeds from {result['first_seed']}), "
+    lines = [f"conformance: {result['problems']} {result['scale']} problems (seeds from {result['first_seed']}), "
              f"{result['steps']} steps each, {result['discarded']} draws discarded"
              + ("" if not result["discard_reasons"] else f": {result['discard_reasons']}")]
     for b in result["backends"]:
@@ -259,11 +270,12 @@ def text_report(result: dict) -> str:
             f"{b['steps_reference_solved']} steps; |du| <= {b['tolerance_du']:g} on {b['agree_steps']} steps "
             f"({100 * b['agree_fraction']:.2f} % of those both solved), p99 |du| {b['max_abs_du_p99']:.2e}; "
             f"closed-loop cost {100 * b['cost_increase_p95']:+.2f} % (p95); validate passes on "
-            f"{b['problems_passed']}/{result['problems']} problems")
+            f"{b['problems_passed']}/{result['problems']} problems"
+            + ("" if not b["fallback_details"] else f"; fallbacks by reason {b['fallback_details']}"))
         for f in b["worst"]:
             du = "" if f["abs_du"] is None else f", |du| = {f['abs_du']:.3g}"
             lines.append(f"    seed {f['seed']} step {f['step']}: status {f['status']}{du}: {f['reason']}")
         for f in b["problems_failed"][:WORST]:
             lines.append(f"    seed {f['seed']} fails validate: {f['why']}")
-            lines.append("      reproduce: " + " && ".join(reproduce(f["seed"], b["backend"], result["steps"])))
+            lines.append("      reproduce: " + " && ".join(reproduce(f["seed"], b["backend"], result["steps"], result["scale"])))
     return "\n".join(lines)

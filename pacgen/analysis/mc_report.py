@@ -45,6 +45,9 @@ def text_report(problem: Problem, s: Summary) -> str:
                  f"({s.fallback_steps} steps), {s.iteration_limit_runs} hit an iteration limit, "
                  f"{s.status_runs.get(st.TERMINAL_RELAXED, 0)} dropped the terminal set at some step; "
                  f"mean closed-loop cost {s.mean_cost:.4f} (sd {s.std_cost:.4f})")
+    if s.fallback_details:
+        lines.append("  fallback steps by the solver's reason: " + ", ".join(
+            f"{n} x {name}" for name, n in sorted(s.fallback_details.items(), key=lambda kv: -kv[1])))
     af = s.after_fallback
     if af.get("steps"):
         lines.append("  after a fallback step, the next step was violated: " + ", ".join(

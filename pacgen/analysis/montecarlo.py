@@ -31,6 +31,7 @@ from pacgen import backends
 from pacgen.analysis.progress import ProgressBar
 from pacgen.analysis.simulate import Noise, simulate
 from pacgen.analysis.statistics import Summary, summarize
+from pacgen.controllers import status as st
 from pacgen.errors import SpecError
 from pacgen.model import Model
 from pacgen.problem.spec import Problem
@@ -65,6 +66,7 @@ class RunData:
     Sigma: np.ndarray       # (steps+1) x ne x ne
     status: np.ndarray      # steps
     iterations: np.ndarray  # steps
+    detail: np.ndarray      # steps: why the solver stopped (pacgen.controllers.status.DETAILS)
     solve_time_s: np.ndarray
 
 
@@ -76,7 +78,8 @@ class PythonLoop:
 
     def run(self, noise: Noise, steps: int) -> RunData:
         tr = simulate(self.problem, self.controller, steps=steps, noise=noise)
-        return RunData(tr.x, tr.u, tr.xe, tr.mu, tr.Sigma, tr.status, tr.iterations, tr.solve_time_s)
+        detail = np.array([getattr(r, "detail", st.DETAIL_NONE) for r in tr.plans], int)
+        return RunData(tr.x, tr.u, tr.xe, tr.mu, tr.Sigma, tr.status, tr.iterations, detail, tr.solve_time_s)
 
 
 class CLoop:
@@ -114,6 +117,7 @@ class CLoop:
         XE = np.empty((steps + 1, p.ne))
         status = np.empty(steps, int)
         iters = np.empty(steps, int)
+        detail = np.empty(steps, int)
         times = np.empty(steps)
         # the environment (19a) does not depend on the control: its whole path up front
         XE[0] = noise.xe0
@@ -137,6 +141,7 @@ class CLoop:
             status[k] = solve(ws, px, pmu, pS, pu)
             get_info(ws, info)
             iters[k] = info.iterations
+            detail[k] = info.detail
             times[k] = info.solve_time_s
             U[k] = u
             xe[:] = XE[k]
@@ -147,7 +152,7 @@ class CLoop:
         X[steps] = x
         MU[steps] = mu
         SIG[steps] = S
-        return RunData(X, U, XE, MU, SIG.reshape(steps + 1, p.ne, p.ne), status, iters, times)
+        return RunData(X, U, XE, MU, SIG.reshape(steps + 1, p.ne, p.ne), status, iters, detail, times)
 
 
 def closed_loop_cost(problem: Problem, model: Model, data: RunData, r_x, r_u, sigma_r) -> float:
@@ -209,6 +214,7 @@ class Worker:
         n = stop - start
         violated = np.empty((n, steps + 1, p.nc), bool)
         status = np.empty((n, steps), np.int8)
+        detail = np.empty((n, steps), np.int8)
         iters = np.empty((n, steps), np.int32)
         cost = np.empty(n)
         kept = {}
@@ -216,11 +222,13 @@ class Worker:
             data = self.loop.run(draw_noise(p, steps, self.seed, i, self.prior), steps)
             violated[j] = (data.x @ p.h_s.T + data.xe @ p.h_e.T) > p.h_b
             status[j] = data.status
+            detail[j] = data.detail
             iters[j] = data.iterations
             cost[j] = closed_loop_cost(p, self.model, data, self.r_x, self.r_u, self.sigma_r)
             if i < self.keep:
                 kept[i] = {"x": data.x, "xe": data.xe, "u": data.u}
-        return {"start": start, "violated": violated, "status": status, "iterations": iters, "cost": cost,
+        return {"start": start, "violated": violated, "status": status, "detail": detail, "iterations": iters,
+                "cost": cost,
                 "kept": kept}
 
 
@@ -295,8 +303,10 @@ def run(problem: Problem, backend: str = "nlp", runs: int = 1000, steps: int | N
     parts.sort(key=lambda d: d["start"])
     violated = np.concatenate([d["violated"] for d in parts])
     status = np.concatenate([d["status"] for d in parts]).astype(int)
+    detail = np.concatenate([d["detail"] for d in parts]).astype(int)
     cost = np.concatenate([d["cost"] for d in parts])
-    summary = summarize(violated, eps, status, cost, backend=backend, wall_s=wall, seed=seed, jobs=jobs)
+    summary = summarize(violated, eps, status, cost, backend=backend, wall_s=wall, seed=seed, jobs=jobs,
+                        detail=detail)
     kept = {}
     for d in parts:
         kept.update(d["kept"])

@@ -51,6 +51,7 @@ class Summary:
     feasible_runs: int          # runs in which every solve succeeded (status >= 0)
     fallback_steps: int
     status_runs: dict           # status code -> number of runs in which it occurred at least once
+    fallback_details: dict      # detail name -> fallback steps (status < 0) the solver gave that reason for
     mean_cost: float            # mean closed-loop cost sum_k l(xi_k, u_k) over runs
     std_cost: float
     wall_s: float
@@ -65,7 +66,7 @@ class Summary:
 
     @property
     def passed(self) -> bool:
-        """Shown within eps: every upper 95% bound of every step >= 1 is <= eps (the issue's check)."""
+        """Shown within eps: every upper 95% bound of every step >= 1 is <= eps (a one-sided proof)."""
         return not self.failing
 
     @property
@@ -112,6 +113,7 @@ class Summary:
             "feasible_runs": self.feasible_runs,
             "terminal_relaxed_runs": self.status_runs.get(st.TERMINAL_RELAXED, 0),
             "status_runs": {str(c): n for c, n in sorted(self.status_runs.items())},
+            "fallback_details": self.fallback_details,
             "mean_cost": self.mean_cost, "std_cost": self.std_cost,
             "passed": self.passed,
             "failing": [{"constraint": c, "step": k, "rate": r, "upper_bound": u} for c, k, r, u in self.failing],
@@ -128,8 +130,10 @@ class Summary:
 
 
 def summarize(violated: np.ndarray, epsilon, status: np.ndarray | None = None, cost: np.ndarray | None = None,
-              backend: str = "", wall_s: float = 0.0, seed: int = 0, jobs: int = 1) -> Summary:
-    """Statistics from per-run data: ``violated`` runs x (steps+1) x nc bool, ``status`` runs x steps."""
+              backend: str = "", wall_s: float = 0.0, seed: int = 0, jobs: int = 1,
+              detail: np.ndarray | None = None) -> Summary:
+    """Statistics from per-run data: ``violated`` runs x (steps+1) x nc bool, ``status`` and ``detail``
+    (the solver's reason, pacgen.controllers.status.DETAILS) runs x steps."""
     violated = np.asarray(violated, bool)
     runs, steps1, nc = violated.shape
     epsilon = np.broadcast_to(np.asarray(epsilon, float), (nc,)).copy()
@@ -148,9 +152,18 @@ def summarize(violated: np.ndarray, epsilon, status: np.ndarray | None = None, c
         feasible_runs=int(np.sum(np.all(status >= 0, axis=1))),
         fallback_steps=int(np.sum(status < 0)),
         status_runs={int(c): int(np.sum(np.any(status == c, axis=1))) for c in np.unique(status)},
+        fallback_details=fallback_details(status, detail),
         mean_cost=float(np.mean(cost)) if runs else float("nan"),
         std_cost=float(np.std(cost)) if runs else float("nan"),
         wall_s=wall_s, seed=seed, jobs=jobs, failing=failing, after_fallback=after_fallback(violated, status))
+
+
+def fallback_details(status: np.ndarray, detail: np.ndarray | None) -> dict:
+    """Fallback steps (status < 0) counted by the solver's reason (detail name); {} without details."""
+    if detail is None:
+        return {}
+    codes = np.asarray(detail)[np.asarray(status) < 0]
+    return {st.detail_name(int(c)): int(np.sum(codes == c)) for c in np.unique(codes)}
 
 
 def after_fallback(violated: np.ndarray, status: np.ndarray) -> dict:

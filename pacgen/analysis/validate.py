@@ -71,7 +71,8 @@ def validate_backend(problem: Problem, controller, runs, tolerance: float | None
                 details[st.detail_name(int(res.detail))] += 1
             step_du = float(np.max(np.abs(res.u - ref.u[k])))
             du = max(du, step_du)
-            replay.append(ReplayStep(k, int(ref.status[k]), int(res.status), step_du, failure_reason(res)))
+            replay.append(ReplayStep(k, int(ref.status[k]), int(res.status), step_du, failure_reason(res),
+                                     st.detail_name(int(res.detail))))
             steps += 1
         own = simulate(problem, controller, steps=ref.u.shape[0], noise=noise)
         dx = max(dx, float(np.max(np.abs(own.x - ref.x))))
@@ -103,6 +104,7 @@ class ReplayStep:
     status: int
     abs_du: float
     reason: str
+    detail: str = "NONE"    # the solver's reason (pacgen.controllers.status detail name)
 
 
 def failure_reason(result) -> str:
@@ -131,7 +133,7 @@ def _tightening_excess(problem: Problem, traj) -> np.ndarray:
 
 
 def rti_criteria(problem: Problem, controller, pairs, du: float, tol: float):
-    """The rti backend's pass rule (issue 5): its own closed loop, from the same noise, satisfies the
+    """The rti backend's pass rule: its own closed loop, from the same noise, satisfies the
     chance constraints (4) like the reference loop (per constraint and seed, no more steps with
     h_s x_k + h_e xe_k > h_b than the reference loop; the largest h_s x_k + gamma(M_k) - h_b of
     both loops, (9) at the true estimate, is reported alongside), ends within 1e-3 of the

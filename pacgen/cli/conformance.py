@@ -13,7 +13,8 @@ def cmd_conformance(args) -> int:
 
     names = backends.select(args.backend)
     result = conformance.run(args.problems, seed=args.seed, steps=args.steps, names=names,
-                             jobs=args.jobs, progress=not args.quiet, build_timeout=args.build_timeout)
+                             jobs=args.jobs, progress=not args.quiet, build_timeout=args.build_timeout,
+                             scale=args.scale)
     if args.json:
         print(json.dumps(result))
     else:
@@ -28,6 +29,8 @@ def register(sub) -> None:
     p.add_argument("--problems", type=int, default=20, help="kept problems of the family (default 20)")
     p.add_argument("--seed", type=int, default=0, help="first seed of the family (default 0)")
     p.add_argument("--steps", type=int, default=40, help="closed-loop steps per problem (default 40)")
+    p.add_argument("--scale", choices=["full", "small"], default="full",
+                   help="size class of the family (docs/problems.md; default full)")
     add_backend(p, "all")
     p.add_argument("--jobs", type=int, default=1, help="worker processes, one problem each (default 1)")
     p.add_argument("--build-timeout", type=float, metavar="S",

@@ -16,6 +16,8 @@ def register(subparsers):
     p = subparsers.add_parser("random-spec", help="draw a commented spec from the random problem family "
                               "(docs/problems.md)")
     p.add_argument("--seed", type=int, required=True, help="non-negative seed; the same seed gives the same text")
+    p.add_argument("--scale", choices=["full", "small"], default="full",
+                   help="size class of the family (docs/problems.md; default full)")
     p.add_argument("--out", metavar="FILE.toml", help="write the spec here instead of printing it")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     p.set_defaults(func=cmd_random_spec)
@@ -26,7 +28,7 @@ def cmd_random_spec(args) -> int:
 
     if args.seed < 0:
         raise SpecError("--seed", f"must be a non-negative integer, got {args.seed}")
-    text = problems.draw(args.seed)
+    text = problems.draw(args.seed, args.scale)
     if args.out is None:
         sys.stdout.write(text)
         return 0

@@ -1,6 +1,7 @@
 """Polytopes and the maximal output admissible set O_inf of (14) (Gilbert-Tan, LPs with HiGHS).
 
-Equations refer to ``shared/paper/pac-mpc-stability.md``.
+Equation numbers refer to the paper (On the Stability Properties of Perception-aware
+Chance-constrained MPC in Uncertain Environments).
 
 Lifted system of (14). The admissible references are the steady states of (11a) inside the
 box ``[reference] x_min..x_max, u_min..u_max``: r = (r^x, r^u) with A r^x + B r^u = r^x. Their

@@ -2,7 +2,8 @@
 used as Z_f in (8h), Corollary 3 synthesis of (rho, W_c, M_c, P_c) from (23a)-(23c), and the
 numerical certificate printed by ``pacgen design``.
 
-Equations refer to ``shared/paper/pac-mpc-stability.md``. Choices the paper leaves open, or where
+Equation numbers refer to the paper (On the Stability Properties of Perception-aware
+Chance-constrained MPC in Uncertain Environments). Choices the paper leaves open, or where
 its statements only hold with care, are documented at the function that makes them:
 
 * Z_f(M^e) = O_inf(gamma(M^e)) (Corollary 3). Every quantity "over Z_f" (theta_Lambda, (23a)) is

@@ -1,8 +1,8 @@
 """The problem specification: one frozen ``Problem`` built from TOML or Python and checked once.
 
 Everything downstream (model, design, OCP, code generation, validation) reads
-this object and never re-validates it. Equations refer to
-``shared/paper/pac-mpc-stability.md``.
+this object and never re-validates it. Equation numbers refer to the paper (On the Stability
+Properties of Perception-aware Chance-constrained MPC in Uncertain Environments).
 """
 
 from __future__ import annotations
