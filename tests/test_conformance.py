@@ -105,3 +105,21 @@ def test_ci_slice_no_backend_falls_back_where_ipopt_solved():
     nlp = next(b for b in result["backends"] if b["backend"] == "nlp")
     assert nlp["agree_fraction"] >= 0.99, nlp["worst"]
     json.dumps(result)   # the --json output is plain JSON
+
+
+def test_a_build_failure_is_a_failed_problem_with_its_reason(monkeypatch):
+    """A backend that cannot be built counts against the backend, with the compiler's reason."""
+    from pacgen import backends
+    from pacgen.errors import SolverError
+
+    def broken(*a, **k):
+        raise SolverError("compiling x took longer than 1 s (stopped)")
+
+    monkeypatch.setattr(backends, "build", broken)
+    out = conformance.check_problem(1, 3, ("nlp",), scale="small")
+    (b,) = out.backends
+    assert out.discarded is None and not b.passed and b.error
+    assert b.fallback_where_reference_solved == b.reference_solved == 3
+    assert b.failures[0]["reason"].startswith("build: compiling x took longer")
+    s = conformance.summarize_backend("nlp", [out])
+    assert s["problems_failed"] == [{"seed": 1, "why": "compiling x took longer than 1 s (stopped)"}]

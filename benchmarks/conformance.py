@@ -1,0 +1,65 @@
+"""The conformance campaign of docs/conformance.md: both backends against IPOPT on the random family.
+
+    python benchmarks/conformance.py --problems 200 --seed 0 --jobs 2 [--build-timeout 600]
+    python benchmarks/conformance.py --problems 100 --seed 10000 --jobs 2
+
+writes ``benchmarks/results/conformance_<scale>_<seed>_<problems>.json`` (the ``pacgen conformance
+--json`` output plus the command, date and machine) and prints the markdown table row of each
+backend for docs/conformance.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import platform
+import sys
+from pathlib import Path
+
+from pacgen.analysis import conformance
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def table(result: dict) -> str:
+    """The markdown rows of docs/conformance.md for one campaign."""
+    rows = ["| backend | fallbacks where IPOPT solved | agree (|du| <= tol, both solved) | p99 |du| "
+            "| cost increase p95 | validate passes | fallbacks by reason |",
+            "|---|---|---|---|---|---|---|"]
+    for b in result["backends"]:
+        share = 100 * b["fallback_where_reference_solved"] / max(1, b["steps_reference_solved"])
+        rows.append(f"| {b['backend']} | {b['fallback_where_reference_solved']} of {b['steps_reference_solved']} "
+                    f"({share:.2f} %) | {100 * b['agree_fraction']:.2f} % (tol {b['tolerance_du']:g}) "
+                    f"| {b['max_abs_du_p99']:.2e} | {100 * b['cost_increase_p95']:+.2f} % "
+                    f"| {b['problems_passed']}/{result['problems']} | {b['fallback_details'] or '-'} |")
+    return "\n".join(rows)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--problems", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--steps", type=int, default=40)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--scale", choices=["full", "small"], default="full")
+    ap.add_argument("--build-timeout", type=float, default=None)
+    args = ap.parse_args(argv)
+    started = datetime.datetime.now(datetime.UTC)
+    result = conformance.run(args.problems, seed=args.seed, steps=args.steps, jobs=args.jobs,
+                             progress=True, build_timeout=args.build_timeout, scale=args.scale)
+    result["command"] = "python " + " ".join([Path(sys.argv[0]).name, *(argv or sys.argv[1:])])
+    result["started_utc"] = started.isoformat(timespec="seconds")
+    result["machine"] = {"platform": platform.platform(), "python": platform.python_version()}
+    RESULTS.mkdir(exist_ok=True)
+    out = RESULTS / f"conformance_{args.scale}_{args.seed}_{args.problems}.json"
+    out.write_text(json.dumps(result, indent=1) + "\n")
+    print(conformance.text_report(result))
+    print()
+    print(table(result))
+    print(f"\nwritten {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
