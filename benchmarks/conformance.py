@@ -44,14 +44,17 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--scale", choices=["full", "small"], default="full")
     ap.add_argument("--build-timeout", type=float, default=None)
+    ap.add_argument("--log", help="JSON lines of the outcomes as they arrive (default next to the result)")
     args = ap.parse_args(argv)
+    RESULTS.mkdir(exist_ok=True)
+    log = args.log or RESULTS / f"conformance_{args.scale}_{args.seed}_{args.problems}.jsonl"
     started = datetime.datetime.now(datetime.UTC)
     result = conformance.run(args.problems, seed=args.seed, steps=args.steps, jobs=args.jobs,
-                             progress=True, build_timeout=args.build_timeout, scale=args.scale)
+                             progress=True, build_timeout=args.build_timeout, scale=args.scale,
+                             log=log)
     result["command"] = "python " + " ".join([Path(sys.argv[0]).name, *(argv or sys.argv[1:])])
     result["started_utc"] = started.isoformat(timespec="seconds")
     result["machine"] = {"platform": platform.platform(), "python": platform.python_version()}
-    RESULTS.mkdir(exist_ok=True)
     out = RESULTS / f"conformance_{args.scale}_{args.seed}_{args.problems}.json"
     out.write_text(json.dumps(result, indent=1) + "\n")
     print(conformance.text_report(result))

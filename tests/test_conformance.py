@@ -123,3 +123,11 @@ def test_a_build_failure_is_a_failed_problem_with_its_reason(monkeypatch):
     assert b.failures[0]["reason"].startswith("build: compiling x took longer")
     s = conformance.summarize_backend("nlp", [out])
     assert s["problems_failed"] == [{"seed": 1, "why": "compiling x took longer than 1 s (stopped)"}]
+
+
+def test_log_keeps_every_outcome_as_it_arrives(tmp_path):
+    log = tmp_path / "c.jsonl"
+    result = conformance.run(1, seed=0, steps=2, names=("rti",), scale="small", log=log)
+    rows = [json.loads(line) for line in log.read_text().splitlines()]
+    assert [r["seed"] for r in rows if r["discarded"] is None] == result["seeds"]
+    assert rows[-1]["backends"][0]["backend"] == "rti"

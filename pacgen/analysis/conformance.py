@@ -18,6 +18,7 @@ and keeps the worst steps with their reason and the two commands that reproduce 
 from __future__ import annotations
 
 import dataclasses
+import json
 import multiprocessing
 import tempfile
 import time
@@ -138,8 +139,9 @@ def _worker(task):
 
 
 def _kept_outcomes(count: int, seed: int, steps: int, names: tuple, jobs: int, bar: ProgressBar,
-                   build_timeout: float | None, scale: str):
-    """The first ``count`` kept problems from ``seed`` on, in seed order, and every discarded draw."""
+                   build_timeout: float | None, scale: str, log: Path | None = None):
+    """The first ``count`` kept problems from ``seed`` on, in seed order, and every discarded draw;
+    each outcome is appended to ``log`` (JSON lines) as soon as it is known."""
     kept, discarded, next_seed = [], [], seed
     ctx = multiprocessing.get_context("spawn") if jobs > 1 else None
     pool = ctx.Pool(jobs) if ctx else None
@@ -148,13 +150,20 @@ def _kept_outcomes(count: int, seed: int, steps: int, names: tuple, jobs: int, b
             batch = list(range(next_seed, next_seed + max(jobs, count - len(kept))))
             next_seed = batch[-1] + 1
             tasks = [(s, steps, names, build_timeout, scale) for s in batch]
-            results = pool.imap(_worker, tasks) if pool else map(_worker, tasks)
+            results = pool.imap_unordered(_worker, tasks) if pool else map(_worker, tasks)
+            arrived = []
             for res in results:
+                arrived.append(res)
+                if log is not None:
+                    with open(log, "a") as f:
+                        f.write(json.dumps(dataclasses.asdict(res)) + "\n")
+                if res.discarded is None and bar.done < count:
+                    bar.update(1)
+            for res in sorted(arrived, key=lambda r: r.seed):   # the first kept seeds, whatever the order
                 if res.discarded is not None:
                     discarded.append(res)
                 elif len(kept) < count:
                     kept.append(res)
-                    bar.update(1)
             if next_seed - seed > 20 * count + 100:
                 raise SpecError("--problems", f"only {len(kept)} of {next_seed - seed} draws were kept; "
                                 f"discard reasons: {dict(Counter(d.discarded for d in discarded))}")
@@ -192,7 +201,8 @@ def summarize_backend(name: str, outcomes: list) -> dict:
 
 
 def run(count: int, seed: int = 0, steps: int = 40, names=backends.NAMES, jobs: int = 1,
-        progress: bool = False, build_timeout: float | None = None, scale: str = "full") -> dict:
+        progress: bool = False, build_timeout: float | None = None, scale: str = "full",
+        log: str | Path | None = None) -> dict:
     """The conformance campaign over ``count`` kept problems of the family.
 
     Parameters
@@ -214,6 +224,9 @@ def run(count: int, seed: int = 0, steps: int = 40, names=backends.NAMES, jobs: 
         reason "build: ... took longer than".
     scale : {"full", "small"}
         The family's size class (``pacgen.problems.SCALES``).
+    log : path-like, optional
+        Append each problem's outcome to this file (JSON lines) as it arrives, so a long campaign
+        that is stopped keeps what it measured.
 
     Returns
     -------
@@ -236,7 +249,8 @@ def run(count: int, seed: int = 0, steps: int = 40, names=backends.NAMES, jobs: 
     names = tuple(backends.get(n).name for n in names)
     t0 = time.perf_counter()
     bar = ProgressBar(count, "conformance", unit="problems", enabled=progress)
-    kept, discarded = _kept_outcomes(count, seed, steps, names, jobs, bar, build_timeout, scale)
+    kept, discarded = _kept_outcomes(count, seed, steps, names, jobs, bar, build_timeout, scale,
+                                     Path(log) if log is not None else None)
     return {
         "problems": len(kept),
         "first_seed": seed,

@@ -14,7 +14,7 @@ def cmd_conformance(args) -> int:
     names = backends.select(args.backend)
     result = conformance.run(args.problems, seed=args.seed, steps=args.steps, names=names,
                              jobs=args.jobs, progress=not args.quiet, build_timeout=args.build_timeout,
-                             scale=args.scale)
+                             scale=args.scale, log=args.log)
     if args.json:
         print(json.dumps(result))
     else:
@@ -35,6 +35,7 @@ def register(sub) -> None:
     p.add_argument("--jobs", type=int, default=1, help="worker processes, one problem each (default 1)")
     p.add_argument("--build-timeout", type=float, metavar="S",
                    help="seconds the compiler may take per controller; longer fails that problem (default none)")
+    p.add_argument("--log", metavar="FILE.jsonl", help="append each problem's outcome to FILE as it arrives")
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_conformance)
