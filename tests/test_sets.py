@@ -1,8 +1,5 @@
-"""O_inf of (14) by Gilbert-Tan (pacgen.sets), re-checked independently of its construction.
-
-Equation numbers refer to the paper (On the Stability Properties of Perception-aware
-Chance-constrained MPC in Uncertain Environments).
-"""
+"""O_inf of (14) by Gilbert-Tan (pacgen.design.sets), re-checked independently of its construction
+(equation numbers: the paper's)."""
 
 from __future__ import annotations
 
