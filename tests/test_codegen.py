@@ -88,6 +88,34 @@ def test_build_cli_summary_deterministic_and_matches_generated(built_input, tmp_
     assert not stale, f"generated/paper_input_nlp/ differs from `pacgen build` in {stale}: {STALE_HINT}"
 
 
+TEMPLATES = Path(codegen.__file__).resolve().parent / "templates"
+_C_SIGNATURE = re.compile(r"^(?:static|API)\b[^=(]*?(\w+)\(")
+
+
+def c_functions(text: str) -> set:
+    """The names of the functions a C template defines (a declaration, `...);`, is not counted)."""
+    return {m.group(1) for line in text.splitlines()
+            if (m := _C_SIGNATURE.match(line)) and not line.rstrip().endswith(");")}
+
+
+def test_backend_glues_share_one_core():
+    """glue_core.c holds what every backend's glue shares (call, init, set_reference, the fallback's
+    callers, the solve prologue): no backend template defines one of its functions again, each
+    defines every hook it declares, and fallback.c gets no C text from Python."""
+    core = (TEMPLATES / "glue_core.c").read_text()
+    shared = c_functions(core) | c_functions((TEMPLATES / "fallback.c").read_text())
+    hooks = re.findall(r"^static void (backend_\w+)\([^)]*\);$", core, re.M)
+    assert {"call", "compute_sigma_ref", "_workspace_size", "_init", "_set_reference", "finish", "solve_begin",
+            "fallback"} <= shared
+    assert hooks, "glue_core.c declares no backend hook"
+    for name in ("nlp_glue.c", "rti_glue.c"):
+        defined = c_functions((TEMPLATES / name).read_text())
+        assert not shared & defined, f"{name} defines again what glue_core.c holds: {sorted(shared & defined)}"
+        assert set(hooks) <= defined, f"{name} does not define the hooks {sorted(set(hooks) - defined)}"
+    fields = {m.group(1) for m in re.finditer(r"\$\{(\w+)\}", (TEMPLATES / "fallback.c").read_text())}
+    assert fields == {"P", "m1", "project_sweeps", "project_step_tol"}, fields
+
+
 def test_generated_text_has_no_timestamps_and_exact_floats(built_input):
     p = pgbuild.problem("paper_input")
     for name, data in source_files(built_input.directory).items():

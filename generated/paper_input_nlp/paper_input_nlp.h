@@ -74,7 +74,6 @@ typedef struct paper_input_nlp_workspace {
     double *res[10];
     long long iw[805];
     double w[6851];  /* CasADi work (double) */
-    double buf[904];  /* double copies of a CasADi call's arguments and results */
     double z[70], z0[70], lam_x[70], grad[70], grad_f[70];  /* decision vector, multipliers */
     double g[91], lam_g[91];
     double p[14];  /* OCP parameters (8i) */

@@ -25,6 +25,7 @@ from pacgen.controllers import status as st
 from pacgen.design import Terminal
 from pacgen.errors import SolverError, SpecError
 from pacgen.model import Model
+from pacgen.ocp import OCP
 from pacgen.problem.scenario import Noise, sqrt_psd
 from pacgen.problem.spec import NAME_RE, Problem
 from pacgen.version import __version__
@@ -52,8 +53,10 @@ def render(template: str, **values) -> str:
 
 
 def glue_source(template: str, values: dict) -> str:
-    """A backend's glue followed by the API functions every backend shares (api_common.c)."""
-    return render(template, **values) + "\n" + render("api_common.c", **values)
+    """A backend's glue ``<prefix>.c``: the part every backend shares (glue_core.c, with the
+    fallback of fallback.c), the backend's part ``template``, which defines the hooks glue_core.c
+    declares, and the API functions every backend shares (api_common.c)."""
+    return "\n".join(render(name, **values) for name in ("glue_core.c", template, "api_common.c"))
 
 
 def runtime_header() -> Path:
@@ -111,11 +114,54 @@ def _doubling_sigma(model: Model, name: str) -> tuple:
     return r_x, r_u, mu, H
 
 
-def fallback_source(stage1: ca.Function, prefix: str, call_stage1: str, lost_plan: str = "") -> str:
-    """The glue's fallback and its projection (templates/fallback.c, pacgen.fallback); ``lost_plan``:
-    statements run when the plan is too old to shift."""
+def fallback_source(stage1: ca.Function, prefix: str) -> str:
+    """The glue's fallback and its projection (templates/fallback.c, pacgen.fallback)."""
     return render("fallback.c", P=prefix, m1=stage1.size1_out(0), project_sweeps=fallback.SWEEPS,
-                  project_step_tol="%.17g" % fallback.STEP_TOL, call_stage1=call_stage1, lost_plan=lost_plan)
+                  project_step_tol="%.17g" % fallback.STEP_TOL)
+
+
+@dataclasses.dataclass(frozen=True)
+class FallbackRules:
+    """What the fallback of a backend's glue does where the backends differ.
+
+    keep_expired_plan: a plan too old to shift (N fallbacks in a row) stays for the next solve's
+        guess (else it is dropped, and the next solve starts from the terminal controller's rollout).
+    null_input_uses_x: the fallback after a NULL mu_e or Sigma_e starts the terminal controller
+        from x when x is given and finite (else always from r^x).
+    """
+
+    keep_expired_plan: bool
+    null_input_uses_x: bool
+
+
+def glue_values(problem: Problem, terminal: Terminal, ocp: OCP, prefix: str, funcs: dict, io_functions: tuple,
+                real: str, rules: FallbackRules) -> dict:
+    """The values of the templates every backend's glue shares (glue_core.c, fallback.c, api_common.c).
+
+    Parameters
+    ----------
+    problem, terminal, ocp, prefix
+        The problem, its terminal ingredients, the OCP (8) of the build and the C prefix.
+    funcs : dict
+        The CasADi functions of the build by C name; they include "sigma_ref", "guess", "stage1"
+        and "sensing".
+    io_functions : tuple of str
+        The keys of ``funcs`` that the glue calls through ``call`` (they get an IO_<name> table).
+    real : {"double", "float"}
+        casadi_real of the generated functions.
+    rules : FallbackRules
+        Where the backend's fallback differs from the others'.
+    """
+    p, sens = problem, funcs["sensing"]
+    return dict(ns=ocp.ns, nw=ocp.nw, ng=int(ocp.g_sym.shape[0]), np=ocp.np_, nt=ocp.n_terminal, stage=ocp.stage,
+                K_f=fmt(terminal.K_f), F_f=fmt(terminal.F_f), A=fmt(p.A), B=fmt(p.B),
+                u_min=fmt(p.u_min), u_max=fmt(p.u_max), r_x=fmt(p.r_x), r_u=fmt(p.r_u),
+                sigma_r_uses_mu=int(ocp.model.sensing_uses_xe), real=real, real_is_double=int(real == "double"),
+                keep_expired_plan=int(rules.keep_expired_plan), null_input_uses_x=int(rules.null_input_uses_x),
+                io_sizes=io_sizes({k: funcs[k] for k in io_functions}),
+                fallback=fallback_source(funcs["stage1"], prefix), status_cases=status_cases(),
+                sensing_sz_arg=max(1, sens.sz_arg()), sensing_sz_res=max(1, sens.sz_res()),
+                sensing_sz_iw=max(1, sens.sz_iw()), sensing_sz_w=max(1, sens.sz_w()))
 
 
 @dataclasses.dataclass

@@ -20,19 +20,18 @@ from scipy.sparse.csgraph import connected_components
 
 from pacgen.backends.common import (
     GEN_SILENCE,
+    FallbackRules,
     check_sigma_ref,
     common_values,
     conversion_buffer,
-    fallback_source,
     fmt,
     glue_source,
-    io_sizes,
+    glue_values,
     main_values,
     problem_json,
     render,
     runtime_header,
     sigma_ref_function,
-    status_cases,
 )
 from pacgen.controllers import fallback
 from pacgen.design import Terminal
@@ -67,6 +66,14 @@ CONVEXIFY_MARGIN = 1e-7     # smallest eigenvalue (pivot) the convexified Hessia
 FLOAT_SQP = {"tol_pr": 1e-5, "tol_du": 1e-5, "min_step_size": 1e-7,
              "qpsol_options": {**SQP_OPTIONS["qpsol_options"], "constr_viol_tol": 1e-6, "dual_inf_tol": 1e-6}}
 TOLERANCES = {"double": {"primal": 1e-7, "kkt": 1e-6}, "float": {"primal": 1e-4, "kkt": 1e-3}}
+
+# The CasADi functions the glue calls through `call` (templates/glue_core.c); the estimator and the
+# sensing model are called by api_common.c directly.
+IO_FUNCTIONS = ("nlp", "kkt", "guess", "sigma_ref", "stage1")
+# As the reference controller (pacgen.controllers.reference): a plan too old to shift stays for the
+# next solve's first guess, and the fallback without a plan is the terminal controller from x when
+# x is finite, also after a NULL mu_e or Sigma_e.
+FALLBACK_RULES = FallbackRules(keep_expired_plan=True, null_input_uses_x=True)
 
 
 # ----------------------------------------------------------------------------- CasADi functions
@@ -210,7 +217,6 @@ def workspace_members(sizes: dict, ocp: OCP, P: str, real: str = "double") -> st
         f"    double *res[{sizes['res']}];",
         f"    long long iw[{sizes['iw']}];",
         f"    {real} w[{sizes['w']}];  /* CasADi work ({real}) */",
-        f"    {real} buf[{sizes['buf']}];  /* {real} copies of a CasADi call's arguments and results */",
         f"    double z[{ocp.nw}], z0[{ocp.nw}], lam_x[{ocp.nw}], grad[{ocp.nw}], grad_f[{ocp.nw}];  /* decision vector, multipliers */",
         f"    double g[{ng}], lam_g[{ng}];",
         f"    double p[{ocp.np_}];  /* OCP parameters (8i) */",
@@ -221,6 +227,8 @@ def workspace_members(sizes: dict, ocp: OCP, P: str, real: str = "double") -> st
         "    int has_plan, steps_since, sqp_ret;",
         f"    {P}_info info;",
     ]
+    if real != "double":   # the glue's `call` passes double arrays to double functions as they are
+        lines.insert(4, f"    {real} buf[{sizes['buf']}];  /* {real} copies of a CasADi call's arguments and results */")
     return "\n".join(lines)
 
 
@@ -259,8 +267,7 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal | 
     _patch_sqp_exit(out_dir / f"{cg_name}.c", cg_name)
     sizes = {k: max(1, max(int(getattr(f, f"sz_{k}")()) for f in funcs.values()))
              for k in ("arg", "res", "iw", "w")}
-    sizes["buf"] = conversion_buffer(funcs)
-    sens = funcs["sensing"]
+    sizes["buf"] = conversion_buffer({k: funcs[k] for k in IO_FUNCTIONS})
     p = problem
     values = common_values(problem, prefix, "nlp")
     values.update(
@@ -271,19 +278,10 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal | 
                         f"#define {prefix}_NG {ocp.g_sym.shape[0]}   /* NLP constraints */\n",
         workspace_members=workspace_members(sizes, ocp, prefix, real))
     files = {f"{prefix}.h": render("header.h", **values)}
-    glue = dict(values, ns=ocp.ns, nw=ocp.nw, ng=ocp.g_sym.shape[0], np=ocp.np_,
+    glue = dict(values, **glue_values(p, terminal, ocp, prefix, funcs, IO_FUNCTIONS, real, FALLBACK_RULES),
                 lbw=fmt(ocp.lbw), ubw=fmt(ocp.ubw), lbg=fmt(ocp.lbg), ubg=fmt(ocp.ubg),
-                ubg_relaxed=fmt(ocp.ubg_relaxed), nt=ocp.n_terminal,
-                K_f=fmt(terminal.K_f), F_f=fmt(terminal.F_f), A=fmt(p.A), B=fmt(p.B),
-                u_min=fmt(p.u_min), u_max=fmt(p.u_max), r_x=fmt(p.r_x), r_u=fmt(p.r_u),
-                sigma_r_uses_mu=int(ocp.model.sensing_uses_xe), status_cases=status_cases(),
-                sensing_sz_arg=max(1, sens.sz_arg()), sensing_sz_res=max(1, sens.sz_res()),
-                sensing_sz_iw=max(1, sens.sz_iw()), sensing_sz_w=max(1, sens.sz_w()),
-                real=real, io_sizes=io_sizes({k: funcs[k] for k in ("nlp", "kkt", "guess", "sigma_ref", "stage1")}),
-                fallback=fallback_source(funcs["stage1"], prefix, f"call({prefix}_cs_stage1, IO_stage1, ws)"),
-                primal_tol="%g" % TOLERANCES[real]["primal"],
-                **{f"sqp_exit_{k}": v for k, v in SQP_EXIT.items()},
-                kkt_tol="%g" % TOLERANCES[real]["kkt"])
+                ubg_relaxed=fmt(ocp.ubg_relaxed), primal_tol="%g" % TOLERANCES[real]["primal"],
+                kkt_tol="%g" % TOLERANCES[real]["kkt"], **{f"sqp_exit_{k}": v for k, v in SQP_EXIT.items()})
     files[f"{prefix}.c"] = glue_source("nlp_glue.c", glue)
     build_vals = dict(values, own_sources=f"{prefix}.c", gen_sources=f"{cg_name}.c",
                       generated_list=f"{cg_name}.c", gen_silence=" ".join(GEN_SILENCE),

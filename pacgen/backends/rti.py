@@ -43,6 +43,12 @@ from pacgen.problem.spec import Problem
 
 OSQP_INFTY = 1e30   # OSQP's infinity: bounds are clipped to +-1e30, never inf in C
 
+# The CasADi functions the glue calls through `call` (templates/glue_core.c): in double, as they are.
+IO_FUNCTIONS = ("qpdata", "guess", "cost", "term", "sigma_ref", "stage1")
+# A plan too old to shift is dropped (the next solve linearizes at the terminal controller's rollout),
+# and the fallback after a NULL x, mu_e or Sigma_e is the terminal controller from r^x.
+FALLBACK_RULES = cg.FallbackRules(keep_expired_plan=False, null_input_uses_x=False)
+
 # Defaults, chosen by measurement (docs/rti.md); `RtiOptions.make(...)` overrides them for one build.
 DEFAULTS = {
     "iterations": 1,            # RTI iterations (QPs) per sampling time
@@ -417,22 +423,14 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal | 
     var_idx = np.array(qp.var_idx, dtype=int)
     if qp.ng != ocp.g_sym.shape[0]:  # the glue drops (8h) by its rows' position: the NLP's last rows
         raise SolverError("RTI QP rows do not match the NLP constraints")
-    glue = dict(values, ns=ocp.ns, nw=qp.nw, nz=qp.nz, nsl=qp.nsl, ng=qp.ng, nt=ocp.n_terminal, m=qp.m, np=ocp.np_, nav=max(1, nav), nav_real=nav,
-                stage=ocp.stage, nnz_a=qp.nnzA,
+    glue = dict(values, **cg.glue_values(p, terminal, ocp, prefix, funcs, IO_FUNCTIONS, "double", FALLBACK_RULES),
+                nz=qp.nz, nsl=qp.nsl, m=qp.m, nav=max(1, nav), nav_real=nav,
                 A_var_idx=_ifmt(var_idx), dual_src=_ifmt(qp.dual_shift),
-                lb_bounds=cg.fmt(qp.lb_bounds), ub_bounds=cg.fmt(qp.ub_bounds),
-                lbw=cg.fmt(ocp.lbw), ubw=cg.fmt(ocp.ubw), term_h=cg.fmt(terminal.h),
-                K_f=cg.fmt(terminal.K_f), F_f=cg.fmt(terminal.F_f), A=cg.fmt(p.A), B=cg.fmt(p.B),
-                u_min=cg.fmt(p.u_min), u_max=cg.fmt(p.u_max), r_x=cg.fmt(p.r_x), r_u=cg.fmt(p.r_u),
-                sigma_r_uses_mu=int(model.sensing_uses_xe), status_cases=cg.status_cases(),
-                fallback=cg.fallback_source(funcs["stage1"], prefix, f"call({prefix}_cs_stage1, ws)",
-                                            lost_plan="        ws->has_plan = 0;\n"),
+                lb_bounds=cg.fmt(qp.lb_bounds), ub_bounds=cg.fmt(qp.ub_bounds), term_h=cg.fmt(terminal.h),
                 iterations=iterations, startup_iterations=startup,
                 max_iter_startup=int(opts["max_iter"]), max_iter_rti=int(opts["rti_max_iter"]),
                 first_pass=int(opts["rti_first_pass"]), step_budget=int(opts["rti_step_budget"]),
-                first_attempt_budget=int(opts["rti_first_attempt_budget"]), accept_prim_res="%.17g" % float(opts["rti_accept_prim_res"]), check_termination=int(opts["check_termination"]),
-                sensing_sz_arg=max(1, sensing.sz_arg()), sensing_sz_res=max(1, sensing.sz_res()),
-                sensing_sz_iw=max(1, sensing.sz_iw()), sensing_sz_w=max(1, sensing.sz_w()))
+                first_attempt_budget=int(opts["rti_first_attempt_budget"]), accept_prim_res="%.17g" % float(opts["rti_accept_prim_res"]), check_termination=int(opts["check_termination"]))
     files[f"{prefix}.c"] = cg.glue_source("rti_glue.c", glue)
     gen_sources = [f"{cg_name}.c"] + _osqp_sources(out_dir)
     include = "-Iosqp -Iosqp/inc/public -Iosqp/inc/private"

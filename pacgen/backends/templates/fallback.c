@@ -18,7 +18,7 @@ static int project_first_stage(${P}_workspace *ws, double *u) {
     ws->arg[1] = ws->p;
     ws->res[0] = G;
     ws->res[1] = h;
-    if (${call_stage1}) return 0;
+    if (call(${P}_cs_stage1, IO_stage1, ws)) return 0;
     pgrt_project(u, G, h, M1, NU, PROJECT_SWEEPS, PROJECT_STEP_TOL, lam, nrm);
     if (!pgrt_all_finite(u, NU)) pgrt_copy(u_f, u, NU); /* overflow (a state near DBL_MAX) */
     pgrt_clip(u, u_min, u_max, NU);
@@ -48,7 +48,8 @@ static int fallback(${P}_workspace *ws, const double *x, int reason, double *u) 
     int code = reason;
     ws->steps_since += 1;
     if (!fallback_input(ws, x, ws->steps_since, u)) {
-${lost_plan}        code = reason + ${P}_TERMINAL_OFFSET;
+        if (!keep_expired_plan) ws->has_plan = 0;
+        code = reason + ${P}_TERMINAL_OFFSET;
     }
     /* a projected input is not the plan's: the stale plan is dropped, so the next solve starts from
      * the terminal controller's rollout and the next fallback is the terminal controller */
