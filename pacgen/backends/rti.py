@@ -54,9 +54,9 @@ DEFAULTS = {
     "iterations": 1,            # RTI iterations (QPs) per sampling time
     "startup_iterations": 30,   # QPs of the first solve after init / set_reference
     "rho_prox": 0.3,            # proximal (Levenberg) weight rho_prox of the QP Hessian
-    "rti_max_iter": 100,        # ADMM iteration cap of a QP at a warm-started RTI step (bounds the step time)
-    "rti_step_budget": 100,     # ADMM iterations one RTI step may spend per QP across all its attempts
-    "rti_first_attempt_budget": 60,  # of which the first attempt (with (8h)) may use this many
+    "rti_max_iter": 400,        # ADMM iteration cap of a QP at a warm-started RTI step (bounds the step time)
+    "rti_step_budget": 400,     # ADMM iterations one RTI step may spend per QP across all its attempts
+    "rti_first_attempt_budget": 250,  # of which the first attempt (with (8h)) may use this many
     "rti_accept_prim_res": 1e-4,  # a QP stopped by its cap is used when its primal residual is below this
     "rti_first_pass": 5,        # ADMM iterations of the first pass (termination tested every iteration)
     "tangent": "point",         # where the sqrt of (9) is linearized: "point" z_bar, "boundary" (RtiQP._tangent_rows)
