@@ -210,7 +210,7 @@ def test_two_backends_and_two_rti_controllers_in_one_program(tmp_path_factory, t
     assert np.max(np.abs(ua - ub)) < 1e-4               # rti start-up converges to the NLP solution
 
 
-@pytest.mark.parametrize("key, value", [("rti_step_budget", 90), ("rti_first_attempt_budget", 50),
+@pytest.mark.parametrize("key, value", [("rti_step_budget", 300), ("rti_first_attempt_budget", 50),
                                         ("rti_max_iter", 80), ("rti_first_pass", 3), ("rho_prox", 0.5)])
 def test_every_budget_option_changes_the_generated_sources(tmp_path, paper_input, key, value):
     """An option that did not reach the generated C would be a silent no-op."""
