@@ -113,7 +113,7 @@ def test_backend_glues_share_one_core():
         assert not shared & defined, f"{name} defines again what glue_core.c holds: {sorted(shared & defined)}"
         assert set(hooks) <= defined, f"{name} does not define the hooks {sorted(set(hooks) - defined)}"
     fields = {m.group(1) for m in re.finditer(r"\$\{(\w+)\}", (TEMPLATES / "fallback.c").read_text())}
-    assert fields == {"P", "m1", "project_sweeps", "project_step_tol"}, fields
+    assert fields == {"prefix", "m1", "project_sweeps", "project_step_tol"}, fields
 
 
 def test_generated_text_has_no_timestamps_and_exact_floats(built_input):

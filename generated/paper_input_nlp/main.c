@@ -13,7 +13,7 @@
 #define NU paper_input_nlp_NU
 #define NE paper_input_nlp_NE
 #define NY paper_input_nlp_NYE
-#define NZ 2
+#define NZETA 2
 #define NPSI 2
 
 static const double A[NX * NX] = {1, 1, 0, 1};
@@ -22,8 +22,8 @@ static const double Ae[NE * NE] = {1, 0, 0, 1};
 static const double Be[NE * NPSI] = {0, 0, 0, 0};
 static const double mu_psi[NPSI] = {0, 0};
 static const double sqrt_Sigma_psi[NPSI * NPSI] = {1, 0, 0, 1};
-static const double mu_zeta[NZ] = {0, 0};
-static const double sqrt_Sigma_zeta[NZ * NZ] = {1, 0, 0, 1};
+static const double mu_zeta[NZETA] = {0, 0};
+static const double sqrt_Sigma_zeta[NZETA * NZETA] = {1, 0, 0, 1};
 
 /* xorshift64* uniform generator and Box-Muller normals: deterministic, no library state. */
 static unsigned long long rng_state = 0x9E3779B97F4A7C15ULL;
@@ -51,7 +51,7 @@ int main(void) {
     double mu[NE] = {3.2000000000000002, 4};
     double Sigma[NE * NE] = {4, 0, 0, 4};
     double xe[NE] = {3, 3.5};
-    double u[NU], y[NY], C[NY * NE], D[NY * NZ], zeta[NZ], psi[NPSI], xn[NX], xen[NE];
+    double u[NU], y[NY], C[NY * NE], D[NY * NZETA], zeta[NZETA], psi[NPSI], xn[NX], xen[NE];
     paper_input_nlp_info info;
     int k, i, j, status;
     if (paper_input_nlp_init(&ws) != paper_input_nlp_OK) return 1;
@@ -65,11 +65,11 @@ int main(void) {
         printf(" %d  # %s, %.1f us\n", status, paper_input_nlp_status_message(status), 1e6 * info.solve_time_s);
         /* environment measurement (19b) with the true xe, then the estimator (20) */
         paper_input_nlp_sensing(x, u, xe, C, D);
-        gaussian(mu_zeta, sqrt_Sigma_zeta, NZ, zeta);
+        gaussian(mu_zeta, sqrt_Sigma_zeta, NZETA, zeta);
         for (i = 0; i < NY; ++i) {
             y[i] = 0.0;
             for (j = 0; j < NE; ++j) y[i] += C[i * NE + j] * xe[j];
-            for (j = 0; j < NZ; ++j) y[i] += D[i * NZ + j] * zeta[j];
+            for (j = 0; j < NZETA; ++j) y[i] += D[i * NZETA + j] * zeta[j];
         }
         if (paper_input_nlp_estimate(&ws, x, u, y, mu, Sigma) != paper_input_nlp_OK) return 1;
         /* plant (11a) and environment (19a) */

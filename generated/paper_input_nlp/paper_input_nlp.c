@@ -27,7 +27,7 @@ int paper_input_nlp_cs_sigma_ref(const casadi_real **arg, casadi_real **res, cas
 int paper_input_nlp_cs_sensing(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 int paper_input_nlp_cs_stage1(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 
-enum { NX = paper_input_nlp_NX, NU = paper_input_nlp_NU, NE = paper_input_nlp_NE, NYE = paper_input_nlp_NYE, N = paper_input_nlp_N, NZ = 2,
+enum { NX = paper_input_nlp_NX, NU = paper_input_nlp_NU, NE = paper_input_nlp_NE, NYE = paper_input_nlp_NYE, N = paper_input_nlp_N, NZETA = 2,
        NS = 3, NW = 70, NG = 91, NP = 14, NT = 21, STAGE = 7 };
 
 /* Problem data, printed with %.17g. */
@@ -472,7 +472,7 @@ API int paper_input_nlp_sensing(const double x[paper_input_nlp_NX], const double
     casadi_real *res[2];
     casadi_int iw[1];
     casadi_real w[6];
-    casadi_real xr[NX], ur[NU], xer[NE], Cc[NYE * NE], Dc[NYE * NZ];
+    casadi_real xr[NX], ur[NU], xer[NE], Cc[NYE * NE], Dc[NYE * NZETA];
     int i, j;
     if (!x || !u || !xe || !C || !D) return paper_input_nlp_NULL_POINTER;
     to_real(x, xr, NX);
@@ -486,7 +486,7 @@ API int paper_input_nlp_sensing(const double x[paper_input_nlp_NX], const double
     if (paper_input_nlp_cs_sensing(arg, res, iw, w, 0)) return paper_input_nlp_SOLVER_FAILED;
     for (i = 0; i < NYE; ++i) { /* CasADi is column-major */
         for (j = 0; j < NE; ++j) C[i * NE + j] = (double)Cc[j * NYE + i];
-        for (j = 0; j < NZ; ++j) D[i * NZ + j] = (double)Dc[j * NYE + i];
+        for (j = 0; j < NZETA; ++j) D[i * NZETA + j] = (double)Dc[j * NYE + i];
     }
     return paper_input_nlp_OK;
 }

@@ -116,7 +116,7 @@ def _doubling_sigma(model: Model, name: str) -> tuple:
 
 def fallback_source(stage1: ca.Function, prefix: str) -> str:
     """The glue's fallback and its projection (templates/fallback.c, pacgen.fallback)."""
-    return render("fallback.c", P=prefix, m1=stage1.size1_out(0), project_sweeps=fallback.SWEEPS,
+    return render("fallback.c", prefix=prefix, m1=stage1.size1_out(0), project_sweeps=fallback.SWEEPS,
                   project_step_tol="%.17g" % fallback.STEP_TOL)
 
 
@@ -210,7 +210,7 @@ def detail_defines(prefix: str) -> str:
 
 def common_values(problem: Problem, prefix: str, backend: str) -> dict:
     p = problem
-    return dict(prefix=prefix, P=prefix, name=p.name, version=__version__, backend=backend,
+    return dict(prefix=prefix, name=p.name, version=__version__, backend=backend,
                 nx=p.nx, nu=p.nu, ne=p.ne, nye=p.nye, N=p.horizon, nc=p.nc, nzeta=p.nzeta, npsi=p.npsi,
                 detail_defines=detail_defines(prefix), detail_cases=detail_cases())
 

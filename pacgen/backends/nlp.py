@@ -209,7 +209,7 @@ def casadi_functions(ocp: OCP, prefix: str, real: str = "double", overrides: dic
 # ----------------------------------------------------------------------------- files
 
 
-def workspace_members(sizes: dict, ocp: OCP, P: str, real: str = "double") -> str:
+def workspace_members(sizes: dict, ocp: OCP, prefix: str, real: str = "double") -> str:
     p = ocp.problem
     ng = ocp.g_sym.shape[0]
     lines = [
@@ -225,7 +225,7 @@ def workspace_members(sizes: dict, ocp: OCP, P: str, real: str = "double") -> st
         "    double f;",
         f"    double r_x[{p.nx}], r_u[{p.nu}], sigma_r[{p.ne * p.ne}];",
         "    int has_plan, steps_since, sqp_ret;",
-        f"    {P}_info info;",
+        f"    {prefix}_info info;",
     ]
     if real != "double":   # the glue's `call` passes double arrays to double functions as they are
         lines.insert(4, f"    {real} buf[{sizes['buf']}];  /* {real} copies of a CasADi call's arguments and results */")

@@ -166,7 +166,7 @@ class RtiQP:
         f = ocp.f_sym + self.slack_penalty * ca.sum1(sl) if nsl else ocp.f_sym
         H = ca.hessian(f, z)[0]
         if ca.depends_on(H, ca.vertcat(z, prm)):
-            raise SolverError("the cost is not quadratic with a constant Hessian: the rti backend needs (21)-(22)")
+            raise SpecError("cost", "the cost is not quadratic with a constant Hessian: the rti backend needs (21)-(22)")
         Hn = sp.csc_matrix(np.array(ca.evalf(H)))
         Pm = sp.triu(Hn + self.rho_prox * sp.eye(self.nz), format="csc")
         Pm.sort_indices()
@@ -465,16 +465,16 @@ def _ifmt(a) -> str:
     return ", ".join(str(int(v)) for v in a) if a.size else "0"
 
 
-def _backend_defines(P: str, qp: RtiQP, iterations: int, startup: int, opts: RtiOptions) -> str:
+def _backend_defines(prefix: str, qp: RtiQP, iterations: int, startup: int, opts: RtiOptions) -> str:
     s = {k: opts[k] for k in OSQP_SETTINGS}
     soft = (f" * The rows of (9) and (8h) are softened with slacks s >= 0 and the exact penalty {qp.slack_penalty:g} sum(s);\n"
-            f" * a step whose slacks exceed 1e-6 returns {P}_ITERATION_LIMIT.\n") if qp.nsl else ""
-    return f"""#define {P}_NW {qp.nw}   /* decision vector of (8) */
-#define {P}_NQP_VARS {qp.nz}   /* QP variables: the decision vector and {qp.nsl} slacks of (9)/(8h) */
-#define {P}_NQP_ROWS {qp.m}   /* QP constraint rows: {qp.ng} linearized constraints + {qp.nz} bounds */
-#define {P}_RTI_ITERATIONS {iterations}   /* default QPs per sampling time */
-#define {P}_RTI_STARTUP_ITERATIONS {startup}   /* default QPs of the first solve after init/set_reference */
-/* After a lost plan (N failed steps in a row) a step runs {P}_RTI_ITERATIONS QPs from the terminal
+            f" * a step whose slacks exceed 1e-6 returns {prefix}_ITERATION_LIMIT.\n") if qp.nsl else ""
+    return f"""#define {prefix}_NW {qp.nw}   /* decision vector of (8) */
+#define {prefix}_NQP_VARS {qp.nz}   /* QP variables: the decision vector and {qp.nsl} slacks of (9)/(8h) */
+#define {prefix}_NQP_ROWS {qp.m}   /* QP constraint rows: {qp.ng} linearized constraints + {qp.nz} bounds */
+#define {prefix}_RTI_ITERATIONS {iterations}   /* default QPs per sampling time */
+#define {prefix}_RTI_STARTUP_ITERATIONS {startup}   /* default QPs of the first solve after init/set_reference */
+/* After a lost plan (N failed steps in a row) a step runs {prefix}_RTI_ITERATIONS QPs from the terminal
  * controller's rollout instead, so that its time stays bounded. */
 /* RTI QP (docs/rti.md): proximal weight rho_prox = {float(opts['rho_prox']):g} on ||z - z_bar||^2.
  * OSQP {_osqp_version()} settings, chosen by measurement (docs/rti.md): rho = {s['rho']:g} (fixed,
@@ -485,20 +485,20 @@ def _backend_defines(P: str, qp: RtiQP, iterations: int, startup: int, opts: Rti
  * this bounds the step time. Termination tested after every iteration for the first {int(opts['rti_first_pass'])} ADMM
  * iterations of an RTI QP, then every {s['check_termination']}; check_dualgap = 0, scaling = {s['scaling']}
  * (no re-equilibration at each matrix update), warm start from the shifted previous primal/dual.
-{soft} * Statuses of the rti backend: {P}_OK when every QP of the step was solved to these tolerances (the
+{soft} * Statuses of the rti backend: {prefix}_OK when every QP of the step was solved to these tolerances (the
  * plan is then one real-time iteration of (8), which converges over the sampling times, not necessarily
- * its exact solution); {P}_ITERATION_LIMIT when a QP stopped at its cap with a primal residual below
- * {float(opts['rti_accept_prim_res']):g} (plan used); {P}_SOLVER_FAILED when a QP was infeasible or did not
+ * its exact solution); {prefix}_ITERATION_LIMIT when a QP stopped at its cap with a primal residual below
+ * {float(opts['rti_accept_prim_res']):g} (plan used); {prefix}_SOLVER_FAILED when a QP was infeasible or did not
  * converge (e.g. a linearization of the tightening (9) that is infeasible although (8) is feasible,
  * docs/rti.md), with the fallback input of the table below. */
-struct {P}_workspace;
-/* Set the QPs per sampling time (>= 1) and at start-up (>= 1) for this workspace. Returns {P}_OK,
- * {P}_NULL_POINTER or {P}_SOLVER_FAILED (invalid counts, nothing changed). */
-int {P}_rti_set_iterations(struct {P}_workspace *ws, int iterations, int startup_iterations);
-/* Timing of the last {P}_solve, seconds, measured inside C: t[0] linearization (shift, re-simulation,
+struct {prefix}_workspace;
+/* Set the QPs per sampling time (>= 1) and at start-up (>= 1) for this workspace. Returns {prefix}_OK,
+ * {prefix}_NULL_POINTER or {prefix}_SOLVER_FAILED (invalid counts, nothing changed). */
+int {prefix}_rti_set_iterations(struct {prefix}_workspace *ws, int iterations, int startup_iterations);
+/* Timing of the last {prefix}_solve, seconds, measured inside C: t[0] linearization (shift, re-simulation,
  * qpdata), t[1] matrix update (A values and KKT refactorization), t[2] vector update and warm start,
  * t[3] OSQP iterations; t[4] ADMM iterations summed over the QPs of the step. */
-void {P}_rti_timing(const struct {P}_workspace *ws, double t[5]);
+void {prefix}_rti_timing(const struct {prefix}_workspace *ws, double t[5]);
 """
 
 
@@ -508,7 +508,7 @@ def _osqp_version() -> str:
     return osqp.__version__
 
 
-def _workspace_members(sizes: dict, qp: RtiQP, ocp: OCP, P: str) -> str:
+def _workspace_members(sizes: dict, qp: RtiQP, ocp: OCP, prefix: str) -> str:
     p = ocp.problem
     nav = max(1, len(qp.var_idx))
     return "\n".join([
@@ -526,6 +526,6 @@ def _workspace_members(sizes: dict, qp: RtiQP, ocp: OCP, P: str) -> str:
         "    double timing[5];  /* last solve: linearization, matrix update, vector update, OSQP, ADMM iterations */",
         f"    double z_lin[{qp.nz}], y_lin[{qp.m}];  /* this step's linearization point and duals (for the retry) */",
         "    int has_plan, steps_since, iterations, startup_iterations, fresh, relax, admm_budget;",
-        f"    int qp_detail;  /* why the last QP (or step attempt) was not solved: a {P}_DETAIL_* code */",
-        f"    {P}_info info;",
+        f"    int qp_detail;  /* why the last QP (or step attempt) was not solved: a {prefix}_DETAIL_* code */",
+        f"    {prefix}_info info;",
     ])

@@ -8,14 +8,14 @@ static void to_real(const double *src, casadi_real *dst, int n) {
     for (i = 0; i < n; ++i) dst[i] = (casadi_real)src[i];
 }
 
-API int ${P}_estimate(${P}_workspace *ws, const double x[${P}_NX], const double u[${P}_NU],
-                      const double y_e[${P}_NYE], double mu_e[${P}_NE], double Sigma_e[${P}_NE * ${P}_NE]) {
+API int ${prefix}_estimate(${prefix}_workspace *ws, const double x[${prefix}_NX], const double u[${prefix}_NU],
+                      const double y_e[${prefix}_NYE], double mu_e[${prefix}_NE], double Sigma_e[${prefix}_NE * ${prefix}_NE]) {
     casadi_real xr[NX], ur[NU], yr[NYE], mur[NE], Sr[NE * NE], mu_n[NE], S_n[NE * NE];
     const casadi_real *arg[sizeof ws->arg / sizeof ws->arg[0]];
     casadi_real *res[sizeof ws->res / sizeof ws->res[0]];
     int reason, i, j;
-    if (!ws || !x || !u || !y_e || !mu_e || !Sigma_e) return ${P}_NULL_POINTER;
-    if (!pgrt_all_finite(u, NU) || !pgrt_all_finite(y_e, NYE)) return ${P}_NONFINITE_INPUT;
+    if (!ws || !x || !u || !y_e || !mu_e || !Sigma_e) return ${prefix}_NULL_POINTER;
+    if (!pgrt_all_finite(u, NU) || !pgrt_all_finite(y_e, NYE)) return ${prefix}_NONFINITE_INPUT;
     reason = pgrt_check_inputs(x, NX, mu_e, NE, Sigma_e);
     if (reason) return reason;
     to_real(x, xr, NX);
@@ -30,29 +30,29 @@ API int ${P}_estimate(${P}_workspace *ws, const double x[${P}_NX], const double 
     arg[4] = Sr;
     res[0] = mu_n;
     res[1] = S_n;
-    if (${prefix}_cs_estimator(arg, res, ws->iw, ws->w, 0)) return ${P}_SOLVER_FAILED;
+    if (${prefix}_cs_estimator(arg, res, ws->iw, ws->w, 0)) return ${prefix}_SOLVER_FAILED;
     for (i = 0; i < NE; ++i) {
-        if (!isfinite(mu_n[i])) return ${P}_NONFINITE_INPUT;
+        if (!isfinite(mu_n[i])) return ${prefix}_NONFINITE_INPUT;
         for (j = 0; j < NE; ++j) {
-            if (!isfinite(S_n[i * NE + j])) return ${P}_NONFINITE_INPUT;
+            if (!isfinite(S_n[i * NE + j])) return ${prefix}_NONFINITE_INPUT;
         }
     }
     for (i = 0; i < NE; ++i) {
         mu_e[i] = (double)mu_n[i];
         for (j = 0; j < NE; ++j) Sigma_e[i * NE + j] = 0.5 * ((double)S_n[i * NE + j] + (double)S_n[j * NE + i]);
     }
-    return ${P}_OK;
+    return ${prefix}_OK;
 }
 
-API int ${P}_sensing(const double x[${P}_NX], const double u[${P}_NU], const double xe[${P}_NE],
-                     double C[${P}_NYE * ${P}_NE], double D[${P}_NYE * ${nzeta}]) {
+API int ${prefix}_sensing(const double x[${prefix}_NX], const double u[${prefix}_NU], const double xe[${prefix}_NE],
+                     double C[${prefix}_NYE * ${prefix}_NE], double D[${prefix}_NYE * ${nzeta}]) {
     const casadi_real *arg[${sensing_sz_arg}];
     casadi_real *res[${sensing_sz_res}];
     casadi_int iw[${sensing_sz_iw}];
     casadi_real w[${sensing_sz_w}];
-    casadi_real xr[NX], ur[NU], xer[NE], Cc[NYE * NE], Dc[NYE * NZ];
+    casadi_real xr[NX], ur[NU], xer[NE], Cc[NYE * NE], Dc[NYE * NZETA];
     int i, j;
-    if (!x || !u || !xe || !C || !D) return ${P}_NULL_POINTER;
+    if (!x || !u || !xe || !C || !D) return ${prefix}_NULL_POINTER;
     to_real(x, xr, NX);
     to_real(u, ur, NU);
     to_real(xe, xer, NE);
@@ -61,26 +61,26 @@ API int ${P}_sensing(const double x[${P}_NX], const double u[${P}_NU], const dou
     arg[2] = xer;
     res[0] = Cc;
     res[1] = Dc;
-    if (${prefix}_cs_sensing(arg, res, iw, w, 0)) return ${P}_SOLVER_FAILED;
+    if (${prefix}_cs_sensing(arg, res, iw, w, 0)) return ${prefix}_SOLVER_FAILED;
     for (i = 0; i < NYE; ++i) { /* CasADi is column-major */
         for (j = 0; j < NE; ++j) C[i * NE + j] = (double)Cc[j * NYE + i];
-        for (j = 0; j < NZ; ++j) D[i * NZ + j] = (double)Dc[j * NYE + i];
+        for (j = 0; j < NZETA; ++j) D[i * NZETA + j] = (double)Dc[j * NYE + i];
     }
-    return ${P}_OK;
+    return ${prefix}_OK;
 }
 
-API void ${P}_get_info(const ${P}_workspace *ws, ${P}_info *info) {
+API void ${prefix}_get_info(const ${prefix}_workspace *ws, ${prefix}_info *info) {
     if (ws && info) *info = ws->info;
 }
 
-API const char *${P}_status_message(int status) {
+API const char *${prefix}_status_message(int status) {
     switch (status) {
 ${status_cases}
     default: return "unknown status";
     }
 }
 
-API const char *${P}_detail_message(int detail) {
+API const char *${prefix}_detail_message(int detail) {
     switch (detail) {
 ${detail_cases}
     default: return "unknown detail";

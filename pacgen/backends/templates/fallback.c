@@ -8,7 +8,7 @@
 #define PROJECT_STEP_TOL ${project_step_tol}
 
 /* Returns 1 when the projection moved the input, else 0. */
-static int project_first_stage(${P}_workspace *ws, double *u) {
+static int project_first_stage(${prefix}_workspace *ws, double *u) {
     double G[M1 > 0 ? M1 * NU : 1], h[M1 > 0 ? M1 : 1], lam[M1 > 0 ? M1 : 1], nrm[M1 > 0 ? M1 : 1];
     double u_f[NU];
     int i, moved = 0;
@@ -18,7 +18,7 @@ static int project_first_stage(${P}_workspace *ws, double *u) {
     ws->arg[1] = ws->p;
     ws->res[0] = G;
     ws->res[1] = h;
-    if (call(${P}_cs_stage1, IO_stage1, ws)) return 0;
+    if (call(${prefix}_cs_stage1, IO_stage1, ws)) return 0;
     pgrt_project(u, G, h, M1, NU, PROJECT_SWEEPS, PROJECT_STEP_TOL, lam, nrm);
     if (!pgrt_all_finite(u, NU)) pgrt_copy(u_f, u, NU); /* overflow (a state near DBL_MAX) */
     pgrt_clip(u, u_min, u_max, NU);
@@ -31,7 +31,7 @@ static int project_first_stage(${P}_workspace *ws, double *u) {
 /* The input a fallback applies `age` steps after the last plan: that plan's input, else the
  * terminal controller from x (from r^x when x is missing or not finite), clipped to the input
  * bounds. Returns 1 when it is the plan's input. */
-static int fallback_input(${P}_workspace *ws, const double *x, int age, double *u) {
+static int fallback_input(${prefix}_workspace *ws, const double *x, int age, double *u) {
     if (ws->has_plan && age < N) {
         pgrt_copy(ws->useq + age * NU, u, NU);
         pgrt_clip(u, u_min, u_max, NU);
@@ -44,15 +44,15 @@ static int fallback_input(${P}_workspace *ws, const double *x, int age, double *
 
 /* A safe input after an error: the shifted previous plan, else the clipped terminal controller;
  * after a failed solve, projected onto the first-stage rows. */
-static int fallback(${P}_workspace *ws, const double *x, int reason, double *u) {
+static int fallback(${prefix}_workspace *ws, const double *x, int reason, double *u) {
     int code = reason;
     ws->steps_since += 1;
     if (!fallback_input(ws, x, ws->steps_since, u)) {
         if (!keep_expired_plan) ws->has_plan = 0;
-        code = reason + ${P}_TERMINAL_OFFSET;
+        code = reason + ${prefix}_TERMINAL_OFFSET;
     }
     /* a projected input is not the plan's: the stale plan is dropped, so the next solve starts from
      * the terminal controller's rollout and the next fallback is the terminal controller */
-    if (reason == ${P}_SOLVER_FAILED && project_first_stage(ws, u)) ws->has_plan = 0;
+    if (reason == ${prefix}_SOLVER_FAILED && project_first_stage(ws, u)) ws->has_plan = 0;
     return code;
 }

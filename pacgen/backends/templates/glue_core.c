@@ -27,7 +27,7 @@ int ${prefix}_cs_sigma_ref(const casadi_real **arg, casadi_real **res, casadi_in
 int ${prefix}_cs_sensing(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 int ${prefix}_cs_stage1(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 
-enum { NX = ${P}_NX, NU = ${P}_NU, NE = ${P}_NE, NYE = ${P}_NYE, N = ${P}_N, NZ = ${nzeta},
+enum { NX = ${prefix}_NX, NU = ${prefix}_NU, NE = ${prefix}_NE, NYE = ${prefix}_NYE, N = ${prefix}_N, NZETA = ${nzeta},
        NS = ${ns}, NW = ${nw}, NG = ${ng}, NP = ${np}, NT = ${nt}, STAGE = ${stage} };
 
 /* Problem data, printed with %.17g. */
@@ -48,9 +48,9 @@ static const int null_input_uses_x = ${null_input_uses_x};
 
 /* Hooks, defined by the backend's part: its own state at init, when set_reference forgets the plan,
  * and at the start of every solve (before the input checks). */
-static void backend_init(${P}_workspace *ws);
-static void backend_forget_plan(${P}_workspace *ws);
-static void backend_solve_begin(${P}_workspace *ws);
+static void backend_init(${prefix}_workspace *ws);
+static void backend_forget_plan(${prefix}_workspace *ws);
+static void backend_solve_begin(${prefix}_workspace *ws);
 
 typedef int (*cs_function)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *, int);
 
@@ -60,7 +60,7 @@ ${io_sizes}
 /* Call a CasADi function on the double arrays in ws->arg / ws->res. In double precision they are
  * passed as they are (io unused); in float (`pacgen build --float`) they are copied to and from
  * casadi_real in ws->buf, with the sizes io of the function (an IO_<name> table). */
-static int call(cs_function f, const int *io, ${P}_workspace *ws) {
+static int call(cs_function f, const int *io, ${prefix}_workspace *ws) {
 #if CASADI_REAL_IS_DOUBLE
     (void)io;
     return f(ws->arg, ws->res, ws->iw, ws->w, 0);
@@ -90,7 +90,7 @@ static int call(cs_function f, const int *io, ${P}_workspace *ws) {
 #endif
 }
 
-static void compute_sigma_ref(${P}_workspace *ws, const double *mu) {
+static void compute_sigma_ref(${prefix}_workspace *ws, const double *mu) {
     ws->arg[0] = ws->r_x;
     ws->arg[1] = ws->r_u;
     ws->arg[2] = mu;
@@ -98,15 +98,15 @@ static void compute_sigma_ref(${P}_workspace *ws, const double *mu) {
     call(${prefix}_cs_sigma_ref, IO_sigma_ref, ws);
 }
 
-API unsigned long ${P}_workspace_size(void) { return (unsigned long)sizeof(${P}_workspace); }
+API unsigned long ${prefix}_workspace_size(void) { return (unsigned long)sizeof(${prefix}_workspace); }
 
-API int ${P}_init(${P}_workspace *ws) {
+API int ${prefix}_init(${prefix}_workspace *ws) {
     double mu0[NE] = {0};
-    if (!ws) return ${P}_NULL_POINTER;
+    if (!ws) return ${prefix}_NULL_POINTER;
     ws->has_plan = 0;
     ws->steps_since = 0;
-    ws->info.status = ${P}_OK;
-    ws->info.detail = ${P}_DETAIL_NONE;
+    ws->info.status = ${prefix}_OK;
+    ws->info.detail = ${prefix}_DETAIL_NONE;
     ws->info.iterations = 0;
     ws->info.cost = NAN;
     ws->info.solve_time_s = 0.0;
@@ -114,24 +114,24 @@ API int ${P}_init(${P}_workspace *ws) {
     pgrt_copy(r_x_default, ws->r_x, NX);
     pgrt_copy(r_u_default, ws->r_u, NU);
     compute_sigma_ref(ws, mu0);
-    return ${P}_OK;
+    return ${prefix}_OK;
 }
 
-API int ${P}_set_reference(${P}_workspace *ws, const double r_x[${P}_NX], const double r_u[${P}_NU]) {
+API int ${prefix}_set_reference(${prefix}_workspace *ws, const double r_x[${prefix}_NX], const double r_u[${prefix}_NU]) {
     double mu0[NE] = {0};
-    if (!ws || !r_x || !r_u) return ${P}_NULL_POINTER;
-    if (!pgrt_all_finite(r_x, NX) || !pgrt_all_finite(r_u, NU)) return ${P}_NONFINITE_INPUT;
+    if (!ws || !r_x || !r_u) return ${prefix}_NULL_POINTER;
+    if (!pgrt_all_finite(r_x, NX) || !pgrt_all_finite(r_u, NU)) return ${prefix}_NONFINITE_INPUT;
     pgrt_copy(r_x, ws->r_x, NX);
     pgrt_copy(r_u, ws->r_u, NU);
     compute_sigma_ref(ws, mu0);
     ws->has_plan = 0;
     backend_forget_plan(ws);
-    return ${P}_OK;
+    return ${prefix}_OK;
 }
 
 /* The inputs u_from..u_(N-1) of ug: the terminal controller (13) along its own rollout (11a),
  * starting from the state x at stage `from`. */
-static void terminal_rollout(const ${P}_workspace *ws, const double *x, int from, double *ug) {
+static void terminal_rollout(const ${prefix}_workspace *ws, const double *x, int from, double *ug) {
     double xk[NX], xn[NX];
     int k;
     pgrt_copy(x, xk, NX);
@@ -144,7 +144,7 @@ static void terminal_rollout(const ${P}_workspace *ws, const double *x, int from
 
 /* The decision vector z of (8) (STAGE values per stage) for the inputs ug, re-simulated through
  * (8b)-(8d) from x_0, mu_0, Sigma_0 in ws->p by the generated `guess`. */
-static void simulate_inputs(${P}_workspace *ws, const double *ug, double *z) {
+static void simulate_inputs(${prefix}_workspace *ws, const double *ug, double *z) {
     ws->arg[0] = ug;
     ws->arg[1] = ws->p;
     ws->res[0] = z;
@@ -153,7 +153,7 @@ static void simulate_inputs(${P}_workspace *ws, const double *ug, double *z) {
 
 /* Shift the inputs ug of a plan by one stage and append the terminal controller's input at the
  * plan's predicted terminal state xN, which then advances by one step (11a). */
-static void shift_plan(const ${P}_workspace *ws, double *ug, double *xN) {
+static void shift_plan(const ${prefix}_workspace *ws, double *ug, double *xN) {
     double xn[NX];
     pgrt_shift_inputs(ug, N, NU);
     pgrt_terminal_control(K_f, F_f, xN, ws->r_x, ws->r_u, NX, NU, u_min, u_max, ug + (N - 1) * NU);
@@ -162,7 +162,7 @@ static void shift_plan(const ${P}_workspace *ws, double *ug, double *xN) {
 }
 
 ${fallback}
-static int finish(${P}_workspace *ws, double t0, int status, int detail) {
+static int finish(${prefix}_workspace *ws, double t0, int status, int detail) {
     ws->info.status = status;
     ws->info.detail = detail;
     ws->info.solve_time_s = pgrt_now() - t0;
@@ -173,21 +173,21 @@ static int finish(${P}_workspace *ws, double t0, int status, int detail) {
 /* The start of every solve: the NULL and input checks, Sigma^r at mu_e when it depends on it, and
  * the parameters (8i) in ws->p. Returns 1 when the solve goes on; else 0 with what the solve
  * returns in *status (after an input error, the fallback's status; u holds its input). */
-static int solve_begin(${P}_workspace *ws, double t0, const double *x, const double *mu_e, const double *Sigma_e,
+static int solve_begin(${prefix}_workspace *ws, double t0, const double *x, const double *mu_e, const double *Sigma_e,
                        double *u, int *status) {
     int reason;
-    *status = ${P}_NULL_POINTER;
+    *status = ${prefix}_NULL_POINTER;
     if (!ws || !u) return 0;
     ws->info.iterations = 0;
     backend_solve_begin(ws);
     if (!x || !mu_e || !Sigma_e) {
-        reason = fallback(ws, null_input_uses_x ? x : NULL, ${P}_NULL_POINTER, u);
-        *status = finish(ws, t0, reason, ${P}_DETAIL_INVALID_INPUT);
+        reason = fallback(ws, null_input_uses_x ? x : NULL, ${prefix}_NULL_POINTER, u);
+        *status = finish(ws, t0, reason, ${prefix}_DETAIL_INVALID_INPUT);
         return 0;
     }
     reason = pgrt_check_inputs(x, NX, mu_e, NE, Sigma_e);
     if (reason) {
-        *status = finish(ws, t0, fallback(ws, x, reason, u), ${P}_DETAIL_INVALID_INPUT);
+        *status = finish(ws, t0, fallback(ws, x, reason, u), ${prefix}_DETAIL_INVALID_INPUT);
         return 0;
     }
     if (sigma_r_uses_mu) compute_sigma_ref(ws, mu_e);
@@ -198,7 +198,7 @@ static int solve_begin(${P}_workspace *ws, double t0, const double *x, const dou
 
 /* Keep the plan whose stages (STAGE values each, starting with u_k) are in z as the last plan and
  * write its first input, clipped to the input bounds, to u. */
-static void keep_plan(${P}_workspace *ws, const double *z, double *u) {
+static void keep_plan(${prefix}_workspace *ws, const double *z, double *u) {
     int k;
     for (k = 0; k < N; ++k) pgrt_copy(z + k * STAGE, ws->useq + k * NU, NU);
     ws->has_plan = 1;

@@ -9,11 +9,11 @@
 
 #include "${prefix}.h"
 
-#define NX ${P}_NX
-#define NU ${P}_NU
-#define NE ${P}_NE
-#define NY ${P}_NYE
-#define NZ ${nzeta}
+#define NX ${prefix}_NX
+#define NU ${prefix}_NU
+#define NE ${prefix}_NE
+#define NY ${prefix}_NYE
+#define NZETA ${nzeta}
 #define NPSI ${npsi}
 
 static const double A[NX * NX] = {${A}};
@@ -22,8 +22,8 @@ static const double Ae[NE * NE] = {${Ae}};
 static const double Be[NE * NPSI] = {${Be}};
 static const double mu_psi[NPSI] = {${mu_psi}};
 static const double sqrt_Sigma_psi[NPSI * NPSI] = {${sqrt_Sigma_psi}};
-static const double mu_zeta[NZ] = {${mu_zeta}};
-static const double sqrt_Sigma_zeta[NZ * NZ] = {${sqrt_Sigma_zeta}};
+static const double mu_zeta[NZETA] = {${mu_zeta}};
+static const double sqrt_Sigma_zeta[NZETA * NZETA] = {${sqrt_Sigma_zeta}};
 
 /* xorshift64* uniform generator and Box-Muller normals: deterministic, no library state. */
 static unsigned long long rng_state = 0x9E3779B97F4A7C15ULL;
@@ -46,32 +46,32 @@ static void gaussian(const double *mean, const double *sqrt_cov, int n, double *
 }
 
 int main(void) {
-    static ${P}_workspace ws; /* static storage: no heap, no large stack frame */
+    static ${prefix}_workspace ws; /* static storage: no heap, no large stack frame */
     double x[NX] = {${x0}};
     double mu[NE] = {${mu0}};
     double Sigma[NE * NE] = {${Sigma0}};
     double xe[NE] = {${xe0}};
-    double u[NU], y[NY], C[NY * NE], D[NY * NZ], zeta[NZ], psi[NPSI], xn[NX], xen[NE];
-    ${P}_info info;
+    double u[NU], y[NY], C[NY * NE], D[NY * NZETA], zeta[NZETA], psi[NPSI], xn[NX], xen[NE];
+    ${prefix}_info info;
     int k, i, j, status;
-    if (${P}_init(&ws) != ${P}_OK) return 1;
+    if (${prefix}_init(&ws) != ${prefix}_OK) return 1;
     for (k = 0; k < ${steps}; ++k) {
-        status = ${P}_solve(&ws, x, mu, Sigma, u);
-        ${P}_get_info(&ws, &info);
+        status = ${prefix}_solve(&ws, x, mu, Sigma, u);
+        ${prefix}_get_info(&ws, &info);
         printf("%d", k);
         for (i = 0; i < NX; ++i) printf(" %.6f", x[i]);
         for (i = 0; i < NU; ++i) printf(" %.6f", u[i]);
         for (i = 0; i < NE; ++i) printf(" %.6f", Sigma[i * NE + i]);
-        printf(" %d  # %s, %.1f us\n", status, ${P}_status_message(status), 1e6 * info.solve_time_s);
+        printf(" %d  # %s, %.1f us\n", status, ${prefix}_status_message(status), 1e6 * info.solve_time_s);
         /* environment measurement (19b) with the true xe, then the estimator (20) */
-        ${P}_sensing(x, u, xe, C, D);
-        gaussian(mu_zeta, sqrt_Sigma_zeta, NZ, zeta);
+        ${prefix}_sensing(x, u, xe, C, D);
+        gaussian(mu_zeta, sqrt_Sigma_zeta, NZETA, zeta);
         for (i = 0; i < NY; ++i) {
             y[i] = 0.0;
             for (j = 0; j < NE; ++j) y[i] += C[i * NE + j] * xe[j];
-            for (j = 0; j < NZ; ++j) y[i] += D[i * NZ + j] * zeta[j];
+            for (j = 0; j < NZETA; ++j) y[i] += D[i * NZETA + j] * zeta[j];
         }
-        if (${P}_estimate(&ws, x, u, y, mu, Sigma) != ${P}_OK) return 1;
+        if (${prefix}_estimate(&ws, x, u, y, mu, Sigma) != ${prefix}_OK) return 1;
         /* plant (11a) and environment (19a) */
         gaussian(mu_psi, sqrt_Sigma_psi, NPSI, psi);
         for (i = 0; i < NX; ++i) {

@@ -29,9 +29,9 @@ static const double ubg_relaxed[NG] = {${ubg_relaxed}};  /* ubg without the term
 #define KKT_TOL ${kkt_tol}
 
 /* Hooks of the shared part: this backend keeps no state of its own beyond the plan. */
-static void backend_init(${P}_workspace *ws) { (void)ws; }
-static void backend_forget_plan(${P}_workspace *ws) { (void)ws; }
-static void backend_solve_begin(${P}_workspace *ws) { (void)ws; }
+static void backend_init(${prefix}_workspace *ws) { (void)ws; }
+static void backend_forget_plan(${prefix}_workspace *ws) { (void)ws; }
+static void backend_solve_begin(${prefix}_workspace *ws) { (void)ws; }
 
 /* Initial guess (8i), re-simulated through (8b)-(8d) by the generated `guess`. GUESS_SHIFTED: the
  * previous plan shifted by one with the terminal controller appended (the terminal controller from
@@ -41,7 +41,7 @@ static void backend_solve_begin(${P}_workspace *ws) { (void)ws; }
  * paper_state, seed 1, step 1, where this start reaches IPOPT's solution). */
 enum { GUESS_SHIFTED, GUESS_TERMINAL, GUESS_PROJECTED };
 
-static void initial_guess(${P}_workspace *ws, const double *x, int mode) {
+static void initial_guess(${prefix}_workspace *ws, const double *x, int mode) {
     double ug[N * NU]; /* the guess's inputs: ws->useq keeps the last plan for the fallback */
     if (ws->has_plan && mode == GUESS_SHIFTED) {
         double xN[NX];
@@ -60,7 +60,7 @@ static void initial_guess(${P}_workspace *ws, const double *x, int mode) {
     simulate_inputs(ws, ug, ws->z);
 }
 
-static double kkt_residual(${P}_workspace *ws) {
+static double kkt_residual(${prefix}_workspace *ws) {
     ws->arg[0] = ws->z;
     ws->arg[1] = ws->p;
     ws->arg[2] = ws->lam_x;
@@ -72,23 +72,23 @@ static double kkt_residual(${P}_workspace *ws) {
     return pgrt_max_abs(ws->grad, NW) / (1.0 + pgrt_max_abs(ws->grad_f, NW));
 }
 
-/* Why the last SQP stopped before its tolerances were met (a ${P}_DETAIL_* code). */
-static int sqp_detail(const ${P}_workspace *ws, int ret) {
+/* Why the last SQP stopped before its tolerances were met (a ${prefix}_DETAIL_* code). */
+static int sqp_detail(const ${prefix}_workspace *ws, int ret) {
     if (!pgrt_all_finite(ws->z, NW) || !pgrt_all_finite(ws->g, NG) || !isfinite(ws->f))
-        return ${P}_DETAIL_NONFINITE_EVAL;
-    if (${prefix}_casadi_sqp_exit == SQP_EXIT_CONVEXIFY) return ${P}_DETAIL_CONVEXIFY_FAILED;
-    if (ret != 0) return ${prefix}_casadi_sqp_exit == SQP_EXIT_INSIDE ? ${P}_DETAIL_NONFINITE_EVAL : ${P}_DETAIL_SOLVER_ERROR;
+        return ${prefix}_DETAIL_NONFINITE_EVAL;
+    if (${prefix}_casadi_sqp_exit == SQP_EXIT_CONVEXIFY) return ${prefix}_DETAIL_CONVEXIFY_FAILED;
+    if (ret != 0) return ${prefix}_casadi_sqp_exit == SQP_EXIT_INSIDE ? ${prefix}_DETAIL_NONFINITE_EVAL : ${prefix}_DETAIL_SOLVER_ERROR;
     if (${prefix}_casadi_sqp_qp_flag != 0)
-        return ${prefix}_casadi_sqp_qp_flag == -1 ? ${P}_DETAIL_ITERATION_LIMIT : ${P}_DETAIL_INFEASIBLE;
-    if (${prefix}_casadi_sqp_exit == SQP_EXIT_ITERATION_LIMIT) return ${P}_DETAIL_ITERATION_LIMIT;
-    if (${prefix}_casadi_sqp_exit == SQP_EXIT_SMALL_STEP) return ${P}_DETAIL_STEP_TOO_SMALL;
-    return ${P}_DETAIL_SOLVER_ERROR;
+        return ${prefix}_casadi_sqp_qp_flag == -1 ? ${prefix}_DETAIL_ITERATION_LIMIT : ${prefix}_DETAIL_INFEASIBLE;
+    if (${prefix}_casadi_sqp_exit == SQP_EXIT_ITERATION_LIMIT) return ${prefix}_DETAIL_ITERATION_LIMIT;
+    if (${prefix}_casadi_sqp_exit == SQP_EXIT_SMALL_STEP) return ${prefix}_DETAIL_STEP_TOO_SMALL;
+    return ${prefix}_DETAIL_SOLVER_ERROR;
 }
 
-/* One SQP solve from ws->z0 with the constraint upper bounds ub; ${P}_DETAIL_NONE when it ended at a
+/* One SQP solve from ws->z0 with the constraint upper bounds ub; ${prefix}_DETAIL_NONE when it ended at a
  * point that satisfies every bound and constraint to PRIMAL_TOL, else the detail of why not
  * (sqp_detail). ws->sqp_ret keeps the SQP's return value for sqp_detail. */
-static int run_sqp(${P}_workspace *ws, const double *ub) {
+static int run_sqp(${prefix}_workspace *ws, const double *ub) {
     double viol;
     ws->arg[0] = ws->z0;
     ws->arg[1] = ws->p;
@@ -111,15 +111,15 @@ static int run_sqp(${P}_workspace *ws, const double *ub) {
     ws->info.iterations += (int)${prefix}_casadi_sqp_iterations;
     viol = pgrt_bound_violation(ws->g, lbg, ub, NG);
     if (pgrt_bound_violation(ws->z, lbw, ubw, NW) > viol) viol = pgrt_bound_violation(ws->z, lbw, ubw, NW);
-    if (ws->sqp_ret == 0 && pgrt_all_finite(ws->z, NW) && viol <= PRIMAL_TOL) return ${P}_DETAIL_NONE;
+    if (ws->sqp_ret == 0 && pgrt_all_finite(ws->z, NW) && viol <= PRIMAL_TOL) return ${prefix}_DETAIL_NONE;
     return sqp_detail(ws, ws->sqp_ret);
 }
 
-API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_e[${P}_NE],
-                   const double Sigma_e[${P}_NE * ${P}_NE], double u[${P}_NU]) {
+API int ${prefix}_solve(${prefix}_workspace *ws, const double x[${prefix}_NX], const double mu_e[${prefix}_NE],
+                   const double Sigma_e[${prefix}_NE * ${prefix}_NE], double u[${prefix}_NU]) {
     double t0 = pgrt_now();
     double kkt;
-    int status, k, relaxed, detail, first_detail = ${P}_DETAIL_SOLVER_ERROR;
+    int status, k, relaxed, detail, first_detail = ${prefix}_DETAIL_SOLVER_ERROR;
     if (!solve_begin(ws, t0, x, mu_e, Sigma_e, u, &status)) return status;
     /* attempts: the shifted plan (8i) with and without the terminal rows (8h), then the same from the
      * terminal controller's rollout, then from the projected fallback input. Dropping (8h) (e.g. the
@@ -136,13 +136,13 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
             pgrt_copy(ws->z, ws->z0, NW);
         }
         detail = run_sqp(ws, without ? ubg_relaxed : ubg);
-        if (detail == ${P}_DETAIL_NONE) relaxed = without;
+        if (detail == ${prefix}_DETAIL_NONE) relaxed = without;
         else if (k == 0) first_detail = detail;
     }
-    if (relaxed < 0) return finish(ws, t0, fallback(ws, x, ${P}_SOLVER_FAILED, u), first_detail);
+    if (relaxed < 0) return finish(ws, t0, fallback(ws, x, ${prefix}_SOLVER_FAILED, u), first_detail);
     kkt = kkt_residual(ws);
-    status = relaxed ? ${P}_TERMINAL_RELAXED : (kkt <= KKT_TOL) ? ${P}_OK : ${P}_ITERATION_LIMIT;
-    detail = relaxed ? ${P}_DETAIL_TERMINAL_RELAXED : (kkt <= KKT_TOL) ? ${P}_DETAIL_NONE : sqp_detail(ws, ws->sqp_ret);
+    status = relaxed ? ${prefix}_TERMINAL_RELAXED : (kkt <= KKT_TOL) ? ${prefix}_OK : ${prefix}_ITERATION_LIMIT;
+    detail = relaxed ? ${prefix}_DETAIL_TERMINAL_RELAXED : (kkt <= KKT_TOL) ? ${prefix}_DETAIL_NONE : sqp_detail(ws, ws->sqp_ret);
     pgrt_copy(ws->z + (N - 1) * STAGE + NU, ws->x_end, NX);
     ws->info.cost = ws->f;
     keep_plan(ws, ws->z, u);

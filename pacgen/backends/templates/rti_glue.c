@@ -2,7 +2,7 @@
  * The rti backend's part of ${prefix}.c: the real-time iteration through OSQP's generated solver
  * in osqp/.
  *
- * One sampling time (${P}_solve): checks -> parameters (8i) -> linearization point z_bar (the
+ * One sampling time (${prefix}_solve): checks -> parameters (8i) -> linearization point z_bar (the
  * previous plan shifted by one stage, terminal controller appended, re-simulated from x by
  * `guess`) -> per RTI iteration: qpdata(z_bar, p) gives the changing A values, l, u, q; OSQP's A
  * values are updated (one KKT refactorization), then l, u, q, the warm start (z_bar, shifted
@@ -27,7 +27,7 @@ static const double term_h[NT > 0 ? NT : 1] = {${term_h}};  /* right-hand sides 
 
 /* A QP stopped by max_iter (or "solved inaccurate") is used when its primal residual is below this. */
 #define PRIMAL_TOL ${accept_prim_res}
-/* Slacks of the softened rows (9)/(8h) above this make the step's status ${P}_ITERATION_LIMIT. */
+/* Slacks of the softened rows (9)/(8h) above this make the step's status ${prefix}_ITERATION_LIMIT. */
 #define SLACK_TOL 1e-6
 /* ADMM iteration caps: start-up QPs (cold) and QPs of a warm-started RTI step (bounds its time). */
 #define MAX_ITER_STARTUP ${max_iter_startup}
@@ -42,13 +42,13 @@ static const double term_h[NT > 0 ? NT : 1] = {${term_h}};  /* right-hand sides 
 #define FIRST_ATTEMPT_BUDGET ${first_attempt_budget}
 
 /* Hooks of the shared part. */
-static void backend_init(${P}_workspace *ws) {
+static void backend_init(${prefix}_workspace *ws) {
     int i;
     ws->fresh = 1;
     ws->relax = 0;
-    ws->iterations = ${P}_RTI_ITERATIONS;
-    ws->startup_iterations = ${P}_RTI_STARTUP_ITERATIONS;
-    ws->qp_detail = ${P}_DETAIL_NONE;
+    ws->iterations = ${prefix}_RTI_ITERATIONS;
+    ws->startup_iterations = ${prefix}_RTI_STARTUP_ITERATIONS;
+    ws->qp_detail = ${prefix}_DETAIL_NONE;
     for (i = 0; i < 5; ++i) ws->timing[i] = 0.0;
     for (i = 0; i < M; ++i) ws->y[i] = 0.0;
     pgrt_copy(lb_bounds, ws->l + NG, NZV);
@@ -57,32 +57,32 @@ static void backend_init(${P}_workspace *ws) {
 }
 
 /* After a new reference: the next solve starts up again (start-up QPs), with (8h). */
-static void backend_forget_plan(${P}_workspace *ws) {
+static void backend_forget_plan(${prefix}_workspace *ws) {
     ws->fresh = 1;
     ws->relax = 0;
 }
 
-static void backend_solve_begin(${P}_workspace *ws) {
+static void backend_solve_begin(${prefix}_workspace *ws) {
     int k;
     for (k = 0; k < 5; ++k) ws->timing[k] = 0.0;
 }
 
-API int ${P}_rti_set_iterations(struct ${P}_workspace *ws, int iterations, int startup_iterations) {
-    if (!ws) return ${P}_NULL_POINTER;
-    if (iterations < 1 || startup_iterations < 1) return ${P}_SOLVER_FAILED;
+API int ${prefix}_rti_set_iterations(struct ${prefix}_workspace *ws, int iterations, int startup_iterations) {
+    if (!ws) return ${prefix}_NULL_POINTER;
+    if (iterations < 1 || startup_iterations < 1) return ${prefix}_SOLVER_FAILED;
     ws->iterations = iterations;
     ws->startup_iterations = startup_iterations;
-    return ${P}_OK;
+    return ${prefix}_OK;
 }
 
-API void ${P}_rti_timing(const struct ${P}_workspace *ws, double t[5]) {
+API void ${prefix}_rti_timing(const struct ${prefix}_workspace *ws, double t[5]) {
     if (ws && t) pgrt_copy(ws->timing, t, 5);
 }
 
 /* Linearization point z_bar: the plan shifted by its age (terminal controller (13) appended at the
  * predicted x_N, duals shifted alike), or the terminal controller from x (duals zero); both are
  * re-simulated through (8b)-(8d) from the measured x by the generated `guess`. */
-static void linearization_point(${P}_workspace *ws, const double *x) {
+static void linearization_point(${prefix}_workspace *ws, const double *x) {
     double ug[N * NU]; /* the guess's inputs: ws->useq keeps the last plan for the fallback */
     int k, s, age = ws->steps_since + 1;
     if (ws->has_plan) {
@@ -102,28 +102,28 @@ static void linearization_point(${P}_workspace *ws, const double *x) {
     for (k = NW; k < NZV; ++k) ws->z_bar[k] = 0.0; /* slacks */
 }
 
-/* The ${P}_DETAIL_* code of an OSQP status that is not a usable solution. */
+/* The ${prefix}_DETAIL_* code of an OSQP status that is not a usable solution. */
 static int osqp_detail(OSQPInt st) {
     switch (st) {
     case OSQP_PRIMAL_INFEASIBLE:
-    case OSQP_PRIMAL_INFEASIBLE_INACCURATE: return ${P}_DETAIL_INFEASIBLE;
+    case OSQP_PRIMAL_INFEASIBLE_INACCURATE: return ${prefix}_DETAIL_INFEASIBLE;
     case OSQP_SOLVED_INACCURATE:
     case OSQP_MAX_ITER_REACHED:
-    case OSQP_TIME_LIMIT_REACHED: return ${P}_DETAIL_ITERATION_LIMIT;
-    default: return ${P}_DETAIL_SOLVER_ERROR; /* dual infeasible (unbounded), non-convex, unsolved */
+    case OSQP_TIME_LIMIT_REACHED: return ${prefix}_DETAIL_ITERATION_LIMIT;
+    default: return ${prefix}_DETAIL_SOLVER_ERROR; /* dual infeasible (unbounded), non-convex, unsolved */
     }
 }
 
 /* Record why a QP was not solved (ws->qp_detail) and pass its result on. */
-static int qp_result(${P}_workspace *ws, int result, int detail) {
+static int qp_result(${prefix}_workspace *ws, int result, int detail) {
     ws->qp_detail = detail;
     return result;
 }
 
 /* One QP of the real-time iteration at z_bar; 0 solved, 1 usable (iteration limit or slack > 0),
  * 2 not converged but finite (only start-up QPs before the last one continue from it), -1 failed.
- * On every result but 0, ws->qp_detail says why (a ${P}_DETAIL_* code). */
-static int qp_iteration(${P}_workspace *ws, int startup) {
+ * On every result but 0, ws->qp_detail says why (a ${prefix}_DETAIL_* code). */
+static int qp_iteration(${prefix}_workspace *ws, int startup) {
     OSQPSolver *solver = &${prefix}_osqp_solver;
     double t0 = pgrt_now(), t1, t2, t3, t4;
     OSQPInt st;
@@ -133,19 +133,19 @@ static int qp_iteration(${P}_workspace *ws, int startup) {
     ws->res[1] = ws->l;  /* rows 0..NG-1; the bound rows NG.. are constant */
     ws->res[2] = ws->u;
     ws->res[3] = ws->q;
-    if (call(${prefix}_cs_qpdata, IO_qpdata, ws)) return qp_result(ws, -1, ${P}_DETAIL_NONFINITE_EVAL);
+    if (call(${prefix}_cs_qpdata, IO_qpdata, ws)) return qp_result(ws, -1, ${prefix}_DETAIL_NONFINITE_EVAL);
     if (!pgrt_all_finite(ws->A_var, NAV_REAL) || !pgrt_all_finite(ws->q, NZV) ||
         !pgrt_all_finite(ws->l, NG) || !pgrt_all_finite(ws->u, NG))
-        return qp_result(ws, -1, ${P}_DETAIL_NONFINITE_EVAL);
+        return qp_result(ws, -1, ${prefix}_DETAIL_NONFINITE_EVAL);
     pgrt_clip_scalar(ws->l, NG, -1e30, 1e30);
     pgrt_clip_scalar(ws->u, NG, -1e30, 1e30);
     if (ws->relax) pgrt_clip_scalar(ws->u + (NG - NT), NT, 1e30, 1e30); /* drop (8h): its rows are last */
     t1 = pgrt_now();
     if (NAV_REAL > 0 && osqp_update_data_mat(solver, OSQP_NULL, OSQP_NULL, 0, ws->A_var, A_var_idx, NAV_REAL))
-        return qp_result(ws, -1, ${P}_DETAIL_SOLVER_ERROR); /* the KKT refactorization failed */
+        return qp_result(ws, -1, ${prefix}_DETAIL_SOLVER_ERROR); /* the KKT refactorization failed */
     t2 = pgrt_now();
     if (osqp_update_data_vec(solver, ws->q, ws->l, ws->u) || osqp_warm_start(solver, ws->z_bar, ws->y))
-        return qp_result(ws, -1, ${P}_DETAIL_SOLVER_ERROR);
+        return qp_result(ws, -1, ${prefix}_DETAIL_SOLVER_ERROR);
     t3 = pgrt_now();
     if (startup) {
         solver->settings->check_termination = CHECK_TERMINATION;
@@ -156,7 +156,7 @@ static int qp_iteration(${P}_workspace *ws, int startup) {
          * termination after every iteration; a QP that needs more continues from its iterates
          * (warm_starting) with the cheaper test every CHECK_TERMINATION iterations. */
         OSQPInt cap = ws->admm_budget < MAX_ITER_RTI ? ws->admm_budget : MAX_ITER_RTI;
-        if (cap < 1) return qp_result(ws, -1, ${P}_DETAIL_ITERATION_LIMIT); /* the step's budget is spent */
+        if (cap < 1) return qp_result(ws, -1, ${prefix}_DETAIL_ITERATION_LIMIT); /* the step's budget is spent */
         solver->settings->check_termination = 1;
         solver->settings->max_iter = cap < FIRST_PASS ? cap : FIRST_PASS;
         osqp_solve(solver);
@@ -179,21 +179,21 @@ static int qp_iteration(${P}_workspace *ws, int startup) {
     if (st != OSQP_SOLVED && st != OSQP_SOLVED_INACCURATE && st != OSQP_MAX_ITER_REACHED)
         return qp_result(ws, -1, osqp_detail(st));
     if (!pgrt_all_finite(solver->solution->x, NZV) || !pgrt_all_finite(solver->solution->y, M))
-        return qp_result(ws, -1, ${P}_DETAIL_NONFINITE_EVAL);
+        return qp_result(ws, -1, ${prefix}_DETAIL_NONFINITE_EVAL);
     if ((st != OSQP_SOLVED && !(solver->info->prim_res <= PRIMAL_TOL)) ||
         !(pgrt_bound_violation(solver->solution->x, lb_bounds, ub_bounds, NZV) <= PRIMAL_TOL)) {
         pgrt_copy(solver->solution->x, ws->z_bar, NZV);
         pgrt_copy(solver->solution->y, ws->y, M);
-        return qp_result(ws, 2, ${P}_DETAIL_ITERATION_LIMIT); /* stopped by its cap, not accurate enough */
+        return qp_result(ws, 2, ${prefix}_DETAIL_ITERATION_LIMIT); /* stopped by its cap, not accurate enough */
     }
     pgrt_copy(solver->solution->x, ws->z_bar, NZV);
     pgrt_copy(solver->solution->y, ws->y, M);
-    if (NSL > 0 && pgrt_max_abs(ws->z_bar + NW, NSL) > SLACK_TOL) return qp_result(ws, 1, ${P}_DETAIL_SLACK_USED);
-    return st == OSQP_SOLVED ? 0 : qp_result(ws, 1, ${P}_DETAIL_ITERATION_LIMIT);
+    if (NSL > 0 && pgrt_max_abs(ws->z_bar + NW, NSL) > SLACK_TOL) return qp_result(ws, 1, ${prefix}_DETAIL_SLACK_USED);
+    return st == OSQP_SOLVED ? 0 : qp_result(ws, 1, ${prefix}_DETAIL_ITERATION_LIMIT);
 }
 
 /* Whether the plan in ws->z satisfies the terminal rows (8h) of the NLP exactly. */
-static int terminal_rows_hold(${P}_workspace *ws) {
+static int terminal_rows_hold(${prefix}_workspace *ws) {
     double g[NT > 0 ? NT : 1];
     int i;
     ws->arg[0] = ws->z;
@@ -209,22 +209,22 @@ static int terminal_rows_hold(${P}_workspace *ws) {
 /* The QPs of one step from z_bar: the worst usable result (0 or 1), or -1 when a QP failed; with
  * a result 1 or -1, ws->qp_detail is why (of the QP that gave it; SLACK_USED ranks above the
  * iteration limit among the usable ones). */
-static int rti_iterations(${P}_workspace *ws, int startup, int iters) {
-    int k, worst = 0, warn = ${P}_DETAIL_NONE;
+static int rti_iterations(${prefix}_workspace *ws, int startup, int iters) {
+    int k, worst = 0, warn = ${prefix}_DETAIL_NONE;
     for (k = 0; k < iters; ++k) {
         int r = qp_iteration(ws, startup);
         ws->info.iterations += 1;
         if (r == 2 && startup && k + 1 < iters) continue; /* start-up: the next QP continues from it */
         if (r < 0 || r == 2) return -1;
         if (r > worst) worst = r;
-        if (r == 1 && warn != ${P}_DETAIL_SLACK_USED) warn = ws->qp_detail;
+        if (r == 1 && warn != ${prefix}_DETAIL_SLACK_USED) warn = ws->qp_detail;
     }
     ws->qp_detail = warn;
     return worst;
 }
 
-API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_e[${P}_NE],
-                   const double Sigma_e[${P}_NE * ${P}_NE], double u[${P}_NU]) {
+API int ${prefix}_solve(${prefix}_workspace *ws, const double x[${prefix}_NX], const double mu_e[${prefix}_NE],
+                   const double Sigma_e[${prefix}_NE * ${prefix}_NE], double u[${prefix}_NU]) {
     double t0 = pgrt_now();
     int status, iters, startup, worst = 0, first_detail;
     if (!solve_begin(ws, t0, x, mu_e, Sigma_e, u, &status)) return status;
@@ -260,7 +260,7 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
         ws->relax = NT > 0;
         worst = rti_iterations(ws, 0, RECOVERY_QPS);
     }
-    if (worst < 0) return finish(ws, t0, fallback(ws, x, ${P}_SOLVER_FAILED, u), first_detail);
+    if (worst < 0) return finish(ws, t0, fallback(ws, x, ${prefix}_SOLVER_FAILED, u), first_detail);
     pgrt_copy(ws->z_bar, ws->z, NZV);
     if (ws->relax && terminal_rows_hold(ws)) ws->relax = 0;
     ws->fresh = 0;
@@ -269,6 +269,6 @@ API int ${P}_solve(${P}_workspace *ws, const double x[${P}_NX], const double mu_
     ws->res[0] = &ws->info.cost;
     call(${prefix}_cs_cost, IO_cost, ws);
     keep_plan(ws, ws->z, u);
-    if (ws->relax) return finish(ws, t0, ${P}_TERMINAL_RELAXED, ${P}_DETAIL_TERMINAL_RELAXED);
-    return finish(ws, t0, worst ? ${P}_ITERATION_LIMIT : ${P}_OK, worst ? ws->qp_detail : ${P}_DETAIL_NONE);
+    if (ws->relax) return finish(ws, t0, ${prefix}_TERMINAL_RELAXED, ${prefix}_DETAIL_TERMINAL_RELAXED);
+    return finish(ws, t0, worst ? ${prefix}_ITERATION_LIMIT : ${prefix}_OK, worst ? ws->qp_detail : ${prefix}_DETAIL_NONE);
 }
