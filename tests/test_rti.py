@@ -195,6 +195,12 @@ def test_bad_inputs_under_sanitizer(tmp_path_factory, tmp_path, paper_input):
     rows = pgbuild.robust_rows(proc.stdout, paper_input, [c for c, _ in cases])
     for row, (case, (lo, hi)) in zip(rows, cases):
         assert lo <= int(row[3]) <= hi, (row, case)          # "case i kind status u..."
+    # a NULL Sigma_e without a plan: the terminal controller from the given x, as the reference does
+    from pacgen.controllers.reference import ReferenceController
+
+    u_ref = ReferenceController(paper_input)._fallback(paper_input.x0, st.NULL_POINTER, 0.0, 0).u
+    u_c = np.array([float(v) for v in rows[2][4:4 + paper_input.nu]])
+    np.testing.assert_allclose(u_c, u_ref, rtol=0, atol=1e-12)
 
 
 def test_two_backends_and_two_rti_controllers_in_one_program(tmp_path_factory, tmp_path, built_input, paper_input,

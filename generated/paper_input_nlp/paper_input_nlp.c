@@ -40,11 +40,9 @@ static const double u_max[NU] = {5, 1};
 static const double r_x_default[NX] = {2, 0};
 static const double r_u_default[NU] = {0, 0};
 static const int sigma_r_uses_mu = 0;  /* C^e/D^e involve xe: Sigma^r at mu_e */
-/* Fallback rules of this backend: whether a plan too old to shift (N fallbacks in a row) stays for
- * the next solve's guess, and whether the fallback after a NULL mu_e or Sigma_e starts the
- * terminal controller from x (else from r^x). */
+/* Fallback rule of this backend: whether a plan too old to shift (N fallbacks in a row) stays for
+ * the next solve's guess. */
 static const int keep_expired_plan = 1;
-static const int null_input_uses_x = 1;
 
 /* Hooks, defined by the backend's part: its own state at init, when set_reference forgets the plan,
  * and at the start of every solve (before the input checks). */
@@ -243,7 +241,7 @@ static int solve_begin(paper_input_nlp_workspace *ws, double t0, const double *x
     ws->info.iterations = 0;
     backend_solve_begin(ws);
     if (!x || !mu_e || !Sigma_e) {
-        reason = fallback(ws, null_input_uses_x ? x : NULL, paper_input_nlp_NULL_POINTER, u);
+        reason = fallback(ws, x, paper_input_nlp_NULL_POINTER, u);
         *status = finish(ws, t0, reason, paper_input_nlp_DETAIL_INVALID_INPUT);
         return 0;
     }

@@ -126,12 +126,9 @@ class FallbackRules:
 
     keep_expired_plan: a plan too old to shift (N fallbacks in a row) stays for the next solve's
         guess (else it is dropped, and the next solve starts from the terminal controller's rollout).
-    null_input_uses_x: the fallback after a NULL mu_e or Sigma_e starts the terminal controller
-        from x when x is given and finite (else always from r^x).
     """
 
     keep_expired_plan: bool
-    null_input_uses_x: bool
 
 
 def glue_values(problem: Problem, terminal: Terminal, ocp: OCP, prefix: str, funcs: dict, io_functions: tuple,
@@ -157,7 +154,7 @@ def glue_values(problem: Problem, terminal: Terminal, ocp: OCP, prefix: str, fun
                 K_f=fmt(terminal.K_f), F_f=fmt(terminal.F_f), A=fmt(p.A), B=fmt(p.B),
                 u_min=fmt(p.u_min), u_max=fmt(p.u_max), r_x=fmt(p.r_x), r_u=fmt(p.r_u),
                 sigma_r_uses_mu=int(ocp.model.sensing_uses_xe), real=real, real_is_double=int(real == "double"),
-                keep_expired_plan=int(rules.keep_expired_plan), null_input_uses_x=int(rules.null_input_uses_x),
+                keep_expired_plan=int(rules.keep_expired_plan),
                 io_sizes=io_sizes({k: funcs[k] for k in io_functions}),
                 fallback=fallback_source(funcs["stage1"], prefix), status_cases=status_cases(),
                 sensing_sz_arg=max(1, sens.sz_arg()), sensing_sz_res=max(1, sens.sz_res()),

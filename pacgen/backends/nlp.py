@@ -73,7 +73,7 @@ IO_FUNCTIONS = ("nlp", "kkt", "guess", "sigma_ref", "stage1")
 # As the reference controller (pacgen.controllers.reference): a plan too old to shift stays for the
 # next solve's first guess, and the fallback without a plan is the terminal controller from x when
 # x is finite, also after a NULL mu_e or Sigma_e.
-FALLBACK_RULES = FallbackRules(keep_expired_plan=True, null_input_uses_x=True)
+FALLBACK_RULES = FallbackRules(keep_expired_plan=True)
 
 
 # ----------------------------------------------------------------------------- CasADi functions

@@ -47,7 +47,7 @@ OSQP_INFTY = 1e30   # OSQP's infinity: bounds are clipped to +-1e30, never inf i
 IO_FUNCTIONS = ("qpdata", "guess", "cost", "term", "sigma_ref", "stage1")
 # A plan too old to shift is dropped (the next solve linearizes at the terminal controller's rollout),
 # and the fallback after a NULL x, mu_e or Sigma_e is the terminal controller from r^x.
-FALLBACK_RULES = cg.FallbackRules(keep_expired_plan=False, null_input_uses_x=False)
+FALLBACK_RULES = cg.FallbackRules(keep_expired_plan=False)
 
 # Defaults, chosen by measurement (docs/rti.md); `RtiOptions.make(...)` overrides them for one build.
 DEFAULTS = {

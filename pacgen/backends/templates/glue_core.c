@@ -40,11 +40,9 @@ static const double u_max[NU] = {${u_max}};
 static const double r_x_default[NX] = {${r_x}};
 static const double r_u_default[NU] = {${r_u}};
 static const int sigma_r_uses_mu = ${sigma_r_uses_mu};  /* C^e/D^e involve xe: Sigma^r at mu_e */
-/* Fallback rules of this backend: whether a plan too old to shift (N fallbacks in a row) stays for
- * the next solve's guess, and whether the fallback after a NULL mu_e or Sigma_e starts the
- * terminal controller from x (else from r^x). */
+/* Fallback rule of this backend: whether a plan too old to shift (N fallbacks in a row) stays for
+ * the next solve's guess. */
 static const int keep_expired_plan = ${keep_expired_plan};
-static const int null_input_uses_x = ${null_input_uses_x};
 
 /* Hooks, defined by the backend's part: its own state at init, when set_reference forgets the plan,
  * and at the start of every solve (before the input checks). */
@@ -181,7 +179,7 @@ static int solve_begin(${prefix}_workspace *ws, double t0, const double *x, cons
     ws->info.iterations = 0;
     backend_solve_begin(ws);
     if (!x || !mu_e || !Sigma_e) {
-        reason = fallback(ws, null_input_uses_x ? x : NULL, ${prefix}_NULL_POINTER, u);
+        reason = fallback(ws, x, ${prefix}_NULL_POINTER, u);
         *status = finish(ws, t0, reason, ${prefix}_DETAIL_INVALID_INPUT);
         return 0;
     }
