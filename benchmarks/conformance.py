@@ -24,7 +24,7 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 def table(result: dict) -> str:
     """The markdown rows of docs/conformance.md for one campaign."""
-    rows = ["| backend | fallbacks where IPOPT solved | agree (|du| <= tol, both solved) | p99 |du| "
+    rows = ["| backend | fallbacks where IPOPT solved | agree (\\|du\\| <= tol, both solved) | p99 \\|du\\| "
             "| cost increase p95 | validate passes | fallbacks by reason |",
             "|---|---|---|---|---|---|---|"]
     for b in result["backends"]:
@@ -45,7 +45,18 @@ def main(argv=None) -> int:
     ap.add_argument("--scale", choices=["full", "small"], default="full")
     ap.add_argument("--build-timeout", type=float, default=None)
     ap.add_argument("--log", help="JSON lines of the outcomes as they arrive (default next to the result)")
+    ap.add_argument("--from-log", metavar="FILE.jsonl",
+                    help="only summarize the outcomes of a (possibly stopped) campaign's log")
     args = ap.parse_args(argv)
+    if args.from_log:
+        kept, discarded = conformance.read_log(args.from_log)
+        names = sorted({b.backend for o in kept for b in o.backends})
+        result = conformance.summary(kept, discarded, args.seed, args.steps, names, args.scale,
+                                     args.build_timeout, None)
+        print(conformance.text_report(result))
+        print()
+        print(table(result))
+        return 0
     RESULTS.mkdir(exist_ok=True)
     log = args.log or RESULTS / f"conformance_{args.scale}_{args.seed}_{args.problems}.jsonl"
     started = datetime.datetime.now(datetime.UTC)

@@ -131,3 +131,11 @@ def test_log_keeps_every_outcome_as_it_arrives(tmp_path):
     rows = [json.loads(line) for line in log.read_text().splitlines()]
     assert [r["seed"] for r in rows if r["discarded"] is None] == result["seeds"]
     assert rows[-1]["backends"][0]["backend"] == "rti"
+
+
+def test_read_log_gives_back_the_summary(tmp_path):
+    log = tmp_path / "c.jsonl"
+    result = conformance.run(1, seed=0, steps=2, names=("rti",), scale="small", log=log)
+    kept, discarded = conformance.read_log(log)
+    again = conformance.summary(kept, discarded, 0, 2, ["rti"], "small", None, result["wall_s"])
+    assert again == result

@@ -174,6 +174,38 @@ def _kept_outcomes(count: int, seed: int, steps: int, names: tuple, jobs: int, b
     return kept, [d for d in discarded if d.seed < last]
 
 
+def read_log(path: str | Path) -> tuple:
+    """The kept and the discarded outcomes of a ``--log`` file (also of a campaign that was stopped).
+
+    Returns
+    -------
+    tuple
+        ``(kept, discarded)``: lists of ProblemOutcome in seed order.
+    """
+    kept, discarded = [], []
+    for line in Path(path).read_text().splitlines():
+        row = json.loads(line)
+        out = ProblemOutcome(row["seed"], row["discarded"], [BackendOutcome(**b) for b in row["backends"]])
+        (discarded if out.discarded is not None else kept).append(out)
+    return sorted(kept, key=lambda o: o.seed), sorted(discarded, key=lambda o: o.seed)
+
+
+def summary(kept: list, discarded: list, seed: int, steps: int, names, scale: str, build_timeout, wall_s) -> dict:
+    """The campaign's ``--json`` object from its outcomes."""
+    return {
+        "problems": len(kept),
+        "first_seed": seed,
+        "scale": scale,
+        "seeds": [o.seed for o in kept],
+        "steps": steps,
+        "build_timeout_s": build_timeout,
+        "discarded": len(discarded),
+        "discard_reasons": dict(sorted(Counter(d.discarded for d in discarded).items())),
+        "backends": [summarize_backend(n, kept) for n in names],
+        "wall_s": wall_s,
+    }
+
+
 def summarize_backend(name: str, outcomes: list) -> dict:
     """The campaign's figures for one backend over all kept problems (the ``--json`` schema)."""
     mine = [b for o in outcomes for b in o.backends if b.backend == name]
@@ -251,18 +283,7 @@ def run(count: int, seed: int = 0, steps: int = 40, names=backends.NAMES, jobs: 
     bar = ProgressBar(count, "conformance", unit="problems", enabled=progress)
     kept, discarded = _kept_outcomes(count, seed, steps, names, jobs, bar, build_timeout, scale,
                                      Path(log) if log is not None else None)
-    return {
-        "problems": len(kept),
-        "first_seed": seed,
-        "scale": scale,
-        "seeds": [o.seed for o in kept],
-        "steps": steps,
-        "build_timeout_s": build_timeout,
-        "discarded": len(discarded),
-        "discard_reasons": dict(sorted(Counter(d.discarded for d in discarded).items())),
-        "backends": [summarize_backend(n, kept) for n in names],
-        "wall_s": time.perf_counter() - t0,
-    }
+    return summary(kept, discarded, seed, steps, names, scale, build_timeout, time.perf_counter() - t0)
 
 
 def reproduce(seed: int, backend: str, steps: int, scale: str = "full") -> list:
