@@ -38,7 +38,7 @@ def test_lane_keeping_never_falls_back_where_ipopt_solved(lane_keeping, tmp_path
     the same states (replay) and in its own closed loop from the same noise, never falls back
     where IPOPT solved, and agrees with it to the validate tolerance."""
     p = lane_keeping
-    assert codegen.SQP_OPTIONS["convexify"] == "blockwise"
+    assert codegen.SQP_OPTIONS["convexify"] == "blockwise-gn"
     (noise, ref), = reference_runs(p, p.steps, 1)
     assert np.all(ref.status >= 0)
     ctrl = pacgen.load_controller(backends.build(p, "nlp", tmp_path).directory)
@@ -103,3 +103,47 @@ def test_convexify_option_is_checked():
         codegen.check_options({"convexify": "cholesky"})
     with pytest.raises(SpecError, match="no_such_option"):
         codegen.check_options({"no_such_option": 1})
+
+
+def test_blockwise_gn_is_positive_definite_and_exact_where_exact_is():
+    """At random points the default Hessian is positive definite (>= the margin), and every block
+    whose exact Hessian is positive definite is kept exact."""
+    from pacgen.problem import spec as spec_mod
+
+    p = spec_mod.load("paper_state")
+    ocp, exact, _ = _hessians(p)
+    hyb = codegen.lagrangian_hessian(ocp, "blockwise-gn")
+    rng = np.random.default_rng(2)
+    ng = ocp.g_sym.shape[0]
+    for _ in range(5):
+        w = rng.standard_normal(ocp.nw)
+        prm = np.abs(rng.standard_normal(ocp.np_)) + 0.1
+        lam = 30 * rng.standard_normal(ng)
+        H = np.array(ca.densify(hyb(w, prm, 1.0, lam)))
+        He = np.array(ca.densify(exact(w, prm, 1.0, lam)))
+        assert np.allclose(H, H.T)
+        assert np.min(np.linalg.eigvalsh(H)) >= codegen.CONVEXIFY_MARGIN * (1 - 1e-3) - 1e-12 * np.max(np.abs(H))
+        same = np.isclose(H, He, rtol=0, atol=1e-12)
+        if np.min(np.linalg.eigvalsh(He)) > codegen.CONVEXIFY_MARGIN:
+            assert same.all()
+
+
+def test_default_sqp_converges_where_blockwise_stalled():
+    """Family draw 14, step 0 (docs/conformance.md): with the Gershgorin-shifted blocks the SQP
+    stopped at max_iter with |du| 0.08; with the default it reaches IPOPT's solution."""
+    from pacgen import problems
+    from pacgen.analysis.validate import TIGHT_IPOPT
+    from pacgen.controllers.reference import ReferenceController
+
+    p = problems.load(14)
+    ref = ReferenceController(p, ipopt_options=TIGHT_IPOPT)
+    ocp = ref.ocp
+    prm = ref.params(p.x0, p.mu0, p.Sigma0)
+    guess = ocp.forward_guess(prm)
+    bounds = dict(p=prm, lbx=ocp.lbw, ubx=ocp.ubw, lbg=ocp.lbg, ubg=ocp.ubg)
+    w_ipopt = np.asarray(ref.solver(x0=guess, **bounds)["x"]).ravel()
+    sqp = ca.nlpsol("sqp", "sqpmethod", ocp.nlp, codegen._nlpsol_options(ocp, "double", None))
+    w = np.asarray(sqp(x0=guess, **bounds)["x"]).ravel()
+    assert sqp.stats()["iter_count"] < codegen.SQP_OPTIONS["max_iter"]
+    du = np.max(np.abs(ocp.unpack(w, prm)["u"][0] - ocp.unpack(w_ipopt, prm)["u"][0]))
+    assert du <= 1e-6, du

@@ -45,19 +45,22 @@ SQP_OPTIONS = {
     "qpsol_options": {"print_iter": False, "print_header": False, "error_on_fail": False},
     "print_header": False, "print_iteration": False, "print_status": False, "print_time": False,
     "error_on_fail": False, "max_iter": 100, "tol_pr": 1e-9, "tol_du": 1e-9, "min_step_size": 1e-16,
-    "convexify": "blockwise",
+    "convexify": "blockwise-gn",
 }
 
 # How the QP of each SQP step gets a positive definite Hessian ("convexify", a pacgen key: docs/nlp.md).
 #   "blockwise": the exact Lagrangian Hessian; each diagonal block (connected component of its
 #       sparsity) is kept where an LDL^T factorization shows it positive definite, else shifted by its
 #       Gershgorin bound; straight-line code, nothing that can fail or run out of iterations.
+#   "blockwise-gn" (the default): the same, but a block that is not positive definite is replaced by
+#       its block of the cost's Hessian (+ CONVEXIFY_MARGIN I): a Gershgorin shift of a block with
+#       eigenvalues down to -1e4 made the SQP converge linearly and stop at max_iter (docs/conformance.md).
 #   "gauss-newton": the Hessian of the cost (21)-(22) alone, which is constant (the cost is exactly
 #       quadratic in w), plus CONVEXIFY_MARGIN on the variables the cost does not contain.
 #   CasADi's own strategies on the exact Hessian: "eigen-clip" and "eigen-reflect" (an eigenvalue
 #       iteration per block, which can fail: sqpmethod then stops), "regularize" (one Gershgorin
 #       shift of the whole Hessian), "none".
-CONVEXIFY_CHOICES = ("blockwise", "gauss-newton", "eigen-clip", "eigen-reflect", "regularize", "none")
+CONVEXIFY_CHOICES = ("blockwise", "blockwise-gn", "gauss-newton", "eigen-clip", "eigen-reflect", "regularize", "none")
 
 CONVEXIFY_MARGIN = 1e-7     # smallest eigenvalue (pivot) the convexified Hessian keeps, as CasADi's default
 
@@ -109,12 +112,14 @@ def lagrangian_hessian(ocp: OCP, convexify: str) -> ca.Function:
     ----------
     ocp : OCP
         The OCP (8); its cost (21)-(22) is exactly quadratic in the decision vector w.
-    convexify : {"blockwise", "gauss-newton"}
+    convexify : {"blockwise", "blockwise-gn", "gauss-newton"}
         "blockwise": the exact Hessian of the Lagrangian lam_f f + lam_g' g; every diagonal block
         (connected component of its sparsity) that depends on (w, p, lam) is kept where all pivots
         of its L D L^T factorization are >= CONVEXIFY_MARGIN, else its diagonal is raised by its
         Gershgorin bound so that every eigenvalue is >= CONVEXIFY_MARGIN; a constant block (the
-        cost alone) is checked once here. "gauss-newton": the constant Hessian of the cost, with
+        cost alone) is checked once here. "blockwise-gn": a block that is not positive definite is
+        replaced by its block of the cost's Hessian plus CONVEXIFY_MARGIN I. "gauss-newton": the
+        constant Hessian of the cost, with
         CONVEXIFY_MARGIN on the diagonal of the variables the cost does not contain.
 
     Returns
@@ -164,6 +169,10 @@ def lagrangian_hessian(ocp: OCP, convexify: str) -> ca.Function:
         lower = radius[0]
         for r in radius[1:]:
             lower = ca.fmin(lower, r)
+        if convexify == "blockwise-gn":   # not positive definite: the block of the cost's Hessian
+            gn = ca.DM(H_cost[np.ix_(idx, idx)]) + margin * ca.DM.eye(len(idx))
+            H[idx, idx] = ca.if_else(pd, B, gn)
+            continue
         s_b = ca.if_else(pd, 0, ca.fmax(0, margin - lower))
         for i in idx:
             shift[i] = s_b
@@ -176,7 +185,7 @@ def _nlpsol_options(ocp: OCP, real: str, overrides: dict | None) -> dict:
     CasADi's convexify_strategy."""
     opts = sqp_options(real, overrides)
     convexify = opts.pop("convexify")
-    if convexify in ("blockwise", "gauss-newton"):
+    if convexify in ("blockwise", "blockwise-gn", "gauss-newton"):
         opts["convexify_strategy"] = "none"
         opts["hess_lag"] = lagrangian_hessian(ocp, convexify)
         opts.pop("max_iter_eig", None)
