@@ -125,9 +125,31 @@ def draw(seed: int, scale: str = "full") -> str:
         ``seed`` is not a non-negative integer, or ``scale`` is unknown.
     """
     _check_seed(seed)
+    check_scale(scale)
+    return _Drawer(seed, scale).text()
+
+
+def check_scale(scale: str) -> str:
+    """``scale`` when it is a size class of ``SCALES``.
+
+    Raises
+    ------
+    SpecError
+        Naming ``--scale`` otherwise.
+    """
     if scale not in SCALES:
         raise SpecError("--scale", f"unknown size class {scale!r}; choose one of {', '.join(SCALES)}")
-    return _Drawer(seed, scale).text()
+    return scale
+
+
+def spec_name(seed: int, scale: str = "full") -> str:
+    """The name of the spec of draw ``seed``: ``rand_<seed>``, or ``rand_<scale>_<seed>``."""
+    return f"rand_{seed}" if scale == "full" else f"rand_{scale}_{seed}"
+
+
+def scale_flag(scale: str = "full") -> str:
+    """The ``--scale`` option of ``pacgen random-spec`` for ``scale`` ("" for the full family)."""
+    return "" if scale == "full" else f" --scale {scale}"
 
 
 def load(seed: int, scale: str = "full"):
@@ -324,11 +346,7 @@ class _Drawer:
 
     @property
     def name(self) -> str:
-        return f"rand_{self.seed}" if self.scale == "full" else f"rand_{self.scale}_{self.seed}"
-
-    @property
-    def scale_flag(self) -> str:
-        return "" if self.scale == "full" else f" --scale {self.scale}"
+        return spec_name(self.seed, self.scale)
 
     # ------------------------------------------------------------------ sizes and system (11), (12)
     def _sizes(self):
@@ -744,7 +762,7 @@ class _Drawer:
             lam_note = (f"Lambda = A^e + L C^e: spectral radius {spectral_radius(self.Lam):.3g}, "
                         f"||Lambda||_F^2 = {self.theta:.3g}")
         lines = [
-            f"# pacgen problem spec {self.name}: drawn by `pacgen random-spec --seed {self.seed}{self.scale_flag}` from the",
+            f"# pacgen problem spec {self.name}: drawn by `pacgen random-spec --seed {self.seed}{scale_flag(self.scale)}` from the",
             "# random family of pacgen.problems (docs/problems.md). Every number below comes from",
             f"# numpy.random.default_rng({self.seed}); the comments say what was drawn and from which range.",
             f"# nx = {self.nx}, nu = {self.nu} ({self.n_act} actuating"

@@ -274,8 +274,7 @@ def run(count: int, seed: int = 0, steps: int = 40, names=backends.NAMES, jobs: 
                                ("--jobs", jobs, 1)):
         if value < low:
             raise SpecError(option, f"must be >= {low}, got {value}")
-    if scale not in problems.SCALES:
-        raise SpecError("--scale", f"unknown size class {scale!r}; choose one of {', '.join(problems.SCALES)}")
+    problems.check_scale(scale)
     if build_timeout is not None and not build_timeout > 0:
         raise SpecError("--build-timeout", f"must be a positive number of seconds, got {build_timeout}")
     names = tuple(backends.get(n).name for n in names)
@@ -288,9 +287,8 @@ def run(count: int, seed: int = 0, steps: int = 40, names=backends.NAMES, jobs: 
 
 def reproduce(seed: int, backend: str, steps: int, scale: str = "full") -> list:
     """The two commands that reproduce one problem's result for one backend."""
-    name = f"rand_{seed}" if scale == "full" else f"rand_{scale}_{seed}"
-    flag = "" if scale == "full" else f" --scale {scale}"
-    return [f"pacgen random-spec --seed {seed}{flag} --out {name}.toml",
+    name = problems.spec_name(seed, scale)
+    return [f"pacgen random-spec --seed {seed}{problems.scale_flag(scale)} --out {name}.toml",
             f"pacgen validate {name}.toml --backend {backend} --steps {steps}"]
 
 
