@@ -82,7 +82,9 @@ class Backend:
     takes backend options (``options=`` of ``build``); ``defaults`` the name of the module's dict
     of option defaults (its "budget" is the default solve budget, counted in ``budget_unit``);
     ``cli_options`` the command-line flags of its own options; ``closed_loop`` its validation
-    rule when the per-step |du| alone does not decide (None: |du| <= ``du_tolerance``).
+    rule when the per-step |du| alone does not decide (None: |du| <= ``du_tolerance``);
+    ``variant_key`` the build option that picks the solver stack (its value names the variant in
+    every table, legend, JSON record and report: ``label``).
     """
 
     name: str
@@ -95,6 +97,7 @@ class Backend:
     budget_unit: str
     cli_options: tuple = ()
     closed_loop: ClosedLoopRule | None = None
+    variant_key: str = ""
 
     def generator(self):
         """The backend's ``generate`` function (its module is imported on first use)."""
@@ -103,6 +106,16 @@ class Backend:
     def default(self, key: str):
         """The default of the build option ``key`` (from the module's ``defaults`` dict)."""
         return getattr(importlib.import_module(self.module), self.defaults)[key]
+
+    def variant(self, options=None) -> str:
+        """The solver stack a build with ``options`` uses (the default when not set): "stage" or
+        "sqpmethod" for nlp, "riccati" or "osqp" for rti."""
+        given = dict(getattr(options, "overrides", None) or options or {})
+        return str(given.get(self.variant_key) or self.default(self.variant_key))
+
+    def label(self, options=None) -> str:
+        """The name of a build in tables and legends: ``nlp (stage)``, ``rti (osqp)``."""
+        return f"{self.name} ({self.variant(options)})"
 
 
 REGISTRY = {
@@ -115,7 +128,8 @@ REGISTRY = {
                                           "or stage (pacgen's on the stage functions and the stage QP core "
                                           "pacgen_qp.h, code independent of N; --budget then counts its "
                                           "interior-point iterations)", kind="choice",
-                                          choices=("sqpmethod", "stage")),)),
+                                          choices=("sqpmethod", "stage")),),
+                   variant_key="solver"),
     "rti": Backend("rti", "pacgen.backends.rti", "real-time iteration: one OSQP QP per step, generated C",
                    du_tolerance=1e-3, float_capable=True, has_options=True, defaults="DEFAULTS",
                    budget_unit="ADMM iterations",
@@ -135,7 +149,8 @@ REGISTRY = {
                                           "(the stage QP core pacgen_qp.h on the stage functions; --budget then counts its "
                                           "interior-point iterations, default 1500)", kind="choice",
                                           choices=("osqp", "riccati"))),
-                   closed_loop=ClosedLoopRule(final_tolerance=1e-3, cost_margin=0.05, du_iterations=20)),
+                   closed_loop=ClosedLoopRule(final_tolerance=1e-3, cost_margin=0.05, du_iterations=20),
+                   variant_key="qp"),
 }
 NAMES = tuple(REGISTRY)
 REFERENCE = "reference"

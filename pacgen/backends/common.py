@@ -155,8 +155,10 @@ def check_prefix(prefix: str) -> str:
     return prefix
 
 
-def problem_json(problem: Problem, terminal: Terminal, backend: str, extra: dict) -> str:
-    data = {"pacgen_version": __version__, "backend": backend, "problem": problem.to_dict(),
+def problem_json(problem: Problem, terminal: Terminal, backend: str, variant: str, extra: dict) -> str:
+    """The build's ``problem.json``: the problem, the design, the backend and its variant (the solver
+    stack, ``Backend.variant``) and the backend's own facts (``extra``)."""
+    data = {"pacgen_version": __version__, "backend": backend, "variant": variant, "problem": problem.to_dict(),
             "design": {k: (v.tolist() if isinstance(v, np.ndarray) else v)
                        for k, v in dataclasses.asdict(terminal).items()}, **extra}
     return json.dumps(data, indent=1, sort_keys=True, default=float) + "\n"

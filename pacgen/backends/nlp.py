@@ -314,7 +314,7 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal | 
     files["Makefile"] = render("Makefile", **build_vals)
     files["CMakeLists.txt"] = render("CMakeLists.txt", **build_vals)
     files["main.c"] = render("main.c", **values, **main_values(problem, prefix))
-    files["problem.json"] = problem_json(problem, terminal, "nlp", {
+    files["problem.json"] = problem_json(problem, terminal, "nlp", "sqpmethod", {
         "prefix": prefix, "nw": ocp.nw, "ng": int(ocp.g_sym.shape[0]), "np": ocp.np_,
         "sqp_options": sqp_options(real, options), "sigma_r_uses_mu": bool(ocp.model.sensing_uses_xe), "real": real})
     for name, text in files.items():

@@ -101,7 +101,7 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, r
                 qp_max_iter=QP_MAX_ITER, step_tol="%.17g" % tol["step"],
                 decrease_tol="%.17g" % tol["decrease"], kkt_tol="%.17g" % tol["kkt"])
     files[f"{prefix}.c"] = cg.glue_source(GLUE_TEMPLATES, glue)
-    return stage_qp.write(b, out_dir, files, values, "nlp", {
+    return stage_qp.write(b, out_dir, files, values, "nlp", "stage", {
         "solver": "stage", "sqp_options": opts,
         "stage_sqp": {"max_iter": max_iter, "qp_max_iter": QP_MAX_ITER, "convexify": convexify, "budget": budget,
                       **{f"{k}_tol": v for k, v in tol.items()}}})

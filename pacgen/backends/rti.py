@@ -510,7 +510,7 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal | 
     files["Makefile"] = cg.render("rti_Makefile", **build_vals)
     files["CMakeLists.txt"] = cg.render("CMakeLists.txt", **build_vals)
     files["main.c"] = cg.render("main.c", **values, **cg.main_values(problem, prefix))
-    files["problem.json"] = cg.problem_json(problem, terminal, "rti", {
+    files["problem.json"] = cg.problem_json(problem, terminal, "rti", "osqp", {
         "prefix": prefix, "nw": qp.nw, "qp_variables": qp.nz, "slacks": qp.nsl, "ng": qp.ng, "np": ocp.np_, "qp_rows": qp.m, "nnz_A": qp.nnzA,
         "nnz_A_varying": nav, "nnz_P": int(qp.P.nnz), "rti": {"iterations": iterations,
                                                                "startup_iterations": startup,

@@ -65,7 +65,7 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, o
                 rho_prox="%.17g" % rho, max_iter=max_iter, startup_tol="%.17g" % startup_tol,
                 max_qps=int(opts["rti_max_qps"]), extra_tol="%.17g" % float(opts["rti_extra_tol"]))
     files[f"{prefix}.c"] = cg.glue_source(GLUE_TEMPLATES, glue)
-    return stage_qp.write(b, out_dir, files, values, "rti", {
+    return stage_qp.write(b, out_dir, files, values, "rti", "riccati", {
         "qp": "riccati",
         "rti": {"iterations": iterations, "startup_iterations": startup, "startup_tol": startup_tol,
                 "rho_prox": rho, "qp_max_iter": max_iter, "budget": budget, "qp": "riccati",

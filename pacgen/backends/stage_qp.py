@@ -162,9 +162,10 @@ def workspace_members(b: StageBuild, own: list) -> str:
     ])
 
 
-def write(b: StageBuild, out_dir: Path, files: dict, values: dict, backend: str, meta: dict) -> list:
+def write(b: StageBuild, out_dir: Path, files: dict, values: dict, backend: str, variant: str, meta: dict) -> list:
     """Write the controller: ``files`` (header and glue by name) with the simulator, build files,
-    main.c and problem.json (``meta`` added to it), the runtime headers; the file names, sorted."""
+    main.c and problem.json (the ``variant`` of ``backend``, ``meta`` added), the runtime headers; the
+    file names, sorted."""
     files = dict(files)
     own = [f"{b.prefix}.c"]
     if cg.has_simulator(b.real):
@@ -177,7 +178,7 @@ def write(b: StageBuild, out_dir: Path, files: dict, values: dict, backend: str,
     files["Makefile"] = cg.render("rti_Makefile", **build_vals)
     files["CMakeLists.txt"] = cg.render("CMakeLists.txt", **build_vals)
     files["main.c"] = cg.render("main.c", **values, **cg.main_values(b.problem, b.prefix))
-    files["problem.json"] = cg.problem_json(b.problem, b.terminal, backend, {
+    files["problem.json"] = cg.problem_json(b.problem, b.terminal, backend, variant, {
         "prefix": b.prefix, "nw": b.ocp.nw, "np": b.ocp.np_, "qp_memory_bytes": b.qpmem,
         "stage_dims": b.dims, "sigma_r_uses_mu": bool(b.ocp.model.sensing_uses_xe), "real": b.real, **meta})
     for name, text in files.items():

@@ -100,6 +100,9 @@ class CController:
         self.meta, self.prefix, self.backend = meta, meta["prefix"], meta["backend"]
         self.directory = directory
         self.name = self.backend
+        # the solver stack (Backend.variant) and the build's name in tables: "nlp (stage)"
+        self.variant = meta.get("variant", "")
+        self.label = f"{self.backend} ({self.variant})" if self.variant else self.backend
         lib = directory / f"lib{self.prefix}.so"
         if not lib.is_file():
             raise SolverError(f"{lib} is missing: run `pacgen build` (or `make`) in {directory}")
