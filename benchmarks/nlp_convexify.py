@@ -99,7 +99,7 @@ def eig_blocks() -> None:
     p = spec.load(SPECS[0])
     ocp = OCP(p, terminal(p))
     prm = ocp.pack_params(p.x0, p.mu0, p.Sigma0, p.r_x, p.r_u, ocp.model.sigma_ref(p.r_x, p.r_u, p.mu0))
-    opts = {k: v for k, v in codegen.SQP_OPTIONS.items() if k != "convexify"}
+    opts = {k: v for k, v in codegen.SQP_OPTIONS.items() if k not in ("convexify", "solver", "budget")}
     one = ca.nlpsol("one", "sqpmethod", ocp.nlp, {**opts, "convexify_strategy": "eigen-clip", "max_iter": 1})
     sol = one(x0=ocp.forward_guess(prm), p=prm, lbx=ocp.lbw, ubx=ocp.ubw, lbg=ocp.lbg, ubg=ocp.ubg)
     lam_g = ca.SX.sym("lam_g", ocp.g_sym.shape[0])

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Generated C size and compile time of the stage functions (pacgen.backends.stage_code) against
+"""Generated C size and compile time of the stage functions (pacgen.backends.structured.stage_code) against
 the nlp backend's whole-OCP CasADi file, across N (the table of docs/stages.md).
 
     nice -n 10 python benchmarks/stage_code.py [SPEC ...] [--horizon 15 30 60] [--out DIR]
@@ -24,7 +24,8 @@ import time
 from pathlib import Path
 
 from pacgen import design, load_problem
-from pacgen.backends import common, nlp, stage_code
+from pacgen.backends import common, nlp
+from pacgen.backends.structured import stage_code
 from pacgen.stages import Stages
 
 FLAGS = ["-std=c99", "-O2", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra", *common.GEN_SILENCE]
@@ -68,7 +69,7 @@ def main() -> None:
                                  "work": stage_code.work_sizes(stage_code.renamed(stages.functions, "pg"))}
             if args.only != "stages":
                 t0 = time.perf_counter()
-                nlp.generate(p, d / "nlp", "pg", terminal)
+                nlp.generate(p, d / "nlp", "pg", terminal, options={"solver": "sqpmethod"})
                 gen = time.perf_counter() - t0
                 row["nlp"] = {**compile_one(d / "nlp" / "pg_casadi.c"), "generate_s": round(gen, 2)}
             rows.append(row)

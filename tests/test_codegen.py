@@ -114,9 +114,11 @@ def test_backend_glues_share_one_core():
     assert {"call", "compute_sigma_ref", "_workspace_size", "_init", "_set_reference", "finish", "solve_begin",
             "fallback"} <= shared
     assert hooks, "glue_core.c declares no backend hook"
-    from pacgen.backends import nlp, nlp_stage, rti, rti_riccati
+    from pacgen.backends.structured import riccati_rti, stage_sqp
+    from pacgen.backends.whole import osqp_rti, sqpmethod
 
-    for names in (nlp.GLUE_TEMPLATES, nlp_stage.GLUE_TEMPLATES, rti.GLUE_TEMPLATES, rti_riccati.GLUE_TEMPLATES):
+    for names in (sqpmethod.GLUE_TEMPLATES, stage_sqp.GLUE_TEMPLATES, osqp_rti.GLUE_TEMPLATES,
+                  riccati_rti.GLUE_TEMPLATES):
         parts = [c_functions((TEMPLATES / name).read_text()) for name in names]
         defined = set().union(*parts)
         assert sum(map(len, parts)) == len(defined), f"{names} define a function twice"

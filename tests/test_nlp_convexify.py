@@ -1,4 +1,4 @@
-"""The nlp backend's Hessian convexification ("blockwise", pacgen.backends.nlp.lagrangian_hessian).
+"""The nlp backend's Hessian convexification ("blockwise", pacgen.backends.whole.sqpmethod.lagrangian_hessian).
 
 tests/specs/lane_keeping.toml is the regression spec: with CasADi's eigen-clip the eigenvalue
 iteration ran out on its per-stage Hessian blocks (near-repeated eigenvalues from the two
@@ -19,6 +19,7 @@ from pacgen import backends
 from pacgen.analysis.simulate import simulate
 from pacgen.analysis.validate import reference_runs
 from pacgen.backends import nlp as codegen
+from pacgen.backends.whole import sqpmethod
 from pacgen.controllers import status as st
 from pacgen.design import terminal
 from pacgen.errors import SpecError
@@ -56,7 +57,7 @@ def _hessians(problem, seed=0):
     lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", ocp.g_sym.shape[0])
     H = ca.hessian(lam_f * ocp.f_sym + ca.dot(lam_g, ocp.g_sym), ocp.w_sym)[0]
     exact = ca.Function("exact", [ocp.w_sym, ocp.p_sym, lam_f, lam_g], [H])
-    return ocp, exact, codegen.lagrangian_hessian(ocp, "blockwise")
+    return ocp, exact, sqpmethod.lagrangian_hessian(ocp, "blockwise")
 
 
 @pytest.mark.parametrize("name", ["lane_keeping", "paper_state"])
@@ -90,7 +91,7 @@ def test_blockwise_hessian_is_positive_definite_and_exact_where_it_can_be(name, 
 
 def test_gauss_newton_hessian_is_the_cost_hessian(lane_keeping):
     ocp, exact, _ = _hessians(lane_keeping)
-    gn = codegen.lagrangian_hessian(ocp, "gauss-newton")
+    gn = sqpmethod.lagrangian_hessian(ocp, "gauss-newton")
     ng = ocp.g_sym.shape[0]
     w = np.ones(ocp.nw)
     prm = np.ones(ocp.np_)
@@ -112,7 +113,7 @@ def test_blockwise_gn_is_positive_definite_and_exact_where_exact_is():
 
     p = spec_mod.load("paper_state")
     ocp, exact, _ = _hessians(p)
-    hyb = codegen.lagrangian_hessian(ocp, "blockwise-gn")
+    hyb = sqpmethod.lagrangian_hessian(ocp, "blockwise-gn")
     rng = np.random.default_rng(2)
     ng = ocp.g_sym.shape[0]
     for _ in range(5):
@@ -142,7 +143,7 @@ def test_default_sqp_converges_where_blockwise_stalled():
     guess = ocp.forward_guess(prm)
     bounds = dict(p=prm, lbx=ocp.lbw, ubx=ocp.ubw, lbg=ocp.lbg, ubg=ocp.ubg)
     w_ipopt = np.asarray(ref.solver(x0=guess, **bounds)["x"]).ravel()
-    sqp = ca.nlpsol("sqp", "sqpmethod", ocp.nlp, codegen._nlpsol_options(ocp, "double", None))
+    sqp = ca.nlpsol("sqp", "sqpmethod", ocp.nlp, sqpmethod._nlpsol_options(ocp, "double", None, codegen.defaults("sqpmethod")))
     w = np.asarray(sqp(x0=guess, **bounds)["x"]).ravel()
     assert sqp.stats()["iter_count"] < codegen.SQP_OPTIONS["max_iter"]
     du = np.max(np.abs(ocp.unpack(w, prm)["u"][0] - ocp.unpack(w_ipopt, prm)["u"][0]))

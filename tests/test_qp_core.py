@@ -282,7 +282,7 @@ def test_build_time_memsize_covers_the_core(libs):
     pg_qp_memsize for every shape (exactly it on a 64-bit host, whose struct sizes are the bounds)."""
     import ctypes
 
-    from pacgen.backends import stage_qp
+    from pacgen.backends.structured import stage_qp
     for p, real_bytes in (("double", 8), ("float", 4)):
         for nx, nu, ng in (([9] * 31, [4] * 30 + [0], [0] + [2] * 29 + [80]),
                            ([5] * 11, [2] * 10 + [0], [0] + [2] * 9 + [23]), ([1, 3, 2], [2, 1, 0], [0, 4, 1])):

@@ -22,6 +22,7 @@ import pytest
 from pacgen import backends, cli
 from pacgen.analysis.simulate import simulate
 from pacgen.backends import rti as codegen_rti
+from pacgen.backends.whole import osqp_rti
 from pacgen.controllers import cffi_loader as runtime
 from pacgen.controllers import status as st
 from pacgen.errors import SpecError
@@ -108,7 +109,7 @@ def test_qp_never_sees_infinity(paper_input):
     from pacgen.ocp import OCP
 
     ocp = OCP(p, terminal(p))
-    qp = codegen_rti.RtiQP(ocp, "t", 0.3, 0.0)
+    qp = osqp_rti.RtiQP(ocp, "t", 0.3, 0.0)
     assert np.all(np.isfinite(qp.lb_bounds)) and np.all(np.isfinite(qp.ub_bounds))
     prm = ocp.pack_params(p.x0, p.mu0, p.Sigma0, p.r_x, p.r_u, ocp.model.sigma_ref(p.r_x, p.r_u, p.mu0))
     _, lg, ug, q = (np.asarray(v).ravel() for v in qp.qpdata(np.zeros(qp.nz), prm))
@@ -124,7 +125,7 @@ def test_qp_never_sees_infinity(paper_input):
     assert np.allclose((ug - Az)[fin], (ocp.ubg - g)[fin], atol=1e-9)
     # the "boundary" tangent (option) is never less conservative than the plain linearization at z_bar:
     # at z_bar its rows of (9)/(8h) are >= g (the tangent of the concave sqrt over-estimates it)
-    qb = codegen_rti.RtiQP(ocp, "t", 0.3, 0.0, tangent="boundary")
+    qb = osqp_rti.RtiQP(ocp, "t", 0.3, 0.0, tangent="boundary")
     _, lb_, ub_, _ = (np.asarray(v).ravel() for v in qb.qpdata(z, prm))
     Azb = (qb.A_matrix(z, prm) @ z)[:qb.ng]
     assert np.all((ub_ - Azb)[fin] <= (ocp.ubg - g)[fin] + 1e-12)

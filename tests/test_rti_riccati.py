@@ -18,7 +18,7 @@ from pacgen import backends, cli
 from pacgen.analysis import validate
 from pacgen.analysis.simulate import simulate
 from pacgen.backends import rti as codegen_rti
-from pacgen.backends import rti_riccati
+from pacgen.backends.structured import riccati_rti
 from pacgen.controllers import cffi_loader as runtime
 from pacgen.controllers import status as st
 from pacgen.controllers.reference import ReferenceController
@@ -177,7 +177,7 @@ def test_rho_prox_reaches_the_riccati_c(tmp_path, paper_input):
     base = backends.build(p, "rti", tmp_path / "base", compile=False, options={"qp": "riccati"})
     changed = backends.build(p, "rti", tmp_path / "changed", compile=False, options={"qp": "riccati", "rho_prox": 0.3})
     info = [json.loads((b.directory / "problem.json").read_text())["rti"]["rho_prox"] for b in (base, changed)]
-    assert info == [rti_riccati.RICCATI_DEFAULTS["riccati_rho_prox"], 0.3]
+    assert info == [riccati_rti.RICCATI_DEFAULTS["riccati_rho_prox"], 0.3]
     assert (base.directory / "paper_input_rti.c").read_text() != (changed.directory / "paper_input_rti.c").read_text()
 
 def test_the_qp_option_is_checked(tmp_path, capsys, paper_input):

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pacgen import design, family
-from pacgen.backends import nlp
+from pacgen.backends.whole import sqpmethod
 from pacgen.ocp import OCP
 
 # family draws with a design: Luenberger and Kalman gains (seed 4: Kalman, ne = 3, N = 23)
@@ -82,7 +82,7 @@ def test_calls_shrink_generated_hessian_of_a_long_kalman_horizon():
     terminal = design.terminal(problem)
     sizes = []
     for stage_calls in (False, True):
-        hess = nlp.lagrangian_hessian(OCP(problem, terminal, stage_calls=stage_calls), "blockwise-gn")
+        hess = sqpmethod.lagrangian_hessian(OCP(problem, terminal, stage_calls=stage_calls), "blockwise-gn")
         cg = ca.CodeGenerator("h.c")
         cg.add(hess)
         sizes.append(len(cg.dump()))
@@ -94,9 +94,9 @@ def test_rti_qp_data_same_with_calls(pair, tangent):
     """The rti QP of the OCP with calls: the same constraint matrix, bounds and linear term at a
     random point as with the inlined OCP (the constant entries of a call are evaluated at the
     nominal point, not by evalf; a call may keep an entry varying that the inlined graph folds)."""
-    from pacgen.backends import rti
+    from pacgen.backends.whole import osqp_rti
     inline, calls = pair
-    qi, qc = (rti.RtiQP(ocp, "t", 0.3, 1e3, tangent=tangent) for ocp in (inline, calls))
+    qi, qc = (osqp_rti.RtiQP(ocp, "t", 0.3, 1e3, tangent=tangent) for ocp in (inline, calls))
     assert set(qi.var_idx) <= set(qc.var_idx)
     rng = np.random.default_rng(11)
     w, prm, _ = _random_point(inline, rng)

@@ -1,4 +1,4 @@
-"""The C code of the stage functions (pacgen.backends.stage_code), called N times from C
+"""The C code of the stage functions (pacgen.backends.structured.stage_code), called N times from C
 (tests/c/stage_driver.c) with caller-owned work buffers: the same values as the CasADi functions
 in Python, no heap allocation, bit-identical results from two threads at once, and no mutable
 static storage in the generated file."""
@@ -10,7 +10,8 @@ import pgbuild
 import pytest
 
 from pacgen import design, family, load_problem
-from pacgen.backends import common, stage_code
+from pacgen.backends import common
+from pacgen.backends.structured import stage_code
 from pacgen.model import vech_np
 from pacgen.stages import Stages
 

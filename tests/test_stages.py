@@ -17,9 +17,9 @@ import pytest
 from test_stage_calls import _random_point
 
 from pacgen import design, family, load_problem
-from pacgen.backends import nlp
+from pacgen.backends.whole import sqpmethod
 from pacgen.ocp import OCP
-from pacgen.stages import CONVEXIFY_RULES, Stages
+from pacgen.stages import CONVEXIFY_MARGIN, CONVEXIFY_RULES, Stages
 
 DRAWS = [("small", 0), ("small", 6), ("small", 7), ("full", 4), ("full", 8)]
 
@@ -212,7 +212,7 @@ def test_assembled_stages_are_the_monolithic_nlp(case):
 
 
 def test_assembled_convexified_hessian_is_the_nlp_backends(case):
-    """The blockwise rules of the nlp backend (pacgen.backends.nlp.lagrangian_hessian) on the whole
+    """The blockwise rules of the nlp backend (pacgen.backends.whole.sqpmethod.lagrangian_hessian) on the whole
     OCP and the stage Hessians' blocks give the same matrix; large multipliers make some block
     indefinite, so both branches of the rule are compared. The default rule on every problem; the
     other one (it differs only inside the shared block_rule) on paper_kalman and the causal one."""
@@ -222,7 +222,7 @@ def test_assembled_convexified_hessian_is_the_nlp_backends(case):
 
 
 def _compare_convexified(ocp: OCP, st: Stages, rule: str):
-    whole = nlp.lagrangian_hessian(ocp, rule)
+    whole = sqpmethod.lagrangian_hessian(ocp, rule)
     rng = np.random.default_rng(9)
     replaced = 0
     for scale in (1.0, 30.0, 300.0):
@@ -232,7 +232,7 @@ def _compare_convexified(ocp: OCP, st: Stages, rule: str):
         *_, He = assemble(ocp, st, w, prm, lam)
         _close(H, _a(whole(w, prm, 1.0, lam)), f"{rule} Hessian")
         replaced += not np.allclose(H, He, rtol=0, atol=1e-12)
-        assert np.min(np.linalg.eigvalsh(H)) >= nlp.CONVEXIFY_MARGIN * (1 - 1e-3) - 1e-12 * np.max(np.abs(H))
+        assert np.min(np.linalg.eigvalsh(H)) >= CONVEXIFY_MARGIN * (1 - 1e-3) - 1e-12 * np.max(np.abs(H))
     if ocp.problem.name == "paper_kalman":
         assert replaced, "no block was convexified: the test would not see a wrong rule"
 

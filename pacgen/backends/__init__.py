@@ -80,7 +80,8 @@ class Backend:
     ``du_tolerance`` is the largest |u_C - u_IPOPT| at which ``validate`` counts a step as agreeing;
     ``float_capable`` whether ``precision="float"`` is supported; ``has_options`` whether the build
     takes backend options (``options=`` of ``build``); ``defaults`` the name of the module's dict
-    of option defaults (its "budget" is the default solve budget, counted in ``budget_unit``);
+    of option defaults (with ``BUDGETS`` and ``BUDGET_UNITS``, the default solve budget of each
+    variant and its unit: ``budget``, ``budget_unit``);
     ``cli_options`` the command-line flags of its own options; ``closed_loop`` its validation
     rule when the per-step |du| alone does not decide (None: |du| <= ``du_tolerance``);
     ``variant_key`` the build option that picks the solver stack (its value names the variant in
@@ -94,7 +95,6 @@ class Backend:
     float_capable: bool
     has_options: bool
     defaults: str
-    budget_unit: str
     cli_options: tuple = ()
     closed_loop: ClosedLoopRule | None = None
     variant_key: str = ""
@@ -106,6 +106,20 @@ class Backend:
     def default(self, key: str):
         """The default of the build option ``key`` (from the module's ``defaults`` dict)."""
         return getattr(importlib.import_module(self.module), self.defaults)[key]
+
+    def variants(self) -> tuple:
+        """The solver stacks of this backend, the default first."""
+        option = next(o for o in self.cli_options if o.key == self.variant_key)
+        first = self.default(self.variant_key)
+        return (first,) + tuple(c for c in option.choices if c != first)
+
+    def budget(self, variant: str | None = None) -> int:
+        """The default solve budget of ``variant`` (the default variant when None)."""
+        return importlib.import_module(self.module).BUDGETS[variant or self.variant()]
+
+    def budget_unit(self, variant: str | None = None) -> str:
+        """What the solve budget of ``variant`` counts."""
+        return importlib.import_module(self.module).BUDGET_UNITS[variant or self.variant()]
 
     def variant(self, options=None) -> str:
         """The solver stack a build with ``options`` uses (the default when not set): "stage" or
@@ -119,20 +133,18 @@ class Backend:
 
 
 REGISTRY = {
-    "nlp": Backend("nlp", "pacgen.backends.nlp", "exact NLP: an SQP to convergence, generated C (CasADi "
-                   "sqpmethod + qrqp, or the stage SQP on the stage QP core)",
+    "nlp": Backend("nlp", "pacgen.backends.nlp", "exact NLP: an SQP to convergence, generated C (the stage "
+                   "SQP on the stage QP core, or CasADi's sqpmethod + qrqp for the whole horizon)",
                    du_tolerance=1e-5, float_capable=True, has_options=True, defaults="SQP_OPTIONS",
-                   budget_unit="KKT factorizations of the QPs",
                    cli_options=(CliOption("--solver", "solver", "SOLVER",
-                                          "the SQP: sqpmethod (CasADi's, generated for the whole horizon, with qrqp) "
-                                          "or stage (pacgen's on the stage functions and the stage QP core "
-                                          "pacgen_qp.h, code independent of N; --budget then counts its "
-                                          "interior-point iterations)", kind="choice",
-                                          choices=("sqpmethod", "stage")),),
+                                          "the SQP: stage (pacgen's, on the stage functions and the stage QP core "
+                                          "pacgen_qp.h, code independent of N, reentrant) or sqpmethod (CasADi's, "
+                                          "generated for the whole horizon, with qrqp)", kind="choice",
+                                          choices=("stage", "sqpmethod")),),
                    variant_key="solver"),
-    "rti": Backend("rti", "pacgen.backends.rti", "real-time iteration: one OSQP QP per step, generated C",
+    "rti": Backend("rti", "pacgen.backends.rti", "real-time iteration: a few QPs per step, generated C (the "
+                   "stage QP core's Riccati interior point, or OSQP's ADMM for the whole horizon)",
                    du_tolerance=1e-3, float_capable=True, has_options=True, defaults="DEFAULTS",
-                   budget_unit="ADMM iterations",
                    cli_options=(CliOption("--rti-iterations", "iterations", "K", "QP iterations per sampling time"),
                                 CliOption("--rti-startup-iterations", "startup_iterations", "K",
                                           "QP iterations at the first step, at most"),
@@ -140,15 +152,15 @@ REGISTRY = {
                                           "the start-up stops at a solved QP whose step ||z - z_bar|| / (1 + ||z||) "
                                           "is below TOL; 0: always the full count", kind="fraction"),
                                 CliOption("--rti-admm-cap", "rti_max_iter", "N",
-                                          "ADMM iterations per QP of an RTI step (bounds the step time)"),
+                                          "--qp osqp: ADMM iterations per QP of an RTI step (bounds the step time)"),
                                 CliOption("--rti-max-qps", "rti_max_qps", "K",
                                           "QPs per RTI step at most: after the --rti-iterations QPs, one more, "
                                           "linearized at the last solution, while its step is large, within the "
                                           "step's solver budget; at most --rti-iterations: off"),
-                                CliOption("--qp", "qp", "SOLVER", "the QP solver: osqp (generated ADMM) or riccati "
-                                          "(the stage QP core pacgen_qp.h on the stage functions; --budget then counts its "
-                                          "interior-point iterations, default 1500)", kind="choice",
-                                          choices=("osqp", "riccati"))),
+                                CliOption("--qp", "qp", "SOLVER", "the QP solver: riccati (the stage QP core "
+                                          "pacgen_qp.h on the stage functions, code independent of N) or osqp "
+                                          "(OSQP's generated ADMM on the whole-horizon QP)", kind="choice",
+                                          choices=("riccati", "osqp"))),
                    closed_loop=ClosedLoopRule(final_tolerance=1e-3, cost_margin=0.05, du_iterations=20),
                    variant_key="qp"),
 }

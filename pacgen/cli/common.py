@@ -54,8 +54,8 @@ def cache_dir(args):
 def add_backend_options(parser) -> None:
     """--budget and every backend's own flags (``Backend.cli_options``), defaults from the code."""
     parser.add_argument("--budget", type=int, metavar="N", help="the solve budget of every P_solve: " + "; ".join(
-        f"{b.name}, {b.budget_unit} (default {b.default('budget')})" for b in backends.REGISTRY.values())
-        + "; P_set_budget changes it at run time")
+        f"{b.name} ({v}), {b.budget_unit(v)} (default {b.budget(v)})"
+        for b in backends.REGISTRY.values() for v in b.variants()) + "; P_set_budget changes it at run time")
     for b in backends.REGISTRY.values():
         for o in b.cli_options:
             default = b.default(o.key)

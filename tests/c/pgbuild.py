@@ -25,7 +25,7 @@ import pacgen
 from pacgen import backends, family
 from pacgen.analysis.validate import reference_runs
 from pacgen.backends import common as codegen
-from pacgen.backends import rti
+from pacgen.backends.whole import osqp_rti
 from pacgen.model import Model
 from pacgen.problem import spec
 
@@ -189,7 +189,7 @@ def sanitized_objects(out_dir: Path, built: codegen.BuildResult, sanitize=SANITI
     d, p = built.directory, built.prefix
     osqp = d / "osqp"
     if osqp.is_dir():
-        includes, silence = [d, osqp, osqp / "inc" / "public", osqp / "inc" / "private"], rti.OSQP_SILENCE
+        includes, silence = [d, osqp, osqp / "inc" / "public", osqp / "inc" / "private"], osqp_rti.OSQP_SILENCE
     else:
         includes, silence = [d], codegen.GEN_SILENCE
     generated = [d / f"{p}_casadi.c", *sorted(d.glob(f"{p}_st_stages.c")), *sorted(osqp.rglob("*.c"))]

@@ -1,5 +1,5 @@
 /*
- * The stage functions of the OCP (8) (pacgen.backends.stage_code) called N times from C with a
+ * The stage functions of the OCP (8) (pacgen.backends.structured.stage_code) called N times from C with a
  * caller-owned work buffer: gcc -DPREFIX=pk -DHEADER='"pk_stages.h"' -DN_MAX=.. -DOUT_MAX=.. -pthread
  * and linked with -Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc,--wrap=free.
  *

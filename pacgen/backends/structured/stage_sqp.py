@@ -1,5 +1,5 @@
-"""The nlp backend's second solver (``solver = "stage"``): an SQP of the OCP (8) on the stage
-functions of pacgen.stages, each QP solved by the stage QP core ``pacgen_qp.h``.
+"""The nlp backend on the structured stack (``solver = "stage"``, the default): an SQP of the OCP (8)
+on the stage functions of pacgen.stages, each QP solved by the stage QP core ``pacgen_qp.h``.
 
 CasADi generates every function and derivative, as stage functions generated once and called at
 every stage (``<prefix>_st_stages.c``, N-free): the dynamics (8b)-(8d), the cost (21)-(22), the rows
@@ -18,7 +18,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from pacgen.backends import common as cg
-from pacgen.backends import stage_qp
+from pacgen.backends.structured import stage_qp
 from pacgen.design import Terminal
 from pacgen.errors import SpecError
 from pacgen.problem.spec import Problem
@@ -29,6 +29,9 @@ GLUE_TEMPLATES = ("stage_qp.c", "nlp_starts.c", "nlp_stage_glue.c")
 # The nlp options this solver reads (the others configure CasADi's sqpmethod and are refused).
 OPTIONS = ("solver", "budget", "max_iter", "convexify")
 CONVEXIFY = ("blockwise", "blockwise-gn")
+
+# The solve budget's unit: the QP core's interior-point iterations over every QP of one P_solve.
+BUDGET_UNIT = "interior-point iterations of the QP core"
 
 # Interior-point iterations of one QP at most (each one Riccati factorization: a bound in time).
 QP_MAX_ITER = 50
@@ -94,7 +97,7 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, r
             f"    {r} pi_plan[{N * st.nxs}], nu_plan[{max(1, N * st.nc + st.nc_N)}];  /* and its multipliers */",
             "    int attempt_left, sqp_iterations;  /* this attempt's budget; its SQP iterations */",
         ]),
-        budget=budget, budget_max=budget_max, budget_unit="interior-point iterations of the QP core",
+        budget=budget, budget_max=budget_max, budget_unit=BUDGET_UNIT,
         budget_scope="the QPs of every SQP iteration, start and relaxation; one Riccati factorization each")
     files = {f"{prefix}.h": cg.render("header.h", **values)}
     glue = dict(stage_qp.glue_values(b, values, rules, tol["primal"]), sqp_max_iter=max_iter,

@@ -1,5 +1,5 @@
 """What the controllers on the stage functions and the stage QP core share: the rti backend's
-``qp = "riccati"`` (rti_riccati.py) and the nlp backend's ``solver = "stage"`` (nlp_stage.py).
+``qp = "riccati"`` (riccati_rti.py) and the nlp backend's ``solver = "stage"`` (stage_sqp.py).
 
 Both evaluate the same generated stage functions of pacgen.stages (``<prefix>_st_stages.c``,
 N-free) at every stage, fill the stage QP of docs/stages.md in the step d_k = z_k - z_bar_k
@@ -17,7 +17,7 @@ from pathlib import Path
 
 from pacgen.backends import common as cg
 from pacgen.backends import precision as prec
-from pacgen.backends import stage_code
+from pacgen.backends.structured import stage_code
 from pacgen.design import Terminal
 from pacgen.errors import SolverError
 from pacgen.ocp import OCP

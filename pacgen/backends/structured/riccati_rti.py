@@ -1,5 +1,5 @@
-"""The rti backend's second QP solver (``qp = "riccati"``): the real-time iteration on the stage
-functions of pacgen.stages and the stage-structured QP core ``pacgen_qp.h``.
+"""The rti backend on the structured stack (``qp = "riccati"``, the default): the real-time iteration
+on the stage functions of pacgen.stages and the stage-structured QP core ``pacgen_qp.h``.
 
 One sampling time: the linearization point z_bar is the previous plan shifted by one stage
 (terminal controller (13) appended) or, at start-up, the terminal controller's rollout, both
@@ -21,7 +21,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from pacgen.backends import common as cg
-from pacgen.backends import stage_qp
+from pacgen.backends.structured import stage_qp
 from pacgen.design import Terminal
 from pacgen.problem.spec import Problem
 
@@ -34,31 +34,35 @@ GLUE_TEMPLATES = ("rti_common.c", "stage_qp.c", "rti_riccati_glue.c")
 # exactly, so the weight is only there to keep the stage QPs strictly convex, and a weight as small
 # as this one lets each QP take (nearly) the full SQP step of (8) instead of a damped one, so that
 # fewer QPs reach the start-up's tolerance and the further QPs' threshold (docs/rti.md).
-RICCATI_DEFAULTS = {"riccati_max_iter": 40, "riccati_budget": 1500, "riccati_rho_prox": 0.003}
+RICCATI_DEFAULTS = {"riccati_max_iter": 40, "riccati_rho_prox": 0.003}
+
+# The solve budget's unit: the QP core's interior-point iterations over every QP of one P_solve.
+BUDGET_UNIT = "interior-point iterations of the QP core"
 
 
 def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, opts, real: str,
-             rules: cg.FallbackRules, budget_max: int) -> list:
+             rules: cg.FallbackRules, budget_max: int, max_iterations: int) -> list:
     """Write the riccati rti controller's sources into ``out_dir`` (called by rti.generate).
 
     ``opts`` are the rti options (RtiOptions, the float defaults already applied), ``rules`` the rti
-    backend's fallback rules and ``budget_max`` the range of P_set_budget.
+    backend's fallback rules, ``budget_max`` the range of P_set_budget and ``max_iterations`` the
+    largest QP count per step.
     """
     b = stage_qp.setup(problem, out_dir, prefix, terminal, real)
     stages = b.stages
     over = dict(opts.overrides)
     iterations, startup = int(opts["iterations"]), int(opts["startup_iterations"])
     rho = float(opts["rho_prox"]) if "rho_prox" in over else RICCATI_DEFAULTS["riccati_rho_prox"]
-    budget = int(opts["budget"]) if "budget" in over else RICCATI_DEFAULTS["riccati_budget"]
+    budget = opts.budget()
     startup_tol = float(opts["startup_tol"])
     max_iter = RICCATI_DEFAULTS["riccati_max_iter"]
     values = cg.common_values(problem, prefix, "rti", real)
     values.update(
         thread_note=stage_qp.THREAD_NOTE,
         backend_defines=_backend_defines(prefix, stages.nxs, stages.nc, stages.nc_N, b.qpmem, iterations, startup,
-                                         rho, max_iter, startup_tol),
+                                         rho, max_iter, startup_tol, max_iterations),
         workspace_members=stage_qp.workspace_members(b, _own_members(b)),
-        budget=budget, budget_max=budget_max, budget_unit="interior-point iterations of the QP core",
+        budget=budget, budget_max=budget_max, budget_unit=BUDGET_UNIT,
         budget_scope="every QP: start-up, with and without (8h), recovery")
     files = {f"{prefix}.h": cg.render("header.h", **values)}
     glue = dict(stage_qp.glue_values(b, values, rules, float(opts["rti_accept_prim_res"])),
@@ -73,12 +77,12 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, o
 
 
 def _backend_defines(prefix: str, nxs: int, nc: int, nc_n: int, qpmem: int, iterations: int, startup: int,
-                     rho: float, max_iter: int, startup_tol: float) -> str:
+                     rho: float, max_iter: int, startup_tol: float, max_iterations: int) -> str:
     return f"""#define {prefix}_NQP_STAGE {nxs}   /* stage state of the QP core: x, vech Sigma[, vech Sigma-hat] */
 #define {prefix}_QP_MEMORY_BYTES {qpmem}   /* the QP core's memory inside the workspace (pg_qp_memsize) */
 #define {prefix}_RTI_ITERATIONS {iterations}   /* default QPs per sampling time */
 #define {prefix}_RTI_STARTUP_ITERATIONS {startup}   /* largest QP count of the first solve after init/set_reference */
-#define {prefix}_RTI_MAX_ITERATIONS 1000   /* largest QP count per step */
+#define {prefix}_RTI_MAX_ITERATIONS {max_iterations}   /* largest QP count per step */
 /* RTI on the stage-structured QP core (docs/rti.md, "The Riccati QP"): per QP, the stage functions at
  * every stage, the convexified Lagrangian Hessian at the last QP's multipliers plus rho_prox = {rho:g} I,
  * {nc} rows per stage ({nc_n} at stage N, the terminal set (8h) last), at most {max_iter} interior-point
