@@ -7,7 +7,7 @@ if(NOT CMAKE_CROSSCOMPILING)   # a microcontroller (toolchain-<target>.cmake) ge
 endif()
 set(CMAKE_C_VISIBILITY_PRESET hidden)
 set(OWN paper_input_nlp.c paper_input_nlp_sim.c)
-set(GEN paper_input_nlp_casadi.c)
+set(GEN paper_input_nlp_casadi.c paper_input_nlp_st_stages.c)
 set_source_files_properties(${OWN} PROPERTIES COMPILE_OPTIONS "-Wall;-Wextra;-Werror")
 # generated CasADi/OSQP sources: their warnings under -Wextra are silenced per file
 set_source_files_properties(${GEN} PROPERTIES COMPILE_OPTIONS "-Wall;-Wextra;-Wno-unused-parameter;-Wno-unused-variable;-Wno-unused-but-set-variable;-Wno-unused-function;-Wno-sign-compare;-Wno-maybe-uninitialized")

@@ -245,20 +245,305 @@ static void keep_plan(paper_input_nlp_workspace *ws, const pg_real *z, pg_real *
 }
 
 /*
- * The rollout of a backend whose CasADi file has the whole-horizon function `guess`
- * (templates/guess.c; the rti --qp riccati controller rolls out with its stage functions instead).
+ * The part of paper_input_nlp.c that the controllers on the stage functions share (templates/stage_qp.c:
+ * the rti backend's qp = "riccati" and the nlp backend's solver = "stage"): the stage data, the
+ * rollout through the stage dynamics, the stage QPs at a linearization point z_bar in the step
+ * d = z - z_bar (ds_0 = 0), their solution by the QP core pacgen_qp.h in ws->qpmem, the QP's step and
+ * multipliers, the plan's cost and the terminal-set check. The stage functions of
+ * paper_input_nlp_st_stages.c are generated once and called at every stage; no pointer into the workspace
+ * outlives a call (the QP core's workspace is laid out in ws->qpmem at every QP).
  */
-int paper_input_nlp_cs_guess(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
+/* The smallest slack and multiplier a warm-started QP starts from: a QP's active set is nearly the
+ * last one's (the next RTI step, the next SQP iteration), so its multipliers start closer to their
+ * values than the core's default floor allows (a larger floor costs interior-point iterations to
+ * shrink them back). */
+#define PGQP_WARM_FLOOR ((pg_qp_real)1e-3)
+#include "pacgen_qp.h"
+#include "paper_input_nlp_st_stages.h"
 
-/* The decision vector z of (8) (STAGE values per stage) for the inputs ug, re-simulated through
- * (8b)-(8d) from x_0, mu_0, Sigma_0 in ws->p by the generated `guess`. */
-static void simulate_inputs(paper_input_nlp_workspace *ws, const pg_real *ug, pg_real *z) {
-    ws->arg[0] = ug;
-    ws->arg[1] = ws->p;
-    ws->res[0] = z;
-    call(paper_input_nlp_cs_guess, ws);
+enum { NXS = 5, NZS = 5 + paper_input_nlp_NU, NCS = 2, NC_N = 23, N_FIRST = 0,
+       NPAR = 9, NES = 3, SEP_HAT = 0,
+       NROWS = N * NCS + NC_N, /* rows over the horizon: stage k < N at k NCS, stage N last */
+       NHP = NZS * (NZS + 1) / 2 /* a stage Hessian's packed lower triangle (pg_qp_opts.h_packed) */ };
+
+/* The QP core's structs fit the sizes its memory block was computed with (pacgen/backends/stage_qp.py);
+ * a negative array size stops the build otherwise. */
+typedef char qp_structs_fit[(sizeof(pgqp_stage) <= 136 && sizeof(struct pg_qp_ws) <= 64) ? 1 : -1];
+typedef char stage_work_fits[(paper_input_nlp_st_STAGES_SZ_ARG <= sizeof(((paper_input_nlp_workspace *)0)->arg) / sizeof(void *) &&
+                              paper_input_nlp_st_STAGES_SZ_RES <= sizeof(((paper_input_nlp_workspace *)0)->res) / sizeof(void *) &&
+                              paper_input_nlp_st_STAGES_SZ_W <= sizeof(((paper_input_nlp_workspace *)0)->w) / sizeof(pg_real)) ? 1 : -1];
+
+/* Bounds of the stage variables: X of (12) and the covariance floor on s_k (k >= 1), U of (12) on u_k;
+ * the upper sides of the rows of stage k < N and of stage N (the terminal set (8h) last). */
+static const pg_real lbs[NXS] = {-10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07};
+static const pg_real ubs[NXS] = {10, 10, INFINITY, INFINITY, INFINITY};
+static const pg_real lbu[NU] = {-5, 0};
+static const pg_real ubu[NU] = {5, 1};
+static const pg_real ubc[NCS > 0 ? NCS : 1] = {0, 0};
+static const pg_real ubc_n[NC_N > 0 ? NC_N : 1] = {0, 0, -2.0014142135599999, -0.0014142135623700001, 10, 10, 10, 3.5922769559300001, 5.3521730667899998, 0, 0, -0.364958199998, -0.88276782917999996, -1.212718669, -0.67470468718900001, -1.8526290481200001, -0.30663138748899998, -2.0641483679600001, -0.057855714358500003, -2.07690879987, 0.032771727490799998, -2.04223500811, 0.038625270318100001};
+
+/* The QP core's stage dimensions. */
+static const int nx_dims[N + 1] = {5, 5, 5, 5, 5, 5, 5, 5, 5, 5, 5}, nu_dims[N + 1] = {2, 2, 2, 2, 2, 2, 2, 2, 2, 2, 0}, ng_dims[N + 1] = {0, 2, 2, 2, 2, 2, 2, 2, 2, 2, 23};
+
+/* The QP core's workspace in ws->qpmem: laid out anew (cleared) when the last QP left no usable
+ * iterate, else the one holding the last QP's solution, whose multipliers may start the next QP. */
+static pg_qp_ws *qp_block(paper_input_nlp_workspace *ws) {
+    const pg_qp_dims dims = {N, nx_dims, nu_dims, ng_dims};
+    return ws->qp_warm ? pg_qp_reuse(&dims, ws->qpmem, sizeof ws->qpmem) : pg_qp_create(&dims, ws->qpmem, sizeof ws->qpmem);
 }
 
+/* The float build's complementarity tolerance of the QP core (mean s'lambda). */
+#define QP_FLOAT_TOL_COMP 1e-6f
+/* Residuals up to which a row, a bound or the terminal set counts as met (a QP stopped by its
+ * iteration bound is used when its dynamics and inequality residuals are below this). */
+#define PRIMAL_TOL ((pg_real)9.9999999999999995e-08)
+
+/* The stage state s_k of the decision vector z of (8) (s_0 is measured: ws->s0). */
+static pg_real *stage_s(paper_input_nlp_workspace *ws, pg_real *z, int k) {
+    return k == 0 ? ws->s0 : z + (k - 1) * STAGE + NU;
+}
+
+/* The multipliers of the Hessian one stage on (the last stage keeps its own). */
+static void shift_multipliers(paper_input_nlp_workspace *ws) {
+    int k;
+    if (ws->qp_warm) pg_qp_shift(qp_block(ws));
+    for (k = 0; k + 1 < N; ++k) pgrt_copy(ws->pi + (k + 1) * NXS, ws->pi + k * NXS, NXS);
+    for (k = 0; k + 1 < N; ++k) pgrt_copy(ws->nu + (k + 1) * NCS, ws->nu + k * NCS, NCS);
+}
+
+static void clear_multipliers(paper_input_nlp_workspace *ws) {
+    int k;
+    ws->qp_warm = 0;
+    for (k = 0; k < N * NXS; ++k) ws->pi[k] = 0.0;
+    for (k = 0; k < NROWS; ++k) ws->nu[k] = 0.0;
+}
+
+/* The measured first stage state s_0 = (x_0, vech Sigma_0[, vech Sigma_0]) and the stage data
+ * p_k = (mu_k, r^x, r^u, vech Sigma^r), mu_{k+1} = A^e mu_k + B^e mu_psi (6a), from ws->p (8i). */
+static void stage_data(paper_input_nlp_workspace *ws) {
+    int k;
+    pgrt_copy(ws->p, ws->s0, NX);
+    pgrt_copy(ws->p + NX + NE, ws->s0 + NX, NES);
+    if (SEP_HAT) pgrt_copy(ws->p + NX + NE, ws->s0 + NX + NES, NES);
+    pgrt_copy(ws->p + NX, ws->pk, NE);
+    pgrt_copy(ws->p + NX + NE + NES, ws->pk + NE, NPAR - NE);
+    for (k = 1; k <= N; ++k) {
+        ws->arg[0] = ws->pk + (k - 1) * NPAR;
+        ws->res[0] = ws->pk + k * NPAR;
+        call(paper_input_nlp_st_mean_step, ws);
+        pgrt_copy(ws->pk + (k - 1) * NPAR + NE, ws->pk + k * NPAR + NE, NPAR - NE);
+    }
+}
+
+/* The decision vector z of (8) (STAGE values per stage) for the inputs ug: the stage data of ws->p,
+ * then (8b)-(8d) through the stage dynamics from s_0, stage by stage (the rollout the OSQP
+ * controller's whole-horizon `guess` computes, in code that does not depend on N). */
+static void simulate_inputs(paper_input_nlp_workspace *ws, const pg_real *ug, pg_real *z) {
+    int k;
+    stage_data(ws);
+    for (k = 0; k < N; ++k) {
+        pgrt_copy(ug + k * NU, z + k * STAGE, NU);
+        ws->arg[0] = stage_s(ws, z, k);
+        ws->arg[1] = z + k * STAGE;
+        ws->arg[2] = ws->pk + k * NPAR;
+        ws->res[0] = z + k * STAGE + NU;
+        call(paper_input_nlp_st_dyn, ws);
+    }
+}
+
+/* The lower triangle of the n x n column-major H, column by column, into out (the QP core's packed
+ * layout): the stage Hessians are kept at half their size, one full matrix at a time is evaluated. */
+static void pack_lower(const pg_real *H, int n, pg_real *out) {
+    int i, j;
+    for (j = 0; j < n; ++j) {
+        for (i = j; i < n; ++i) *out++ = H[j * n + i];
+    }
+}
+
+/* The stage QPs at z_bar in the step d_k = z_k - z_bar_k (docs/qp_core.md's form), rho I added to
+ * every Hessian: 0, or a
+ * paper_input_nlp_DETAIL_* code when a stage function gave a non-finite value. */
+static int stage_qps(paper_input_nlp_workspace *ws, pg_real rho) {
+    static const pg_real one = 1.0;
+    int k, i, j;
+    pg_real l;
+    for (k = 0; k <= N; ++k) {
+        pg_real *s = stage_s(ws, ws->z_bar, k), *u = ws->z_bar + k * STAGE, *pk = ws->pk + k * NPAR;
+        pg_real *H = ws->Hd, *g = ws->g + k * NZS, *G = ws->G + k * NCS * NZS, *ug = ws->ug + k * NCS;
+        pg_real *lb = ws->lb + k * NZS, *ub = ws->ub + k * NZS, *nu = ws->nu + k * NCS;
+        int n = k < N ? NZS : NXS, nc = k < N ? NCS : NC_N;
+        ws->arg[0] = s;
+        if (k < N) {
+            pg_real *AB = ws->AB + k * NXS * NZS, *b = ws->b + k * NXS;
+            ws->arg[1] = u;
+            ws->arg[2] = pk;
+            /* (8b)-(8d): b_k = F(s_k, u_k) - s_{k+1}, [A_k B_k] = [F_s F_u] (column-major, back to back) */
+            ws->res[0] = b;
+            ws->res[1] = AB;
+            ws->res[2] = AB + NXS * NXS;
+            if (call(paper_input_nlp_st_dyn_jac, ws)) return paper_input_nlp_DETAIL_NONFINITE_EVAL;
+            for (i = 0; i < NXS; ++i) b[i] -= stage_s(ws, ws->z_bar, k + 1)[i];
+            /* (21a) + (22): the gradient in (s_k, u_k) */
+            ws->res[0] = &l;
+            ws->res[1] = g;
+            ws->res[2] = g + NXS;
+            if (call(paper_input_nlp_st_cost_grad, ws)) return paper_input_nlp_DETAIL_NONFINITE_EVAL;
+            /* (12), (8g) with (9): rows and their Jacobian [C_s C_u] */
+            ws->res[0] = ws->tmp;
+            ws->res[1] = G;
+            ws->res[2] = G + NCS * NXS;
+            if (call(paper_input_nlp_st_con_jac, ws)) return paper_input_nlp_DETAIL_NONFINITE_EVAL;
+            /* the convexified Lagrangian Hessian at the last QP's multipliers (stage 0: over u_0) */
+            ws->arg[3] = &one;
+            ws->arg[4] = ws->pi + k * NXS;
+            ws->arg[5] = nu;
+            ws->res[0] = H;
+            if (call(k == 0 ? paper_input_nlp_st_hess_cvx_first : paper_input_nlp_st_hess_cvx, ws)) return paper_input_nlp_DETAIL_NONFINITE_EVAL;
+            if (!pgrt_all_finite(AB, NXS * NZS) || !pgrt_all_finite(b, NXS)) return paper_input_nlp_DETAIL_NONFINITE_EVAL;
+        } else {
+            ws->arg[1] = pk;
+            ws->res[0] = &l;
+            ws->res[1] = g;
+            if (call(paper_input_nlp_st_cost_grad_N, ws)) return paper_input_nlp_DETAIL_NONFINITE_EVAL;
+            ws->res[0] = ws->tmp;
+            ws->res[1] = G;
+            if (call(paper_input_nlp_st_con_jac_N, ws)) return paper_input_nlp_DETAIL_NONFINITE_EVAL;
+            ws->arg[2] = &one;
+            ws->arg[3] = nu;
+            ws->res[0] = H;
+            if (call(paper_input_nlp_st_hess_cvx_N, ws)) return paper_input_nlp_DETAIL_NONFINITE_EVAL;
+        }
+        if (k == 0) {
+            /* s_0 is fixed (ds_0 = 0): its block is I, so that stage 0's Newton matrix stays definite
+             * whatever the exact second derivatives in s_0; only the first N_FIRST rows are rows of (8) */
+            for (j = 0; j < NZS; ++j) {
+                for (i = 0; i < NZS; ++i) {
+                    if (i < NXS || j < NXS) H[j * NZS + i] = (i == j) ? (pg_real)1.0 : (pg_real)0.0;
+                }
+            }
+            for (j = 0; j < NZS; ++j) {
+                for (i = 0; i < N_FIRST; ++i) G[j * N_FIRST + i] = G[j * NCS + i];
+            }
+            nc = N_FIRST;
+        }
+        for (i = 0; i < n; ++i) H[i * n + i] += rho;
+        pack_lower(H, n, ws->H + k * NHP);
+        for (i = 0; i < nc; ++i) ug[i] = (k < N ? ubc[i] : ubc_n[i]) - ws->tmp[i];
+        /* the (8h)-relaxation: the terminal rows are the last NT rows of stage N */
+        if (k == N && ws->relax) {
+            for (i = NC_N - NT; i < NC_N; ++i) ug[i] = INFINITY;
+        }
+        for (i = 0; i < NXS; ++i) {
+            lb[i] = lbs[i] - s[i];
+            ub[i] = ubs[i] - s[i];
+        }
+        if (k < N) {
+            for (i = 0; i < NU; ++i) {
+                lb[NXS + i] = lbu[i] - u[i];
+                ub[NXS + i] = ubu[i] - u[i];
+            }
+        }
+        if (!pgrt_all_finite(H, (size_t)(n * n)) || !pgrt_all_finite(g, (size_t)n) || !pgrt_all_finite(G, (size_t)(nc * n)))
+            return paper_input_nlp_DETAIL_NONFINITE_EVAL;
+        for (i = 0; i < nc; ++i) {
+            if (isnan(ug[i])) return paper_input_nlp_DETAIL_NONFINITE_EVAL;
+        }
+    }
+    return 0;
+}
+
+/* The QP's multipliers as the next Hessian's: pi_k of the dynamics rows, nu_k of the stage rows (only
+ * the first N_FIRST at stage 0). */
+static void qp_multipliers(const pg_qp_ws *q, pg_real *pi, pg_real *nu) {
+    int k, i;
+    for (k = 0; k <= N; ++k) {
+        if (k < N) pgrt_copy(pg_qp_pi(q, k), pi + k * NXS, NXS);
+        if (k == 0) {
+            for (i = 0; i < NCS; ++i) nu[i] = 0.0;
+            if (N_FIRST > 0) pg_qp_y_g(q, 0, nu);
+        } else {
+            pg_qp_y_g(q, k, nu + k * NCS);
+        }
+    }
+}
+
+/* The QP core's options of a stage QP: its defaults, at most max_iter iterations. */
+static void stage_qp_opts(pg_qp_opts *opts, int max_iter) {
+    pg_qp_default_opts(opts);
+#ifdef PACGEN_FLOAT
+    /* the core's float default for the mean complementarity is absolute (1e-4): at the scales of (8)
+     * that leaves the active inputs visibly inside their bounds, so the fixed point would drift */
+    opts->tol_comp = QP_FLOAT_TOL_COMP;
+#endif
+    opts->max_iter = max_iter;
+    opts->h_packed = 1;
+}
+
+/* The stage QPs of ws (stage_qps) through the QP core with opts: its status. *q is its workspace in
+ * ws->qpmem: laid out here when NULL (and left NULL when it cannot be: PG_QP_BAD_INPUT), else the one
+ * of an earlier QP of this call, whose iterate a warm start begins from. */
+static int solve_stage_qp(paper_input_nlp_workspace *ws, const pg_qp_opts *opts, pg_qp_ws **q, pg_qp_info *info) {
+    pg_qp_data data;
+    int st;
+    int k;
+    info->status = PG_QP_BAD_INPUT;
+    info->iter = 0;
+    info->res_stat = info->res_eq = info->res_ineq = info->res_comp = info->obj = 0.0;
+    if (!*q) *q = qp_block(ws);
+    if (!*q) return PG_QP_BAD_INPUT;
+    for (k = 0; k <= N; ++k) {
+        ws->Hp[k] = ws->H + k * NHP;
+        ws->gp[k] = ws->g + k * NZS;
+        ws->lbp[k] = ws->lb + k * NZS;
+        ws->ubp[k] = ws->ub + k * NZS;
+        ws->Gp[k] = ws->G + k * NCS * NZS;
+        ws->ugp[k] = ws->ug + k * NCS;
+        if (k < N) {
+            ws->ABp[k] = ws->AB + k * NXS * NZS;
+            ws->bp[k] = ws->b + k * NXS;
+        }
+    }
+    data.H = ws->Hp;
+    data.g = ws->gp;
+    data.AB = ws->ABp;
+    data.b = ws->bp;
+    data.lb = ws->lbp;
+    data.ub = ws->ubp;
+    data.G = ws->Gp;
+    data.lg = NULL;
+    data.ug = ws->ugp;
+    data.x0 = ws->x0;
+    data.rows_off = NULL;
+    st = pg_qp_solve(*q, &data, opts, info);
+    ws->qp_warm = st == PG_QP_SOLVED || st == PG_QP_MAX_ITER;
+    return st;
+}
+
+/* The detail of a QP that was not solved or stopped by its bound (a paper_input_nlp_DETAIL_* code). */
+static int qp_status_detail(int st) {
+    if (st == PG_QP_INFEASIBLE) return paper_input_nlp_DETAIL_INFEASIBLE;
+    if (st == PG_QP_BAD_INPUT) return paper_input_nlp_DETAIL_NONFINITE_EVAL;
+    if (st == PG_QP_MAX_ITER) return paper_input_nlp_DETAIL_ITERATION_LIMIT;
+    return paper_input_nlp_DETAIL_SOLVER_ERROR;
+}
+
+/* The cost (21)-(22) of the decision vector z, summed over the stages. */
+static pg_real cost_of(paper_input_nlp_workspace *ws, pg_real *z) {
+    pg_real total = 0.0, l = 0.0;
+    int k;
+    for (k = 0; k <= N; ++k) {
+        ws->arg[0] = stage_s(ws, z, k);
+        ws->arg[1] = k < N ? z + k * STAGE : ws->pk + k * NPAR;
+        ws->arg[2] = ws->pk + k * NPAR;
+        ws->res[0] = &l;
+        call(k < N ? paper_input_nlp_st_cost : paper_input_nlp_st_cost_N, ws);
+        total += l;
+    }
+    return total;
+}
+
+/* The plan's cost. */
+static pg_real plan_cost(paper_input_nlp_workspace *ws) { return cost_of(ws, ws->z); }
 
 /*
  * The starts of the nlp backend's SQP (templates/nlp_starts.c), shared by its two solvers: the
@@ -294,150 +579,284 @@ static void initial_guess(paper_input_nlp_workspace *ws, const pg_real *x, int m
 
 
 /*
- * The nlp backend's part of paper_input_nlp.c: CasADi's generated SQP (sqpmethod with qrqp) of the OCP
- * (8), tried from up to three starts, each with and without the terminal rows (8h) (docs/nlp.md).
+ * The nlp backend's part of paper_input_nlp.c with solver = "stage": an SQP of the OCP (8) on the stage
+ * functions of paper_input_nlp_st_stages.c (generated once, called at every stage) whose QPs the stage QP
+ * core pacgen_qp.h solves (templates/stage_qp.c), tried from the starts of templates/nlp_starts.c,
+ * each with and without the terminal rows (8h) (docs/nlp.md).
+ *
+ * One SQP iteration at z_bar: at every stage the dynamics (8b)-(8d) and their Jacobian, the cost
+ * gradient (21)-(22), the rows (12), (8g) with (9) and at stage N the terminal set (8h), the exact
+ * Lagrangian Hessian at the multipliers (pi, nu) with its diagonal blocks convexified
+ * (pacgen.stages.block_rule); the QP in the step d = z - z_bar solved by the interior point; a
+ * backtracking line search on the l1 exact-penalty merit
+ *     phi(z) = sum_k l_k + sigma (sum_k |F(s_k, u_k) - s_{k+1}|_1 + sum_k |max(0, c_k - ubc_k)|_1),
+ * sigma >= 1.1 max |multiplier of the QP| (Armijo on the directional derivative g'd - sigma phi_v);
+ * z_bar <- z_bar + alpha d, multipliers <- multipliers + alpha (QP's - multipliers), until one of the
+ * convergence tests below holds.
+ * Every mutable byte, the QP core's memory included, is in the workspace.
  */
 
-/* CasADi-generated functions of this backend (paper_input_nlp_casadi.c). */
-int paper_input_nlp_cs_nlp(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
-int paper_input_nlp_cs_kkt(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
-extern casadi_int paper_input_nlp_casadi_sqp_iterations;
-/* Attached to the generated SQP by pacgen (codegen._patch_sqp): why the last SQP stopped, and the
- * return flag of its last QP (qrqp: 0 solved, -1 iteration limit, otherwise no feasible step). */
-extern casadi_int paper_input_nlp_casadi_sqp_exit;
-extern casadi_int paper_input_nlp_casadi_sqp_qp_flag;
-/* The solve budget, attached by pacgen (codegen._patch_qp_budget): KKT factorizations left to this
- * solve (every QP of every SQP iteration, start and relaxation draws from it), and used by it. */
-extern casadi_int paper_input_nlp_casadi_qp_budget;
-extern casadi_int paper_input_nlp_casadi_qp_factorizations;
-#define SQP_EXIT_INSIDE 0        /* returned from inside: a function evaluation failed */
-#define SQP_EXIT_CONVERGED 1     /* its tolerances tol_pr, tol_du were met */
-#define SQP_EXIT_ITERATION_LIMIT 2
-#define SQP_EXIT_SMALL_STEP 3    /* the step fell below min_step_size */
-#define SQP_EXIT_CONVEXIFY 4     /* the Hessian convexification failed */
+/* SQP iterations of one attempt at most, interior-point iterations of one QP at most. */
+#define SQP_MAX_ITER 100
+#define QP_MAX_ITER 50
+/* The QP core's tolerances: residuals (relative; double only) and the mean complementarity. */
+#define QP_TOL ((pg_real)1e-10)
+#ifdef PACGEN_FLOAT
+#define QP_TOL_COMP 1e-9f
+#else
+#define QP_TOL_COMP 1e-13
+#endif
+/* Convergence, with the violation below PRIMAL_TOL: the relative QP step below STEP_TOL, or the
+ * decrease of the cost the QP predicts, -(g'd + 1/2 d'H d), below DECREASE_TOL (1 + |cost|) (at a
+ * feasible point of (8) it is of the order of the squared KKT residual: where a bound is weakly active
+ * the interior point leaves a step that changes nothing). */
+#define STEP_TOL ((pg_real)1e-08)
+#define DECREASE_TOL ((pg_real)9.9999999999999998e-13)
+/* or the KKT residual of (8) at the new point with the blended multipliers below KKT_TOL
+ * (kkt_residual): then no further QP is needed to confirm it. */
+#define KKT_TOL ((pg_real)1.0000000000000001e-09)
+/* The line search: sufficient decrease (Armijo) and the smallest step, below which it is taken anyway. */
+#define ARMIJO ((pg_real)1e-4)
+#define MIN_ALPHA ((pg_real)1e-8)
+/* sigma of the merit: at least this factor times the largest multiplier of the QP. */
+#define PENALTY_FACTOR ((pg_real)1.1)
 
-/* Problem data of this backend, printed with %.17g. */
-static const pg_real lbw[NW] = {-5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07, -5, 0, -10, -10, 9.9999999999999995e-07, -INFINITY, 9.9999999999999995e-07};
-static const pg_real ubw[NW] = {5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY, 5, 1, 10, 10, INFINITY, INFINITY, INFINITY};
-static const pg_real lbg[NG] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY, -INFINITY};
-static const pg_real ubg[NG] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, -2.0014142135599999, -0.0014142135623700001, 10, 10, 10, 3.5922769559300001, 5.3521730667899998, 0, 0, -0.364958199998, -0.88276782917999996, -1.212718669, -0.67470468718900001, -1.8526290481200001, -0.30663138748899998, -2.0641483679600001, -0.057855714358500003, -2.07690879987, 0.032771727490799998, -2.04223500811, 0.038625270318100001};
-static const pg_real ubg_relaxed[NG] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY, INFINITY};  /* ubg without the terminal rows (8h) */
+/* Hooks of the shared part. */
+static void backend_init(paper_input_nlp_workspace *ws) {
+    int i;
+    for (i = 0; i < NW; ++i) ws->z[i] = ws->z_bar[i] = 0.0;
+    for (i = 0; i < NXS; ++i) ws->x0[i] = 0.0;
+    for (i = 0; i < NX; ++i) ws->x_end[i] = 0.0;
+    clear_multipliers(ws);
+    pgrt_copy(ws->pi, ws->pi_plan, N * NXS);
+    pgrt_copy(ws->nu, ws->nu_plan, NROWS);
+    ws->relax = 0;
+    ws->budget_left = ws->attempt_left = ws->sqp_iterations = 0;
+}
 
-/* Convergence check of the generated SQP, which reports no status of its own. */
-#define PRIMAL_TOL ((pg_real)1e-07)
-#define KKT_TOL ((pg_real)1e-06)
-
-/* Hooks of the shared part: this backend keeps no state of its own beyond the plan and the budget. */
-static void backend_init(paper_input_nlp_workspace *ws) { (void)ws; }
 static void backend_forget_plan(paper_input_nlp_workspace *ws) { (void)ws; }
-static void backend_solve_begin(paper_input_nlp_workspace *ws) {
-    paper_input_nlp_casadi_qp_budget = ws->budget;
-    paper_input_nlp_casadi_qp_factorizations = 0;
-}
-static int backend_budget_used(const paper_input_nlp_workspace *ws) {
-    (void)ws;
-    return (int)paper_input_nlp_casadi_qp_factorizations;
+
+static void backend_solve_begin(paper_input_nlp_workspace *ws) { ws->budget_left = ws->budget; }
+
+static int backend_budget_used(const paper_input_nlp_workspace *ws) { return ws->budget - ws->budget_left; }
+
+/* The rows of stage k < N that are rows of (8): only the first N_FIRST at stage 0 (s_0 is measured). */
+static int stage_rows(int k) { return k == 0 ? N_FIRST : NCS; }
+
+/* The l1 violation of (8b)-(8d) and of the rows (12), (8g) and, unless ws->relax, (8h), at z; NAN when
+ * a stage function failed. */
+static pg_real violation(paper_input_nlp_workspace *ws, pg_real *z) {
+    pg_real v = 0.0;
+    int k, i, nc;
+    for (k = 0; k <= N; ++k) {
+        const pg_real *ub = k < N ? ubc : ubc_n;
+        ws->arg[0] = stage_s(ws, z, k);
+        ws->arg[1] = k < N ? z + k * STAGE : ws->pk + k * NPAR;
+        ws->arg[2] = ws->pk + k * NPAR;
+        if (k < N) {
+            const pg_real *s1 = stage_s(ws, z, k + 1);
+            ws->res[0] = ws->tmp;
+            if (call(paper_input_nlp_st_dyn, ws)) return NAN;
+            for (i = 0; i < NXS; ++i) v += PGRT_FABS(ws->tmp[i] - s1[i]);
+        }
+        ws->res[0] = ws->tmp;
+        if (call(k < N ? paper_input_nlp_st_con : paper_input_nlp_st_con_N, ws)) return NAN;
+        nc = k < N ? stage_rows(k) : NC_N - (ws->relax ? NT : 0);
+        for (i = 0; i < nc; ++i) {
+            if (ws->tmp[i] > ub[i]) v += ws->tmp[i] - ub[i];
+        }
+    }
+    return v;
 }
 
-static pg_real kkt_residual(paper_input_nlp_workspace *ws) {
-    ws->arg[0] = ws->z;
-    ws->arg[1] = ws->p;
-    ws->arg[2] = ws->lam_x;
-    ws->arg[3] = ws->lam_g;
-    ws->res[0] = ws->grad;
-    ws->res[1] = ws->grad_f;
-    call(paper_input_nlp_cs_kkt, ws);
-    /* stationarity of the Lagrangian relative to the objective gradient's scale */
-    return pgrt_max_abs(ws->grad, NW) / ((pg_real)1 + pgrt_max_abs(ws->grad_f, NW));
-}
-
-/* Why the last SQP stopped before its tolerances were met (a paper_input_nlp_DETAIL_* code). */
-static int sqp_detail(const paper_input_nlp_workspace *ws, int ret) {
-    if (!pgrt_all_finite(ws->z, NW) || !pgrt_all_finite(ws->g, NG) || !isfinite(ws->f))
-        return paper_input_nlp_DETAIL_NONFINITE_EVAL;
-    if (paper_input_nlp_casadi_sqp_exit == SQP_EXIT_CONVEXIFY) return paper_input_nlp_DETAIL_CONVEXIFY_FAILED;
-    if (ret != 0) return paper_input_nlp_casadi_sqp_exit == SQP_EXIT_INSIDE ? paper_input_nlp_DETAIL_NONFINITE_EVAL : paper_input_nlp_DETAIL_SOLVER_ERROR;
-    if (paper_input_nlp_casadi_sqp_qp_flag != 0)
-        return paper_input_nlp_casadi_sqp_qp_flag == -1 ? paper_input_nlp_DETAIL_ITERATION_LIMIT : paper_input_nlp_DETAIL_INFEASIBLE;
-    if (paper_input_nlp_casadi_sqp_exit == SQP_EXIT_ITERATION_LIMIT) return paper_input_nlp_DETAIL_ITERATION_LIMIT;
-    if (paper_input_nlp_casadi_sqp_exit == SQP_EXIT_SMALL_STEP) return paper_input_nlp_DETAIL_STEP_TOO_SMALL;
-    return paper_input_nlp_DETAIL_SOLVER_ERROR;
-}
-
-/* One SQP solve from ws->z0 with the constraint upper bounds ub; paper_input_nlp_DETAIL_NONE when it ended at a
- * point that satisfies every bound and constraint to PRIMAL_TOL, else the detail of why not
- * (sqp_detail). ws->sqp_ret keeps the SQP's return value for sqp_detail. */
-static int run_sqp(paper_input_nlp_workspace *ws, const pg_real *ub) {
-    pg_real viol;
-    ws->arg[0] = ws->z0;
-    ws->arg[1] = ws->p;
-    ws->arg[2] = lbw;
-    ws->arg[3] = ubw;
-    ws->arg[4] = lbg;
-    ws->arg[5] = ub;
-    ws->arg[6] = NULL; /* multipliers are not warm-started: it made qrqp stall */
-    ws->arg[7] = NULL;
-    ws->res[0] = ws->z;
-    ws->res[1] = &ws->f;
-    ws->res[2] = ws->g;
-    ws->res[3] = ws->lam_x;
-    ws->res[4] = ws->lam_g;
-    ws->res[5] = NULL;
-    paper_input_nlp_casadi_sqp_iterations = 0;
-    paper_input_nlp_casadi_sqp_exit = SQP_EXIT_INSIDE;
-    paper_input_nlp_casadi_sqp_qp_flag = 0;
-    ws->sqp_ret = call(paper_input_nlp_cs_nlp, ws);
-    ws->info.iterations += (int)paper_input_nlp_casadi_sqp_iterations;
-    viol = pgrt_bound_violation(ws->g, lbg, ub, NG);
-    if (pgrt_bound_violation(ws->z, lbw, ubw, NW) > viol) viol = pgrt_bound_violation(ws->z, lbw, ubw, NW);
-    if (ws->sqp_ret == 0 && pgrt_all_finite(ws->z, NW) && viol <= PRIMAL_TOL) return paper_input_nlp_DETAIL_NONE;
-    return sqp_detail(ws, ws->sqp_ret);
-}
-
-/* The share of the solve budget that attempt k may use, set as the generated SQP's budget: half of
- * what is left, all of it for the last attempt, so that a start that stalls leaves budget to the
- * later starts, one of which may be the only one that converges. Returns 0 when nothing is left. */
-static int attempt_budget(const paper_input_nlp_workspace *ws, int k) {
-    casadi_int left = (casadi_int)ws->budget - paper_input_nlp_casadi_qp_factorizations;
-    int last = k == (NT > 0 ? 5 : 4);
-    if (left <= 0) return 0;
-    paper_input_nlp_casadi_qp_budget = last ? left : (left + 1) / 2;
+/* Whether z satisfies the bounds (12) and the covariance floor and, to PRIMAL_TOL, every row of (8)
+ * (the terminal set unless ws->relax). */
+static int feasible(paper_input_nlp_workspace *ws, pg_real *z) {
+    int k;
+    pg_real v = violation(ws, z);
+    if (!(v <= PRIMAL_TOL)) return 0;
+    for (k = 0; k < N; ++k) {
+        if (!(pgrt_bound_violation(z + k * STAGE, lbu, ubu, NU) <= PRIMAL_TOL)) return 0;
+        if (!(pgrt_bound_violation(stage_s(ws, z, k + 1), lbs, ubs, NXS) <= PRIMAL_TOL)) return 0;
+    }
     return 1;
+}
+
+/* z_try = z_bar + alpha d (d in the QP's stage layout: [ds_k; du_k]). */
+static void trial_point(paper_input_nlp_workspace *ws, pg_real alpha) {
+    int k, i;
+    for (k = 0; k <= N; ++k) {
+        const pg_real *dk = ws->d + k * NZS;
+        if (k > 0) {
+            pg_real *s = stage_s(ws, ws->z_try, k), *s_bar = stage_s(ws, ws->z_bar, k);
+            for (i = 0; i < NXS; ++i) s[i] = s_bar[i] + alpha * dk[i];
+        }
+        if (k < N) {
+            for (i = 0; i < NU; ++i) ws->z_try[k * STAGE + i] = ws->z_bar[k * STAGE + i] + alpha * dk[NXS + i];
+        }
+    }
+}
+
+/* The QP's step into ws->d, its multipliers into ws->pi_qp, ws->nu_qp, ws->yb_qp; the largest
+ * |multiplier|. */
+static pg_real read_qp(paper_input_nlp_workspace *ws, const pg_qp_ws *q) {
+    pg_real a, b, c;
+    int k;
+    for (k = 0; k <= N; ++k) {
+        pgrt_copy(pg_qp_z(q, k), ws->d + k * NZS, k < N ? NZS : NXS);
+        pg_qp_y_box(q, k, ws->yb_qp + k * NZS);
+    }
+    for (k = 0; k < NXS; ++k) ws->d[k] = ws->yb_qp[k] = 0.0; /* ds_0 = 0 */
+    qp_multipliers(q, ws->pi_qp, ws->nu_qp);
+    a = pgrt_max_abs(ws->pi_qp, N * NXS);
+    b = pgrt_max_abs(ws->nu_qp, NROWS);
+    c = pgrt_max_abs(ws->yb_qp, (N + 1) * NZS - NU);
+    return a > b ? (a > c ? a : c) : (b > c ? b : c);
+}
+
+/* |x| * side, where an infinite side (an absent bound or row) counts as 1. */
+static pg_real slack_product(pg_real x, pg_real side) {
+    pg_real a = PGRT_FABS(x);
+    return isfinite(side) ? a * PGRT_FABS(side) : a;
+}
+
+/* The KKT residual of (8) at z_bar with the multipliers (pi, nu, yb), from the stage QPs' data at
+ * z_bar (stage_qps): the largest stationarity entry of the Lagrangian,
+ *     g_k + [A_k B_k]' pi_k - [pi_{k-1}; 0] + yb_k + [C_k D_k]' nu_k
+ * over the decided variables, relative to 1 + |g|_inf, or of the complementarity products of the
+ * rows and the bounds with their multipliers (a multiplier of the wrong sign counts as itself). */
+static pg_real kkt_residual(const paper_input_nlp_workspace *ws) {
+    pg_real stat = 0.0, comp = 0.0, scale = 1.0;
+    int k, i, j;
+    for (k = 0; k <= N; ++k) {
+        const pg_real *g = ws->g + k * NZS, *G = ws->G + k * NCS * NZS, *AB = ws->AB + k * NXS * NZS;
+        const pg_real *yb = ws->yb + k * NZS, *nu = ws->nu + k * NCS, *ug = ws->ug + k * NCS;
+        const pg_real *lb = ws->lb + k * NZS, *ub = ws->ub + k * NZS;
+        int n = k < N ? NZS : NXS, nc = k == 0 ? N_FIRST : (k < N ? NCS : NC_N);
+        for (j = k == 0 ? NXS : 0; j < n; ++j) {
+            pg_real s = g[j] + yb[j];
+            if (k < N) {
+                for (i = 0; i < NXS; ++i) s += AB[j * NXS + i] * ws->pi[k * NXS + i];
+            }
+            if (k > 0 && j < NXS) s -= ws->pi[(k - 1) * NXS + j];
+            for (i = 0; i < nc; ++i) s += G[j * nc + i] * nu[i];
+            if (PGRT_FABS(s) > stat) stat = PGRT_FABS(s);
+            if (PGRT_FABS(g[j]) > scale) scale = PGRT_FABS(g[j]);
+            s = yb[j] > 0 ? slack_product(yb[j], ub[j]) : slack_product(yb[j], lb[j]);
+            if (s > comp) comp = s;
+        }
+        for (i = 0; i < nc; ++i) {
+            pg_real s = nu[i] < 0 ? -nu[i] : slack_product(nu[i], ug[i]);
+            if (s > comp) comp = s;
+        }
+    }
+    stat /= scale;
+    return stat > comp ? stat : comp;
+}
+
+/* One SQP from z_bar within ws->attempt_left interior-point iterations, from the last plan's
+ * multipliers shifted by one stage with it (warm) or from zero: paper_input_nlp_DETAIL_NONE when it
+ * converged, else why it stopped (z_bar is the last iterate; its SQP iterations in
+ * ws->sqp_iterations). */
+static int run_sqp(paper_input_nlp_workspace *ws, int warm) {
+    pg_real sigma = 1.0;
+    pg_qp_ws *q = NULL;
+    int it, k, st, r;
+    if (warm) {
+        pgrt_copy(ws->pi_plan, ws->pi, N * NXS);
+        pgrt_copy(ws->nu_plan, ws->nu, NROWS);
+        shift_multipliers(ws);
+        for (k = N_FIRST; k < NCS; ++k) ws->nu[k] = 0.0; /* not rows of (8) at stage 0 */
+    } else {
+        clear_multipliers(ws);
+    }
+    ws->qp_warm = 0; /* the first QP of an SQP starts cold */
+    for (k = 0; k < (N + 1) * NZS; ++k) ws->yb[k] = 0.0;
+    ws->sqp_iterations = 0;
+    r = stage_qps(ws, 0.0);
+    if (r) return r;
+    for (it = 0; it < SQP_MAX_ITER; ++it) {
+        pg_qp_opts opts;
+        pg_qp_info info;
+        pg_real f0, v0, f1, v1, slope = 0.0, alpha = 1.0, ymax, step;
+        if (ws->attempt_left < 1) return paper_input_nlp_DETAIL_ITERATION_LIMIT; /* this attempt's budget is spent */
+        stage_qp_opts(&opts, QP_MAX_ITER < ws->attempt_left ? QP_MAX_ITER : ws->attempt_left);
+        /* an SQP to convergence needs the QP's solution, not an interior iterate: a weakly active
+         * bound (small multiplier) keeps a slack of about tol_comp / multiplier */
+#ifndef PACGEN_FLOAT
+        opts.tol_stat = opts.tol_eq = opts.tol_ineq = QP_TOL;
+#endif
+        opts.tol_comp = QP_TOL_COMP;
+        /* after the first QP: from a zero step and the last QP's multipliers (the next step is smaller) */
+        if (q && ws->qp_warm) opts.warm_start = PG_QP_WARM_DUAL;
+        st = solve_stage_qp(ws, &opts, &q, &info);
+        ws->budget_left -= info.iter;
+        ws->attempt_left -= info.iter;
+        ws->info.iterations += 1;
+        if (st != PG_QP_SOLVED) return qp_status_detail(st);
+        ymax = read_qp(ws, q);
+        if (PENALTY_FACTOR * ymax > sigma) sigma = PENALTY_FACTOR * ymax;
+        f0 = cost_of(ws, ws->z_bar);
+        v0 = violation(ws, ws->z_bar);
+        for (k = 0; k < (N + 1) * NZS - NU; ++k) slope += ws->g[k] * ws->d[k];
+        slope -= sigma * v0;
+        for (;;) {
+            trial_point(ws, alpha);
+            f1 = cost_of(ws, ws->z_try);
+            v1 = violation(ws, ws->z_try);
+            if (f1 + sigma * v1 <= f0 + sigma * v0 + ARMIJO * alpha * slope || alpha < MIN_ALPHA) break;
+            alpha *= PGRT_R(0.5);
+        }
+        if (!isfinite(f1) || !isfinite(v1) || !pgrt_all_finite(ws->z_try, NW)) return paper_input_nlp_DETAIL_NONFINITE_EVAL;
+        pgrt_copy(ws->z_try, ws->z_bar, NW);
+        for (k = 0; k < N * NXS; ++k) ws->pi[k] += alpha * (ws->pi_qp[k] - ws->pi[k]);
+        for (k = 0; k < NROWS; ++k) ws->nu[k] += alpha * (ws->nu_qp[k] - ws->nu[k]);
+        for (k = 0; k < (N + 1) * NZS; ++k) ws->yb[k] += alpha * (ws->yb_qp[k] - ws->yb[k]);
+        ws->sqp_iterations = it + 1;
+        /* the stage QPs at the new point: the next QP's data, and the KKT residual's */
+        r = stage_qps(ws, 0.0);
+        if (r) return r;
+        step = pgrt_max_abs(ws->d, (N + 1) * NZS - NU);
+        if (v1 <= PRIMAL_TOL && (step <= STEP_TOL * (1 + pgrt_max_abs(ws->z_bar, NW)) ||
+                                 info.obj >= -DECREASE_TOL * (1 + PGRT_FABS(f0)) || kkt_residual(ws) <= KKT_TOL))
+            return paper_input_nlp_DETAIL_NONE;
+    }
+    return paper_input_nlp_DETAIL_ITERATION_LIMIT;
 }
 
 API int paper_input_nlp_solve(paper_input_nlp_workspace *ws, const pg_real x[paper_input_nlp_NX], const pg_real mu_e[paper_input_nlp_NE],
                    const pg_real Sigma_e[paper_input_nlp_NE * paper_input_nlp_NE], pg_real u[paper_input_nlp_NU]) {
     pgrt_ticks t0 = pgrt_now();
-    pg_real kkt;
-    int status, k, relaxed, detail, first_detail = paper_input_nlp_DETAIL_SOLVER_ERROR;
+    int status, k, accepted = -1, detail = paper_input_nlp_DETAIL_NONE, first_detail = paper_input_nlp_DETAIL_SOLVER_ERROR;
     if (!solve_begin(ws, t0, x, mu_e, Sigma_e, u, &status)) return status;
-    /* attempts: the shifted plan (8i) with and without the terminal rows (8h), then the same from the
-     * terminal controller's rollout, then from the projected fallback input. Dropping (8h) (e.g. the
-     * reference is not admissible for this estimate) keeps (8b)-(8g) but gives no
-     * recursive-feasibility guarantee at this step. A failed step reports the detail of its first
-     * attempt. */
-    relaxed = -1;
-    for (k = 0; k < 6 && relaxed < 0; ++k) {
+    /* attempts as the sqpmethod solver's: the shifted plan (8i) with and without the terminal rows
+     * (8h), then the same from the terminal controller's rollout, then from the projected fallback
+     * input; attempt k may use half of the budget left (the last one all of it), so that a start that
+     * stalls leaves budget to the later starts. Dropping (8h) keeps (8b)-(8g) but gives no
+     * recursive-feasibility guarantee at this step. An attempt that stopped early at a point that
+     * satisfies (8) to PRIMAL_TOL is kept (ITERATION_LIMIT); a failed step reports its first attempt. */
+    for (k = 0; k < 6 && accepted < 0; ++k) {
         int mode = k / 2, without = k % 2;
         if (mode == GUESS_TERMINAL && !ws->has_plan) continue; /* the first guess was this one */
         if (without && NT == 0) continue;
-        if (!attempt_budget(ws, k)) break; /* the solve budget is spent: the fallback */
-        if (k % 2 == 0) {
-            initial_guess(ws, x, mode, ws->z);
-            pgrt_copy(ws->z, ws->z0, NW);
-        }
-        detail = run_sqp(ws, without ? ubg_relaxed : ubg);
-        if (detail == paper_input_nlp_DETAIL_NONE) relaxed = without;
+        if (ws->budget_left < 1) break; /* the solve budget is spent: the fallback */
+        ws->attempt_left = k == (NT > 0 ? 5 : 4) ? ws->budget_left : (ws->budget_left + 1) / 2;
+        if (!without) initial_guess(ws, x, mode, ws->z); /* without (8h): the same start as with it */
+        pgrt_copy(ws->z, ws->z_bar, NW);
+        ws->relax = without;
+        detail = run_sqp(ws, mode == GUESS_SHIFTED && ws->has_plan);
+        if (detail == paper_input_nlp_DETAIL_NONE || (ws->sqp_iterations > 0 && feasible(ws, ws->z_bar))) accepted = k;
         else if (k == 0) first_detail = detail;
     }
-    if (relaxed < 0) return finish(ws, t0, fallback(ws, x, paper_input_nlp_SOLVER_FAILED, u), first_detail);
-    kkt = kkt_residual(ws);
-    status = relaxed ? paper_input_nlp_TERMINAL_RELAXED : (kkt <= KKT_TOL) ? paper_input_nlp_OK : paper_input_nlp_ITERATION_LIMIT;
-    detail = relaxed ? paper_input_nlp_DETAIL_TERMINAL_RELAXED : (kkt <= KKT_TOL) ? paper_input_nlp_DETAIL_NONE : sqp_detail(ws, ws->sqp_ret);
-    pgrt_copy(ws->z + (N - 1) * STAGE + NU, ws->x_end, NX);
-    ws->info.cost = ws->f;
+    if (accepted < 0) return finish(ws, t0, fallback(ws, x, paper_input_nlp_SOLVER_FAILED, u), first_detail);
+    pgrt_copy(ws->z_bar, ws->z, NW);
+    pgrt_copy(ws->pi, ws->pi_plan, N * NXS);
+    pgrt_copy(ws->nu, ws->nu_plan, NROWS);
+    pgrt_copy(stage_s(ws, ws->z, N), ws->x_end, NX);
+    ws->info.cost = plan_cost(ws);
     keep_plan(ws, ws->z, u);
-    return finish(ws, t0, status, detail);
+    if (ws->relax) return finish(ws, t0, paper_input_nlp_TERMINAL_RELAXED, paper_input_nlp_DETAIL_TERMINAL_RELAXED);
+    return finish(ws, t0, detail == paper_input_nlp_DETAIL_NONE ? paper_input_nlp_OK : paper_input_nlp_ITERATION_LIMIT, detail);
 }
 
 /* Estimator (20), sensing model (19b), diagnostics and status texts: the part of the public API

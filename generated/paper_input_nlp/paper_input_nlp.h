@@ -9,7 +9,7 @@
  * returns it and `pacgen build` prints it), call paper_input_nlp_init once, then per sampling time
  * paper_input_nlp_solve and paper_input_nlp_estimate.
  * No function allocates heap memory. All arrays are paper_input_nlp_real (double), matrices row-major.
- * Thread safety: one workspace per thread is not enough: the CasADi-generated SQP keeps per-library solver memory, so call the functions of one library from one thread at a time.
+ * Thread safety: one workspace per thread is enough: every mutable byte, the QP core's memory included, is in the workspace and the library's data is const, so workspaces of one library may be used in several threads at once.
  * Units are those of the problem specification (the library does not rescale).
  */
 #ifndef paper_input_nlp_H
@@ -29,7 +29,10 @@ extern "C" {
 /* The arithmetic of the controller and of its API: double precision. */
 typedef double paper_input_nlp_real;
 #define paper_input_nlp_NW 70   /* NLP decision variables */
-#define paper_input_nlp_NG 91   /* NLP constraints */
+#define paper_input_nlp_NQP_STAGE 5   /* stage state of the QP core: x, vech Sigma[, vech Sigma-hat] */
+#define paper_input_nlp_QP_MEMORY_BYTES 17272   /* the QP core's memory inside the workspace (pg_qp_memsize) */
+/* SQP on the stage functions and the stage QP core (docs/nlp.md): at most 100 SQP iterations per attempt,
+ * 50 interior-point iterations per QP; paper_input_nlp_info.iterations counts SQP iterations. */
 
 /* Status codes returned by paper_input_nlp_solve / paper_input_nlp_estimate (text: paper_input_nlp_status_message).
  * 0 success; > 0 usable result with a warning; < 0 error. On every error paper_input_nlp_solve still writes
@@ -77,19 +80,35 @@ typedef struct {
 
 /* The caller-owned workspace. Its members are private: use the functions below. */
 typedef struct paper_input_nlp_workspace {
-    const paper_input_nlp_real *arg[28];  /* CasADi work arrays */
-    paper_input_nlp_real *res[14];
-    int iw[805];
-    paper_input_nlp_real w[6851];
-    paper_input_nlp_real z[70], z0[70], lam_x[70], grad[70], grad_f[70];  /* decision vector, multipliers */
-    paper_input_nlp_real g[91], lam_g[91];
+    const paper_input_nlp_real *arg[12];  /* CasADi work arrays (whole-OCP and stage functions) */
+    paper_input_nlp_real *res[3];
+    int iw[1];
+    paper_input_nlp_real w[135];
+    paper_input_nlp_real z[70], z_bar[70];  /* plan and linearization point: decision vector of (8) */
     paper_input_nlp_real p[14];  /* OCP parameters (8i) */
-    paper_input_nlp_real useq[20];  /* last successful plan u_0..u_(N-1) */
-    paper_input_nlp_real x_end[2];  /* its predicted terminal state x_N */
-    paper_input_nlp_real f;
+    paper_input_nlp_real pk[99];  /* stage data p_k = (mu_k, r^x, r^u, vech Sigma^r) */
+    paper_input_nlp_real s0[5], x0[5];  /* the measured first stage state and ds_0 = 0 */
+    paper_input_nlp_real H[308], g[77];  /* stage QPs: Hessians (lower triangles, packed), gradients */
+    paper_input_nlp_real Hd[49];  /* one stage Hessian as evaluated (full) */
+    paper_input_nlp_real AB[350], b[50];  /* linearized dynamics */
+    paper_input_nlp_real lb[77], ub[77];  /* bounds of the step */
+    paper_input_nlp_real G[255], ug[43];  /* rows and their upper sides */
+    paper_input_nlp_real pi[50], nu[43];  /* multipliers of the Hessian */
+    paper_input_nlp_real tmp[23];
+    const paper_input_nlp_real *Hp[11], *gp[11], *ABp[10], *bp[10], *lbp[11], *ubp[11], *Gp[11], *ugp[11];
+    unsigned char qpmem[17272];  /* the QP core's memory (pg_qp_create) */
+    paper_input_nlp_real useq[20];  /* current plan u_0..u_(N-1) */
     paper_input_nlp_real r_x[2], r_u[2], sigma_r[4];
-    int has_plan, steps_since, sqp_ret;
-    int budget;  /* the solve budget (P_set_budget) */
+    int has_plan, steps_since, relax;
+    int qp_warm;  /* qpmem holds the last QP's solution: the next QP may start from its multipliers */
+    int budget, budget_left;  /* the solve budget (P_set_budget) and what is left of it in this solve */
+    paper_input_nlp_real d[77];  /* the QP's step, stage by stage */
+    paper_input_nlp_real z_try[70];  /* the line search's trial point */
+    paper_input_nlp_real pi_qp[50], nu_qp[43];  /* the QP's multipliers */
+    paper_input_nlp_real yb[77], yb_qp[77];  /* multipliers of the bounds: the iterate's, the QP's */
+    paper_input_nlp_real x_end[2];  /* the plan's predicted terminal state x_N */
+    paper_input_nlp_real pi_plan[50], nu_plan[43];  /* and its multipliers */
+    int attempt_left, sqp_iterations;  /* this attempt's budget; its SQP iterations */
     paper_input_nlp_info info;
 } paper_input_nlp_workspace;
 
@@ -107,8 +126,8 @@ int paper_input_nlp_init(paper_input_nlp_workspace *ws);
  * paper_input_nlp_INVALID_ARGUMENT (not admissible); on an error the reference and the plan are unchanged. */
 int paper_input_nlp_set_reference(paper_input_nlp_workspace *ws, const paper_input_nlp_real r_x[paper_input_nlp_NX], const paper_input_nlp_real r_u[paper_input_nlp_NU]);
 
-/* The solve budget: at most this many KKT factorizations of the QP solver per paper_input_nlp_solve, summed over everything the
- * solve tries (the QPs of every SQP iteration, start and relaxation; one per QP iteration and one per QP); this bounds the solve time. When it runs out, the solve returns the
+/* The solve budget: at most this many interior-point iterations of the QP core per paper_input_nlp_solve, summed over everything the
+ * solve tries (the QPs of every SQP iteration, start and relaxation; one Riccati factorization each); this bounds the solve time. When it runs out, the solve returns the
  * best admissible plan so far (paper_input_nlp_ITERATION_LIMIT) or the fallback (paper_input_nlp_SOLVER_FAILED, detail
  * ITERATION_LIMIT when the first attempt ran out). */
 #define paper_input_nlp_BUDGET 10000
