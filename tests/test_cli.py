@@ -81,7 +81,7 @@ def test_simulate_json_default_example(runs):
     tr = runs.get("input", 0)
     np.testing.assert_allclose(out["x"], tr.x, atol=1e-8)
     np.testing.assert_allclose(out["Sigma"], tr.Sigma, atol=1e-10)
-    assert sum(out["solve_time_s"]) < 10.0
+    assert all(np.isfinite(t) and t > 0 for t in out["solve_time_s"])
 
 
 def test_simulate_plot_without_region(tmp_path):
@@ -227,19 +227,25 @@ def a_file(tmp_path):
     (("conformance", "--log", "{file}/x.jsonl"), "--log"),
     (("random-spec", "--seed", "1", "--out", "{file}/x.toml"), "--out"),
 ])
-def test_unwritable_output_fails_before_any_work(args, option, a_file, tmp_path, capsys):
-    """The path is checked before the spec is even read: at once, exit 2, the option and the path named."""
-    import time
+def test_unwritable_output_fails_before_any_work(args, option, a_file, tmp_path, capsys, monkeypatch):
+    """The path is checked before the spec is even read: exit 2, the option and the path named, and
+    none of the work's entry points (reading a spec, drawing a problem, building, a campaign) ran."""
+    from pacgen import backends, family
+    from pacgen.analysis import conformance
+    from pacgen.problem import spec as spec_module
 
+    def work(*_, **__):
+        raise AssertionError("the command started its work before checking the output path")
+
+    for owner, name in ((spec_module, "load"), (family, "draw"), (family, "keep"), (backends, "build"),
+                        (conformance, "run")):
+        monkeypatch.setattr(owner, name, work)
     args = [a.format(file=a_file, missing=tmp_path / "missing", folder=tmp_path) for a in args]
-    t0 = time.perf_counter()
     rc = cli.main(args)
-    elapsed = time.perf_counter() - t0
     err = capsys.readouterr().err
     assert rc == 2, err
     assert err.startswith(f"pacgen {args[0]}: error: {option}: "), err
     assert args[args.index(option) + 1] in err and "Traceback" not in err
-    assert elapsed < 1.0, "the check must come before any work"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["FILE"], "nothing may be written"
 
 

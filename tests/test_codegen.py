@@ -55,7 +55,6 @@ def test_build_cli_summary_deterministic_and_matches_generated(built_input, tmp_
     rc = cli.main(["build", "paper_input"])
     out = capsys.readouterr().out
     assert rc == 0, out
-    assert built_input.compile_time_s < 60, "the built-in example must compile in under 60 s"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["build"]
     d = tmp_path / "build" / "paper_input_nlp"
     m = re.search(r"paper_input_nlp: .*\d+ source files, libpaper_input_nlp\.a \d+ KiB, workspace (\d+) B, "

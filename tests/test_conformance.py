@@ -72,15 +72,22 @@ def test_bad_build_timeout_exits_2(capsys):
 def test_compile_timeout_stops_the_compiler(tmp_path):
     """A build that runs past its time is stopped, with a reason that says so (no orphan compiler)."""
     import time
+    from pathlib import Path
 
     from pacgen.backends.common import compile_dir
     from pacgen.errors import SolverError
 
-    (tmp_path / "Makefile").write_text("all:\n\tsleep 30\n")
-    t0 = time.perf_counter()
+    (tmp_path / "Makefile").write_text("all:\n\techo $$$$ > pid; exec sleep 30\n")
     with pytest.raises(SolverError, match="took longer than 0.5 s"):
         compile_dir(tmp_path, "x", timeout=0.5)
-    assert time.perf_counter() - t0 < 20
+    pid = int((tmp_path / "pid").read_text())
+    stat = Path(f"/proc/{pid}/stat")
+    for _ in range(100):    # the compiler's process is gone (or a zombie) once compile_dir returns
+        if not stat.exists() or stat.read_text().rsplit(")", 1)[1].split()[0] == "Z":
+            break
+        time.sleep(0.05)
+    else:
+        raise AssertionError(f"the build's process {pid} still runs: an orphan compiler")
 
 
 def test_reproduce_commands_of_the_small_class():
