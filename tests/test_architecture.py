@@ -195,3 +195,20 @@ def test_cli_and_analysis_read_backend_specifics_from_the_registry():
     bad = {str(path.relative_to(PACKAGE)): lines for stage in ("cli", "analysis")
            for path in sorted((PACKAGE / stage).rglob("*.py")) if (lines := backend_name_branches(path.read_text()))}
     assert bad == {}
+
+
+def test_the_two_stacks_stand_apart():
+    """backends/structured (the default stack) and backends/whole (sqpmethod, OSQP) import neither each
+    other nor the backend modules that pick between them (nlp.py, rti.py pass them what they need)."""
+    graph = import_graph()
+    fronts = {f"pacgen.backends.{b}" for b in backends.NAMES}
+    stacks = {"structured": "pacgen.backends.structured", "whole": "pacgen.backends.whole"}
+    for name, pkg in stacks.items():
+        other = next(p for n, p in stacks.items() if n != name)
+        mods = [m for m in graph if m == pkg or m.startswith(pkg + ".")]
+        assert mods, f"{pkg} is missing"
+        bad = {m: sorted(t for t in graph[m] if t in fronts or t == other or t.startswith(other + "."))
+               for m in mods}
+        assert {m: t for m, t in bad.items() if t} == {}
+    for b in backends.REGISTRY.values():   # every variant of a backend is one of the two stacks
+        assert len(b.variants()) == 2 and b.variant() == b.variants()[0]
