@@ -1,14 +1,17 @@
 """The solve budget on the built-ins: worst and median solve of each closed loop, in budget units and time.
 
     python benchmarks/budget.py [--seeds 3] [--steps 40] [--unbounded] [--family M --scale small]
+                                [--examples quadrotor quadrotor_kalman] [--no-reference]
 
 For every built-in example and every controller (the IPOPT reference, the nlp and rti C
 controllers built with their default budget), runs the closed loop of each seed and the hard
 states of docs/robustness.md, and prints per controller the median and worst solve in budget
 units (reference: IPOPT iterations; nlp: KKT factorizations; rti: ADMM iterations) and in
 seconds, and worst / median. ``--unbounded`` sets the largest budget instead (what the solves
-take without one). ``--family M`` measures the first M draws of the random family
-(docs/problems.md, ``--scale``) instead of the built-ins. Writes ``benchmarks/results/budget_<date>[_unbounded].json``; all figures of
+take without one). ``--family M`` measures the first M kept draws of the random family
+(docs/problems.md, ``--scale``) instead of the built-ins, ``--examples`` other built-ins, and
+``--no-reference`` leaves IPOPT out. The criterion of the default budgets (docs/robustness.md):
+no solve takes more than 50 x the median of its closed loop. Writes ``benchmarks/results/budget_<date>[_unbounded].json``; all figures of
 one run come from the same process (the machine's speed varies between runs).
 """
 
@@ -36,13 +39,18 @@ EXAMPLES = ("paper_input", "paper_state", "paper_kalman")
 HARD_STATES = {"paper_state": [((10.1, 0.0), None), ((0.77, 1.54), (3.2, 0.0))]}
 
 
-def controllers(problem, tmp: Path, unbounded: bool):
+WORST_OVER_MEDIAN = 50   # the default budgets' bound on the worst solve, in medians of its closed loop
+
+
+def controllers(problem, tmp: Path, unbounded: bool, with_reference: bool = True):
     """(name, controller) for the reference and every C backend, with the default or the largest budget."""
     budget = reference.BUDGET_MAX if unbounded else reference.DEFAULT_BUDGET
-    yield "reference", reference.ReferenceController(problem, budget=budget)
+    if with_reference:
+        yield "reference", reference.ReferenceController(problem, budget=budget)
     for name in backends.NAMES:
         built = backends.build(problem, name, tmp)
         c = load_controller(built.directory)
+        name = c.label
         if unbounded:
             assert c.set_budget(10_000_000) == 0
         yield name, c
@@ -74,11 +82,14 @@ def measure(problem, ctrl, seeds: int, steps: int) -> dict:
 def selected(args):
     """The built-ins, or the kept draws of the first ``args.family`` seeds of the family."""
     if not args.family:
-        yield from (spec.load(name) for name in EXAMPLES)
+        yield from (spec.load(name) for name in args.examples)
         return
-    for seed in range(args.family):
+    kept, seed = 0, 0
+    while kept < args.family:
         problem, _ = family.keep(seed, args.scale)
+        seed += 1
         if problem is not None:
+            kept += 1
             yield problem
 
 
@@ -89,13 +100,15 @@ def main(argv=None) -> int:
     ap.add_argument("--unbounded", action="store_true")
     ap.add_argument("--family", type=int, metavar="M")
     ap.add_argument("--scale", default="small")
+    ap.add_argument("--examples", nargs="+", default=list(EXAMPLES))
+    ap.add_argument("--no-reference", action="store_true")
     args = ap.parse_args(argv)
     date = datetime.datetime.now(datetime.UTC)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for problem in selected(args):
             name = problem.name
-            for ctrl_name, ctrl in controllers(problem, Path(tmp), args.unbounded):
+            for ctrl_name, ctrl in controllers(problem, Path(tmp), args.unbounded, not args.no_reference):
                 print(f"{name} {ctrl_name} ...", file=sys.stderr, flush=True)
                 rows.append({"example": name, "controller": ctrl_name, **measure(problem, ctrl, args.seeds, args.steps)})
     print("| example | controller | solves | median units | closed-loop worst units | worst units | median ms "
@@ -106,8 +119,12 @@ def main(argv=None) -> int:
               f"| {r['closed_loop_worst_units']} | {r['worst_units']} "
               f"| {1e3 * r['median_time_s']:.3f} | {1e3 * r['worst_time_s']:.3f} | {r['worst_over_median_time']:.1f} "
               f"| {r['fallbacks']} |")
+    over = [r for r in rows if r["controller"] != "reference" and r["worst_over_median_time"] > WORST_OVER_MEDIAN]
+    print(f"\nworst solve over {WORST_OVER_MEDIAN} x its closed loop's median: "
+          + (", ".join(f"{r['example']} {r['controller']} ({r['worst_over_median_time']:.0f} x)" for r in over) or "none"))
     RESULTS.mkdir(exist_ok=True)
     tag = ("_unbounded" if args.unbounded else "") + (f"_family{args.family}_{args.scale}" if args.family else "")
+    tag += "" if args.examples == list(EXAMPLES) or args.family else "_" + "_".join(args.examples)
     out = RESULTS / f"budget_{date:%Y%m%d}{tag}.json"
     out.write_text(json.dumps({"command": "python benchmarks/budget.py " + " ".join(argv or sys.argv[1:]),
                                "date_utc": date.isoformat(timespec="seconds"), "machine": platform.platform(),
