@@ -62,7 +62,7 @@ def test_hard_states_stop_within_the_default_budget(backend, state_nlp, state_rt
     with a safe input and a reason from STOP_REASONS (without a budget they take tens of
     thousands of factorizations or ADMM iterations on some CPUs)."""
     c = state_nlp if backend == "nlp" else state_rti
-    default = nlp.SQP_OPTIONS["budget"] if backend == "nlp" else rti.DEFAULTS["budget"]
+    default = backends.get(backend).budget()
     assert c.meta.get("sqp_options", c.meta.get("rti", {}))["budget"] == default
     results = list(hard_solves(paper_state, c))
     results.append(c.solve(np.array([0.77, 1.54]), np.array([3.2, 0.0]), paper_state.Sigma0))  # warm
@@ -87,7 +87,7 @@ def test_run_time_budget_bounds_every_solve(backend, budget, state_nlp, state_rt
         for r in traj.plans:
             assert_safe(p, r)
     finally:
-        default = nlp.SQP_OPTIONS["budget"] if backend == "nlp" else rti.DEFAULTS["budget"]
+        default = backends.get(backend).budget()
         assert c.set_budget(default) == st.OK
 
 
@@ -101,7 +101,7 @@ def test_set_budget_range(backend, state_nlp, state_rti):
     assert c.set_budget(1) == st.OK
     r = c.solve(np.zeros(2), c.meta["problem"]["mu0"], np.array(c.meta["problem"]["Sigma0"]))
     assert r.budget_used <= 1 and np.all(np.isfinite(r.u))
-    default = nlp.SQP_OPTIONS["budget"] if backend == "nlp" else rti.DEFAULTS["budget"]
+    default = backends.get(backend).budget()
     assert c.set_budget(default) == st.OK
 
 
@@ -120,10 +120,13 @@ def test_reference_budget_counts_ipopt_iterations(paper_state):
 
 
 def test_build_budget_option(tmp_path, paper_input):
-    for backend, unit in (("nlp", "KKT factorizations"), ("rti", "ADMM iterations")):
-        built = backends.build(paper_input, backend, tmp_path / backend, compile=False, options={"budget": 500})
+    """--budget of every variant of both backends reaches the header, in the variant's unit."""
+    for backend, variant in ((b.name, v) for b in backends.REGISTRY.values() for v in b.variants()):
+        b = backends.get(backend)
+        built = backends.build(paper_input, backend, tmp_path / variant, compile=False,
+                               options={"budget": 500, b.variant_key: variant})
         header = (built.directory / f"{built.prefix}.h").read_text()
-        assert f"#define {built.prefix}_BUDGET 500\n" in header and unit in header
+        assert f"#define {built.prefix}_BUDGET 500\n" in header and b.budget_unit(variant) in header
         meta = json.loads((built.directory / "problem.json").read_text())
         assert meta["sqp_options" if backend == "nlp" else "rti"]["budget"] == 500
         with pytest.raises(SpecError, match="budget"):
