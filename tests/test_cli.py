@@ -190,8 +190,12 @@ def test_budget_and_backend_option_defaults_in_help_are_the_code_constants():
     for command in ("build", "validate", "target-test"):
         help_text = {tuple(a.option_strings): a.help for a in _subcommands()[command]._actions}
         budget = help_text[("--budget",)]
-        assert f"nlp, KKT factorizations of the QPs (default {nlp.SQP_OPTIONS['budget']})" in budget, budget
-        assert f"rti, ADMM iterations (default {rti.DEFAULTS['budget']})" in budget, budget
+        for name, stack, unit in (("nlp", "stage", "interior-point iterations of the QP core"),
+                                  ("nlp", "sqpmethod", "KKT factorizations of the QP solver"),
+                                  ("rti", "riccati", "interior-point iterations of the QP core"),
+                                  ("rti", "osqp", "ADMM iterations")):
+            default = (nlp if name == "nlp" else rti).BUDGETS[stack]
+            assert f"{name} ({stack}), {unit} (default {default})" in budget, budget
         assert help_text[("--rti-iterations",)].endswith(f"(default {rti.DEFAULTS['iterations']})")
         assert help_text[("--rti-startup-iterations",)].endswith(f"(default {rti.DEFAULTS['startup_iterations']})")
         assert help_text[("--rti-admm-cap",)].endswith(f"(default {rti.DEFAULTS['rti_max_iter']})")

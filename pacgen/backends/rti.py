@@ -53,7 +53,7 @@ QP_SOLVERS = ("riccati", "osqp")   # the default first
 
 # The default solve budget of each QP solver, in its unit (BUDGET_UNITS); docs/robustness.md, "The
 # default budgets", says how each default was chosen.
-BUDGETS = {"riccati": 1500, "osqp": 12_000}
+BUDGETS = {"riccati": 150, "osqp": 12_000}
 BUDGET_UNITS = {"riccati": riccati_rti.BUDGET_UNIT, "osqp": osqp_rti.BUDGET_UNIT}
 BUDGET_MAX = 10_000_000         # P_set_budget's range
 

@@ -336,8 +336,11 @@ def threads_bit_identical(tmp: Path, built, p, steps: int = 12) -> list:
     objs = sanitized_objects(tmp / "tsan", built, TSAN)
     exe = program(tmp / "threads", "threads.c", built, flags=TSAN, libs=objs)
     inp = tmp / "threads.in"
-    inp.write_text(f"{steps}\n" + numbers(p.x0, p.mu0, p.Sigma0, [0.1, -0.05])
-                   + numbers(p.x0 + [0.5, 0.0], p.mu0 + 0.3, 1.5 * p.Sigma0, [-0.05, 0.02]))
+    def per_state(*v):   # the nx = 2 steps of the paper's examples, padded with zeros for larger nx
+        return np.resize(np.r_[v, np.zeros(max(0, p.nx - len(v)))], p.nx)
+
+    inp.write_text(f"{steps}\n" + numbers(p.x0, p.mu0, p.Sigma0, per_state(0.1, -0.05))
+                   + numbers(p.x0 + per_state(0.5, 0.0), p.mu0 + 0.3, 1.5 * p.Sigma0, per_state(-0.05, 0.02)))
     proc = run([exe, inp], env={"TSAN_OPTIONS": "halt_on_error=1"})
     assert proc.returncode == 0 and "failures 0" in proc.stdout, proc.stdout[-3000:] + proc.stderr[-6000:]
     assert "ThreadSanitizer" not in proc.stderr, proc.stderr[-6000:]
