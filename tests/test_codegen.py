@@ -26,7 +26,7 @@ from pacgen.ocp import OCP
 
 GENERATED = pgbuild.REPO / "generated" / "paper_input_nlp"
 API = ("workspace_size", "init", "set_reference", "set_budget", "solve", "estimate", "sensing", "get_info",
-       "status_message", "detail_message", "simulate")
+       "get_plan", "status_message", "detail_message", "simulate")
 STALE_HINT = ("if only generated/ is stale (pacgen/design.py or a template changed), regenerate it with "
               "`pacgen build --out generated --no-validate` and commit the sources")
 

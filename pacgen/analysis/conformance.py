@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from pacgen import backends, family
-from pacgen.analysis import engines
+from pacgen.analysis import candidates, engines
 from pacgen.analysis.progress import ProgressBar
 from pacgen.controllers import status as st
 from pacgen.errors import PacgenError, SpecError
@@ -106,7 +106,8 @@ def _check_backend(problem, seed: int, name: str, runs, tmp: Path, build_timeout
             both += 1
             du_both.append(r.abs_du)
             agree += r.abs_du <= tol
-        if (r.reference_status >= 0 and r.status < 0) or (du_checked and r.status >= 0 and r.abs_du > tol):
+        counts = r.judgement in ("", candidates.C_WORSE)   # a step where the C's plan is as good on (8) does not
+        if (r.reference_status >= 0 and r.status < 0) or (du_checked and counts and r.status >= 0 and r.abs_du > tol):
             failures.append({"seed": seed, "step": r.step, "status": r.status,
                              "reason": r.reason or f"|du| = {r.abs_du:.3g} > {tol:g}", "abs_du": r.abs_du})
     return BackendOutcome(name, seed, steps, ref_solved, fallback, both, agree, du_both,
@@ -116,22 +117,11 @@ def _check_backend(problem, seed: int, name: str, runs, tmp: Path, build_timeout
 
 
 def validate_failure(report) -> str:
-    """Which rule of ``validate`` a failed report broke, in words."""
-    e, why = report.extra, []
-    if e.get("fallback_where_reference_solved"):
-        why.append(f"{e['fallback_where_reference_solved']} fallback(s) where IPOPT solved (statuses {st.counts_text(report.statuses)})")
-    if e.get("du_checked", True) and report.max_abs_du > e["tolerance_du"]:
-        why.append(f"max |du| {report.max_abs_du:.3g} > {e['tolerance_du']:g}")
-    if "final_state_error" in e:
-        if not e["chance_constraints_satisfied"]:
-            why.append(f"more violations than the reference ({e['violations']} vs {e['violations_reference']})")
-        if e["final_state_error"] > e["tolerance_final"]:
-            why.append(f"final |dx| {e['final_state_error']:.3g} > {e['tolerance_final']:g}")
-        if e["final_sigma_error"] > e["tolerance_final"]:
-            why.append(f"final |dSigma| {e['final_sigma_error']:.3g} > {e['tolerance_final']:g}")
-        if e["cost_increase"] > e["tolerance_cost_increase"]:
-            why.append(f"cost +{100 * e['cost_increase']:.2f} % > {100 * e['tolerance_cost_increase']:g} %")
-    return "; ".join(why) or "unknown"
+    """Which rules of ``validate`` a failed report broke, in words (its failed criteria)."""
+    failed = [c["text"] + (f" (statuses {st.counts_text(report.statuses)})"
+                           if c["name"] == "fallback_where_reference_solved" else "")
+              for c in report.extra.get("criteria", []) if not c["passed"]]
+    return "; ".join(failed) or "unknown"
 
 
 def _worker(task):

@@ -3,6 +3,12 @@
 Two checks per backend and seed: (1) open-loop replay: the C controller is fed exactly the
 states and estimates of the reference closed loop, step by step, and its input is compared;
 (2) its own closed loop from the same noise draws, compared state by state.
+
+A replayed step whose inputs differ by more than the tolerance is judged on the OCP (8) itself
+(``pacgen.analysis.candidates``): the C's plan and IPOPT's are evaluated (objective, constraint
+violation, KKT residual) and re-solved by IPOPT. Only a step where the C's plan is worse counts
+against the C; a reference that is worse (a local optimum or an early stop of IPOPT) or a tie (a
+flat optimum) is reported as such. The verdict names the criterion that decided it.
 """
 
 from __future__ import annotations
@@ -12,10 +18,12 @@ from collections import Counter
 
 import numpy as np
 
-from pacgen import backends
+from pacgen import backends, design
+from pacgen.analysis import candidates
 from pacgen.analysis.simulate import Noise, simulate
 from pacgen.controllers import status as st
 from pacgen.controllers.reference import ReferenceController
+from pacgen.ocp import OCP
 from pacgen.problem.spec import Problem
 
 TIGHT_IPOPT = {"ipopt.tol": 1e-12, "ipopt.bound_relax_factor": 0.0}
@@ -44,7 +52,18 @@ class BackendReport:
         d = {k: getattr(self, k) for k in ("backend", "max_abs_du", "max_abs_dx_closed_loop", "steps",
                                            "statuses", "passed")}
         d.update(self.extra)
+        d["judged_steps"] = [{"step": r.step, "abs_du": r.abs_du, **r.comparison} for r in self.replay if r.comparison]
         return d
+
+    @property
+    def label(self) -> str:
+        """The build's name: ``nlp (stage)``, or the backend when the build names no variant."""
+        return self.extra.get("label", self.backend)
+
+    @property
+    def verdict_text(self) -> str:
+        """``PASS: ...`` or ``FAIL: ...`` with the criterion that decided (``decide``)."""
+        return self.extra.get("verdict", "PASS" if self.passed else "FAIL")
 
 
 def reference_runs(problem: Problem, steps: int, seeds: int, reference: ReferenceController | None = None):
@@ -52,14 +71,61 @@ def reference_runs(problem: Problem, steps: int, seeds: int, reference: Referenc
     reference = reference or ReferenceController(problem, ipopt_options=TIGHT_IPOPT, retry_options=RETRY_IPOPT)
     runs = []
     for seed in range(seeds):
-        noise = Noise.draw(problem, steps, problem.seed + seed)
+        # stepwise: a run of K steps is the start of every longer run, so --steps K and --steps
+        # K' > K replay the same first K steps (the default draws made them different scenarios)
+        noise = Noise.draw(problem, steps, problem.seed + seed, stepwise=True)
         runs.append((noise, simulate(problem, reference, steps=steps, noise=noise)))
     return runs
 
 
-def validate_backend(problem: Problem, controller, runs, tolerance: float | None = None) -> BackendReport:
-    """Compare one C controller with the reference runs."""
+def du_tolerance(controller, tolerance: float | None = None) -> float:
+    """The per-step |du| tolerance of a controller: ``tolerance``, else the float or backend default."""
+    if tolerance is not None:
+        return tolerance
+    if getattr(controller, "meta", {}).get("real") == "float":
+        return FLOAT_DU_TOLERANCE
+    return DU_TOLERANCE.get(controller.backend, 1e-5)
+
+
+def step_params(judge: candidates.Judge, ref, k: int, controller) -> np.ndarray:
+    """The parameters (8i) of replayed step ``k``: the reference's state and estimate, the
+    controller's reference r and Sigma^r (22) at it."""
+    r_x = np.asarray(getattr(controller, "r_x", judge.ocp.problem.r_x), float)
+    r_u = np.asarray(getattr(controller, "r_u", judge.ocp.problem.r_u), float)
+    mu = ref.mu[k] if judge.ocp.model.sensing_uses_xe else ref.mu[0]
+    return judge.ocp.pack_params(ref.x[k], ref.mu[k], ref.Sigma[k], r_x, r_u,
+                                 judge.ocp.model.sigma_ref(r_x, r_u, mu))
+
+
+def judge_step(judge: candidates.Judge, ref, k: int, res, controller) -> dict:
+    """The OCP (8) verdict of a replayed step where the C solved and the inputs differ: the
+    C's plan against the reference's (``candidates.Judge.compare``); where the reference fell
+    back, the C's plan alone (better, unless it is infeasible even without (8h)). {} when the C
+    reports no plan."""
+    if res.plan_u is None:
+        return {}
+    prm = step_params(judge, ref, k, controller)
+    ref_plan = ref.plans[k].plan_u if k < len(ref.plans) and ref.status[k] >= 0 else None
+    if ref_plan is None:
+        c = judge.evaluate(res.plan_u, prm, resolve=False)
+        verdict = candidates.C_WORSE if c.rank == 2 else candidates.REFERENCE_WORSE
+        return {"verdict": verdict, "reason": f"the reference fell back; the C's plan {'in' if c.rank == 2 else ''}feasible",
+                "c": c.to_dict(), "reference": None}
+    return judge.compare(res.plan_u, ref_plan, prm).to_dict()
+
+
+def validate_backend(problem: Problem, controller, runs, tolerance: float | None = None,
+                     judge: candidates.Judge | None = None) -> BackendReport:
+    """Compare one C controller with the reference runs.
+
+    Steps whose inputs differ by more than the tolerance, where the C solved, are judged on the
+    OCP (8) (``judge``, made on first use); the |du| criterion counts only the agreeing steps and
+    those where the C's plan is worse.
+    """
     du, dx, statuses, details, steps = 0.0, 0.0, Counter(), Counter(), 0
+    tol = du_tolerance(controller, tolerance)
+    rule = backends.REGISTRY[controller.backend].closed_loop if controller.backend in backends.REGISTRY else None
+    judging = rule is None or rule_iterations(controller) >= rule.du_iterations   # is |du| a criterion?
     pairs = []
     replay, cost_increase = [], []
     for noise, ref in runs:
@@ -71,33 +137,106 @@ def validate_backend(problem: Problem, controller, runs, tolerance: float | None
                 details[st.detail_name(int(res.detail))] += 1
             step_du = float(np.max(np.abs(res.u - ref.u[k])))
             du = max(du, step_du)
+            comparison = {}
+            if judging and step_du > tol and res.status >= 0:
+                judge = judge or candidates.Judge(OCP(problem, design.terminal(problem)))
+                comparison = judge_step(judge, ref, k, res, controller)
             replay.append(ReplayStep(k, int(ref.status[k]), int(res.status), step_du, failure_reason(res),
-                                     st.detail_name(int(res.detail))))
+                                     st.detail_name(int(res.detail)), comparison))
             steps += 1
         own = simulate(problem, controller, steps=ref.u.shape[0], noise=noise)
         dx = max(dx, float(np.max(np.abs(own.x - ref.x))))
         pairs.append((ref, own))
         cost_increase.append(relative_increase(float(own.stage_cost.sum()), float(ref.stage_cost.sum())))
-    if tolerance is not None:
-        tol = tolerance
-    elif getattr(controller, "meta", {}).get("real") == "float":
-        tol = FLOAT_DU_TOLERANCE
-    else:
-        tol = DU_TOLERANCE.get(controller.backend, 1e-5)
     extra = {"tolerance_du": tol, "details": dict(sorted(details.items()))}  # replayed steps with a detail
+    if getattr(controller, "label", None):
+        extra["label"] = controller.label
     # a fallback fails only where the reference solved: where IPOPT fails too, the backend must
     # apply the same fallback, which the |du| bound checks
-    solved_where_reference_solved = all(r.status >= 0 for r in replay if r.reference_status >= 0)
     extra["fallback_where_reference_solved"] = sum(1 for r in replay if r.reference_status >= 0 > r.status)
-    rule = backends.REGISTRY[controller.backend].closed_loop if controller.backend in backends.REGISTRY else None
+    judged = Counter(r.judgement for r in replay if r.judgement)
+    extra["judged"] = {v: judged.get(v, 0) for v in candidates.VERDICTS}
+    # |du| that counts against the C: agreeing steps, unjudged ones, and those where the C is worse
+    extra["max_abs_du_counted"] = max((r.abs_du for r in replay if r.judgement in ("", candidates.C_WORSE)),
+                                      default=0.0)
+    extra["max_abs_du_excused"] = max((r.abs_du for r in replay if r.judgement not in ("", candidates.C_WORSE)),
+                                      default=0.0)
     if rule is not None:
-        passed, more = closed_loop_criteria(problem, controller, pairs, du, tol, rule)
+        _, more = closed_loop_criteria(problem, controller, pairs, extra["max_abs_du_counted"], tol, rule)
         extra.update(more)
-        passed = passed and solved_where_reference_solved
-    else:
-        passed = du <= tol and solved_where_reference_solved
+    criteria = decisive_criteria(extra, replay)
+    passed = all(c["passed"] for c in criteria)
+    extra["criteria"] = criteria
+    extra["decided_by"], extra["verdict"] = decide(criteria)
     return BackendReport(controller.backend, du, dx, steps, {str(k): v for k, v in sorted(statuses.items())},
                          bool(passed), extra, replay, cost_increase)
+
+
+def _criterion(name: str, passed: bool, text: str, value, limit, checked: bool = True) -> dict:
+    return {"name": name, "passed": bool(passed), "checked": bool(checked), "value": value, "limit": limit,
+            "text": text}
+
+
+def decisive_criteria(extra: dict, replay: list) -> list:
+    """validate's criteria in the order they decide, each with its value, limit and its text.
+
+    ``fallback_where_reference_solved``: no fallback where IPOPT solved; for a backend with a
+    ``ClosedLoopRule``: ``chance_constraints`` (4), ``final_state``, ``final_sigma``,
+    ``cost_increase``; and ``du``: the per-step |du| where the C's plan is not better or as good
+    on (8) (not checked for a closed-loop rule below its iteration count).
+    """
+    out = []
+    n = extra["fallback_where_reference_solved"]
+    out.append(_criterion("fallback_where_reference_solved", n == 0,
+                          f"{n} fallback(s) where IPOPT solved" if n else "no fallback where IPOPT solved", n, 0))
+    if "chance_constraints_satisfied" in extra:
+        e = extra
+        out.append(_criterion("chance_constraints", e["chance_constraints_satisfied"],
+                              f"chance constraints (4) {'as' if e['chance_constraints_satisfied'] else 'violated more than'} "
+                              f"the reference's ({e['violations']} violations, reference {e['violations_reference']})",
+                              e["violations"], e["violations_reference"]))
+        for key, name, what in (("final_state_error", "final_state", "final |dx|"),
+                                ("final_sigma_error", "final_sigma", "final |dSigma|")):
+            ok = e[key] <= e["tolerance_final"]
+            out.append(_criterion(name, ok, f"{what} = {e[key]:.2e} {'<=' if ok else '>'} {e['tolerance_final']:g}",
+                                  e[key], e["tolerance_final"]))
+        ok = e["cost_increase"] <= e["tolerance_cost_increase"]
+        out.append(_criterion("cost_increase", ok, f"closed-loop cost {100 * e['cost_increase']:+.3f} % "
+                              f"{'<=' if ok else '>'} +{100 * e['tolerance_cost_increase']:g} % vs reference",
+                              e["cost_increase"], e["tolerance_cost_increase"]))
+    checked = extra.get("du_checked", True)
+    v, tol = extra["max_abs_du_counted"], extra["tolerance_du"]
+    judged = extra["judged"]
+    worse = judged[candidates.C_WORSE]
+    if not checked:
+        text = f"per-step |du| not checked (< {extra['du_iterations']} iterations per step)"
+    elif v <= tol:
+        text = f"max |du| = {v:.2e} <= {tol:.0e}"
+    else:
+        over = sum(1 for r in replay if r.judgement in ("", candidates.C_WORSE) and r.abs_du > tol)
+        text = f"max |du| = {v:.2e} > {tol:.0e} at {over} step(s)" + (
+            f", {worse} where the C's plan is worse on the OCP (8)" if worse else "")
+    excused = judged[candidates.REFERENCE_WORSE] + judged[candidates.EQUIVALENT]
+    if excused:
+        text += (f"; {excused} step(s) differ by up to {extra['max_abs_du_excused']:.2e} where the C's plan is "
+                 f"as good or better on (8) ({judged[candidates.REFERENCE_WORSE]} reference worse, "
+                 f"{judged[candidates.EQUIVALENT]} equivalent)")
+    out.append(_criterion("du", v <= tol or not checked, text, v, tol, checked))
+    return out
+
+
+def decide(criteria: list) -> tuple:
+    """(deciding criterion's name, verdict text): the first failed criterion, else "all" with the
+    text of every criterion."""
+    for c in criteria:
+        if not c["passed"]:
+            return c["name"], f"FAIL: {c['text']}"
+    return "all", "PASS: " + "; ".join(c["text"] for c in criteria)
+
+
+def rule_iterations(controller) -> int:
+    """The solver iterations per step of a backend with a ``ClosedLoopRule`` (build option ``iterations``)."""
+    return int(getattr(controller, "meta", {}).get(controller.backend, {}).get("iterations", 1))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,6 +249,12 @@ class ReplayStep:
     abs_du: float
     reason: str
     detail: str = "NONE"    # the solver's reason (pacgen.controllers.status detail name)
+    comparison: dict = dataclasses.field(default_factory=dict)   # candidates.Comparison.to_dict of a differing step
+
+    @property
+    def judgement(self) -> str:
+        """The OCP (8) verdict of a differing step (``candidates.VERDICTS``), "" when not judged."""
+        return self.comparison.get("verdict", "")
 
 
 def failure_reason(result) -> str:
@@ -140,7 +285,7 @@ def closed_loop_criteria(problem: Problem, controller, pairs, du: float, tol: fl
     ends within ``rule.final_tolerance`` of the reference's final state and Sigma, and costs at
     most ``rule.cost_margin`` more; with >= ``rule.du_iterations`` iterations per step, the
     replayed per-step input also agrees with IPOPT to ``tol``."""
-    iterations = int(controller.meta.get(controller.backend, {}).get("iterations", 1))
+    iterations = rule_iterations(controller)
     viol_own = viol_ref = 0
     chance_ok, final_x, final_S, ratio = True, 0.0, 0.0, -np.inf
     tight_own, tight_ref = -np.inf, -np.inf

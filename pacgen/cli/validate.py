@@ -38,23 +38,26 @@ def cmd_validate(args) -> int:
         print(json.dumps({"backends": [r.to_dict() for r in reports]}))
     else:
         for r in reports:
-            print(f"{r.backend}: max |du| = {r.max_abs_du:.3e} (tolerance {r.extra['tolerance_du']:.0e}), "
-                  f"closed-loop max |dx| = {r.max_abs_dx_closed_loop:.3e}, {r.steps} steps, "
-                  f"statuses {st.counts_text(r.statuses)}: {'PASS' if r.passed else 'FAIL'}")
+            print(f"{r.label}: {r.verdict_text}")
+            print(f"  replayed: max |du| = {r.max_abs_du:.3e} over all {r.steps} steps (tolerance "
+                  f"{r.extra['tolerance_du']:.0e}), statuses {st.counts_text(r.statuses)}; own closed loop: "
+                  f"max |dx| = {r.max_abs_dx_closed_loop:.3e}")
+            for j in r.to_dict()["judged_steps"]:
+                print(f"  step {j['step']}: |du| = {j['abs_du']:.2e}, {j['verdict']} on the OCP (8): {j['reason']}"
+                      + resolve_text(j))
             if r.extra.get("details"):
                 print("  details of the replayed steps: " + ", ".join(
                     f"{n} x {name} ({st.detail_message(getattr(st, 'DETAIL_' + name))})"
                     for name, n in r.extra["details"].items()))
-            if "chance_constraints_satisfied" in r.extra:   # a backend with a closed-loop rule
-                e = r.extra
-                print(f"  {r.backend} closed loop ({e['iterations']} QP/step): chance constraints "
-                      f"{'satisfied' if e['chance_constraints_satisfied'] else 'VIOLATED'} "
-                      f"({e['violations']} violations, reference {e['violations_reference']}), final |dx| = "
-                      f"{e['final_state_error']:.2e}, final |dSigma| = {e['final_sigma_error']:.2e}, cost "
-                      f"{100 * e['cost_increase']:+.3f}% vs reference"
-                      + ("" if e["du_checked"] else
-                         f" (per-step |du| checked only with >= {e['du_iterations']} iterations per step)"))
     return 0 if all(r.passed for r in reports) else 1
+
+
+def resolve_text(judged: dict) -> str:
+    """Where IPOPT, re-solved from each plan, stopped (shown for a judged step)."""
+    c, ref = judged.get("c") or {}, judged.get("reference") or {}
+    parts = [f"from the {who}'s plan V_N {e['resolved_objective']:.8g}" for who, e in (("C", c), ("reference", ref))
+             if e and e.get("resolved_objective") == e.get("resolved_objective")]
+    return f" (IPOPT re-solved: {', '.join(parts)})" if parts else ""
 
 
 def register(sub) -> None:

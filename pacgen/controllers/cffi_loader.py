@@ -35,6 +35,7 @@ int {P}_estimate({P}_workspace *ws, const {P}_real *x, const {P}_real *u, const 
                  {P}_real *mu_e, {P}_real *Sigma_e);
 int {P}_sensing(const {P}_real *x, const {P}_real *u, const {P}_real *xe, {P}_real *C, {P}_real *D);
 void {P}_get_info(const {P}_workspace *ws, {P}_info *info);
+int {P}_get_plan(const {P}_workspace *ws, {P}_real *u_plan);
 const char *{P}_status_message(int status);
 const char *{P}_detail_message(int detail);
 typedef struct {{
@@ -120,6 +121,8 @@ class CController:
         self._ws = self.ffi.new("char[]", self.workspace_size)
         self.ws = self.ffi.cast(f"{self.prefix}_workspace *", self._ws)
         self._u = self.ffi.new(self.ctype, self.nu)
+        self.horizon = int(prob["horizon"])
+        self._plan = self.ffi.new(self.ctype, self.horizon * self.nu)
         self._info = self.ffi.new(f"{self.prefix}_info *")
         self._fn("init")(self.ws)
         self.r_x, self.r_u = np.array(prob["r_x"], float), np.array(prob["r_u"], float)
@@ -157,7 +160,13 @@ class CController:
         return SolveResult(u=np.frombuffer(self.ffi.buffer(self._u), dtype=self.dtype).astype(float), status=int(code),
                            iterations=int(info.iterations), cost=float(info.cost),
                            solve_time_s=float(info.solve_time_s), detail=int(info.detail),
-                           budget_used=int(info.budget_used))
+                           budget_used=int(info.budget_used), plan_u=self.plan())
+
+    def plan(self) -> np.ndarray | None:
+        """P_get_plan: the inputs u_0..u_(N-1) of the last solve's plan (N x nu), None after a fallback."""
+        if self._fn("get_plan")(self.ws, self._plan) != 0:
+            return None
+        return np.frombuffer(self.ffi.buffer(self._plan), dtype=self.dtype).astype(float).reshape(self.horizon, self.nu)
 
     def estimate(self, x, u, y, mu, Sigma):
         mu = np.array(mu, self.dtype)

@@ -80,6 +80,13 @@ API void ${prefix}_get_info(const ${prefix}_workspace *ws, ${prefix}_info *info)
     if (ws && info) *info = ws->info;
 }
 
+API int ${prefix}_get_plan(const ${prefix}_workspace *ws, pg_real u_plan[${prefix}_N * ${prefix}_NU]) {
+    if (!ws || !u_plan) return ${prefix}_NULL_POINTER;
+    if (!ws->has_plan || ws->steps_since != 0) return ${prefix}_INVALID_ARGUMENT;
+    pgrt_copy(ws->useq, u_plan, N * NU);
+    return ${prefix}_OK;
+}
+
 API const char *${prefix}_status_message(int status) {
     switch (status) {
 ${status_cases}

@@ -118,6 +118,12 @@ int ${prefix}_sensing(const ${prefix}_real x[${prefix}_NX], const ${prefix}_real
 /* Copy the diagnostics of the last ${prefix}_solve to info. */
 void ${prefix}_get_info(const ${prefix}_workspace *ws, ${prefix}_info *info);
 
+/* The plan of the last ${prefix}_solve, u_0..u_(N-1) (${prefix}_N x ${prefix}_NU, row-major; u_0 unclipped), for
+ * checking it on the OCP (8) (`pacgen validate`). Returns ${prefix}_OK, ${prefix}_NULL_POINTER or
+ * ${prefix}_INVALID_ARGUMENT when the last solve made no plan (a fallback, or no solve since init or
+ * set_reference); u_plan is then unchanged. */
+int ${prefix}_get_plan(const ${prefix}_workspace *ws, ${prefix}_real u_plan[${prefix}_N * ${prefix}_NU]);
+
 /* A static, human-readable description of a status code (never NULL). */
 const char *${prefix}_status_message(int status);
 
