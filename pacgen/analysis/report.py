@@ -285,12 +285,13 @@ def validation_section(problem: Problem, spec_arg: str, directories: dict, s: Se
     rows = []
     for name, directory in directories.items():
         rep = validate_backend(problem, load_controller(directory), runs)
-        rows.append([name, html.verdict(rep.passed), f"{rep.max_abs_du:.3g}", f"{rep.max_abs_dx_closed_loop:.3g}",
+        rows.append([name, html.verdict(rep.passed), rep.verdict_text.split(": ", 1)[-1], f"{rep.max_abs_du:.3g}", f"{rep.max_abs_dx_closed_loop:.3g}",
                      f"{100 * max(rep.cost_increase, default=0.0):+.3f} %", st.counts_text(rep.statuses)])
     return (f"<p>{s.validate_steps} closed-loop steps: the reference's states and noise replayed through each C "
             "controller, and each C controller's own closed loop on the same noise.</p>"
-            + html.table(["backend", "verdict", "max |du| (replayed steps)", "max |dx| (own closed loop)",
-                          "closed-loop cost vs IPOPT", "statuses"], rows, numeric={2, 3, 4})
+            + html.table(["backend", "verdict", "deciding criteria", "max |du| (replayed steps)",
+                          "max |dx| (own closed loop)", "closed-loop cost vs IPOPT", "statuses"], rows,
+                         numeric={3, 4, 5})
             + html.command(f"pacgen validate {spec_arg} --backend all --steps {s.validate_steps}"))
 
 

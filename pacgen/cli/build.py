@@ -54,8 +54,7 @@ def cmd_build(args) -> int:
         for r in results:
             rep = validate_backend(problem, load_controller(r.directory), runs)
             print(f"quick validation of {r.prefix} ({rep.steps} steps vs IPOPT): max |du| = {rep.max_abs_du:.2e}, "
-                  f"closed-loop max |dx| = {rep.max_abs_dx_closed_loop:.2e}: "
-                  f"{'PASS' if rep.passed else 'FAIL'}")
+                  f"closed-loop max |dx| = {rep.max_abs_dx_closed_loop:.2e}: {rep.verdict_text}")
     return 0
 
 
