@@ -66,14 +66,18 @@ class BackendReport:
         return self.extra.get("verdict", "PASS" if self.passed else "FAIL")
 
 
-def reference_runs(problem: Problem, steps: int, seeds: int, reference: ReferenceController | None = None):
-    """Reference closed loops with tight IPOPT settings, with their noise for replay."""
+def reference_runs(problem: Problem, steps: int, seeds: int, reference: ReferenceController | None = None,
+                   stepwise: bool = True):
+    """Reference closed loops with tight IPOPT settings, with their noise for replay.
+
+    ``stepwise`` (``Noise.draw``): a run of K steps is the start of every longer run, so
+    ``--steps K`` and ``--steps K' > K`` replay the same first K steps; without it (the draws of
+    ``pacgen simulate``) every step count is another scenario.
+    """
     reference = reference or ReferenceController(problem, ipopt_options=TIGHT_IPOPT, retry_options=RETRY_IPOPT)
     runs = []
     for seed in range(seeds):
-        # stepwise: a run of K steps is the start of every longer run, so --steps K and --steps
-        # K' > K replay the same first K steps (the default draws made them different scenarios)
-        noise = Noise.draw(problem, steps, problem.seed + seed, stepwise=True)
+        noise = Noise.draw(problem, steps, problem.seed + seed, stepwise=stepwise)
         runs.append((noise, simulate(problem, reference, steps=steps, noise=noise)))
     return runs
 
