@@ -56,6 +56,8 @@ class BackendOutcome:
     error: str = ""                # build/load failure (the problem then counts as failed)
     why: str = ""                  # what made ``validate`` fail, when it did
     details: dict = dataclasses.field(default_factory=dict)   # replayed fallback steps by detail name
+    variant: str = ""              # the build's variant and its name in tables (``backends.label``)
+    label: str = ""
 
 
 @dataclasses.dataclass
@@ -66,8 +68,9 @@ class ProblemOutcome:
 
 
 def check_problem(seed: int, steps: int, names: tuple, build_timeout: float | None = None,
-                  scale: str = "full", cache=None) -> ProblemOutcome:
-    """Draw problem ``seed``, run the reference closed loop and every backend of ``names`` on it."""
+                  scale: str = "full", cache=None, options: dict | None = None) -> ProblemOutcome:
+    """Draw problem ``seed``, run the reference closed loop and every backend of ``names`` on it,
+    each built with its ``options[name]`` (``backends.build``; default options where none)."""
     from pacgen.analysis.validate import reference_runs
 
     problem, reason = family.keep(seed, scale)
@@ -77,24 +80,26 @@ def check_problem(seed: int, steps: int, names: tuple, build_timeout: float | No
     out = ProblemOutcome(seed, None)
     with tempfile.TemporaryDirectory(prefix=f"pacgen-conf-{seed}-") as tmp:
         for name in names:
-            out.backends.append(_check_backend(problem, seed, name, runs, Path(tmp), build_timeout, cache))
+            out.backends.append(_check_backend(problem, seed, name, runs, Path(tmp), build_timeout, cache,
+                                               (options or {}).get(name)))
     return out
 
 
 def _check_backend(problem, seed: int, name: str, runs, tmp: Path, build_timeout: float | None,
-                   cache=None) -> BackendOutcome:
+                   cache=None, options: dict | None = None) -> BackendOutcome:
     from pacgen.analysis.validate import validate_backend
     from pacgen.controllers.cffi_loader import load_controller
 
     steps = sum(ref.u.shape[0] for _, ref in runs)
     ref_solved = sum(int(np.sum(ref.status >= 0)) for _, ref in runs)
+    named = {"variant": backends.variant(name, options), "label": backends.label(name, options)}
     try:
-        built = backends.build(problem, name, tmp, compile_timeout=build_timeout, cache=cache)
+        built = backends.build(problem, name, tmp, compile_timeout=build_timeout, cache=cache, options=options)
         report = validate_backend(problem, load_controller(built.directory), runs)
     except PacgenError as exc:
         return BackendOutcome(name, seed, steps, ref_solved, ref_solved, 0, 0, [], float("nan"), False,
                               [{"seed": seed, "step": -1, "status": None, "reason": f"build: {exc}",
-                                "abs_du": None}], backends.get(name).du_tolerance, error=str(exc))
+                                "abs_du": None}], backends.get(name).du_tolerance, error=str(exc), **named)
     tol = report.extra["tolerance_du"]
     du_checked = report.extra.get("du_checked", True)   # rti: per-step |du| only with >= 20 QPs per step
     fallback = both = agree = 0
@@ -112,7 +117,7 @@ def _check_backend(problem, seed: int, name: str, runs, tmp: Path, build_timeout
     return BackendOutcome(name, seed, steps, ref_solved, fallback, both, agree, du_both,
                           max(report.cost_increase), bool(report.passed), failures, tol,
                           why="" if report.passed else validate_failure(report),
-                          details=dict(Counter(r.detail for r in report.replay if r.status < 0)))
+                          details=dict(Counter(r.detail for r in report.replay if r.status < 0)), **named)
 
 
 def validate_failure(report) -> str:
@@ -135,16 +140,16 @@ def validate_failure(report) -> str:
 
 
 def _worker(task):
-    seed, steps, names, build_timeout, scale, cache = task
+    seed, steps, names, build_timeout, scale, cache, options = task
     try:
-        return check_problem(seed, steps, names, build_timeout, scale, cache)
+        return check_problem(seed, steps, names, build_timeout, scale, cache, options)
     except PacgenError as exc:
         return ProblemOutcome(seed, f"error: {type(exc).__name__}")
 
 
 def _kept_outcomes(count: int, seed: int, steps: int, names: tuple, jobs: int, bar: ProgressBar,
                    build_timeout: float | None, scale: str, log: Path | None = None, cache=None,
-                   scheduler: str | None = None, done: dict | None = None):
+                   scheduler: str | None = None, done: dict | None = None, options: dict | None = None):
     """The first ``count`` kept problems from ``seed`` on, in seed order, and every discarded draw;
     each outcome is appended to ``log`` (JSON lines) as soon as it is known. Seeds in ``done``
     (outcomes of a resumed log) are taken from there, not run again."""
@@ -161,7 +166,7 @@ def _kept_outcomes(count: int, seed: int, steps: int, names: tuple, jobs: int, b
         while len(kept) < count:
             batch = list(range(next_seed, next_seed + max(jobs, count - len(kept))))
             next_seed = batch[-1] + 1
-            tasks = [(s, steps, names, build_timeout, scale, cache) for s in batch if s not in done]
+            tasks = [(s, steps, names, build_timeout, scale, cache, options) for s in batch if s not in done]
             results = task_map(_worker, tasks) if scheduler is not None else \
                 pool.imap_unordered(_worker, tasks) if pool else map(_worker, tasks)
             arrived = [done[s] for s in batch if s in done]
@@ -242,7 +247,8 @@ def _open_log(log: Path, settings: dict, resume: bool) -> dict:
     return {o.seed: o for o in kept + discarded}
 
 
-def summary(kept: list, discarded: list, seed: int, steps: int, names, scale: str, build_timeout, wall_s) -> dict:
+def summary(kept: list, discarded: list, seed: int, steps: int, names, scale: str, build_timeout, wall_s,
+            options: dict | None = None) -> dict:
     """The campaign's ``--json`` object from its outcomes."""
     return {
         "problems": len(kept),
@@ -253,13 +259,14 @@ def summary(kept: list, discarded: list, seed: int, steps: int, names, scale: st
         "build_timeout_s": build_timeout,
         "discarded": len(discarded),
         "discard_reasons": dict(sorted(Counter(d.discarded for d in discarded).items())),
-        "backends": [summarize_backend(n, kept) for n in names],
+        "backends": [summarize_backend(n, kept, (options or {}).get(n)) for n in names],
         "wall_s": wall_s,
     }
 
 
-def summarize_backend(name: str, outcomes: list) -> dict:
-    """The campaign's figures for one backend over all kept problems (the ``--json`` schema)."""
+def summarize_backend(name: str, outcomes: list, options: dict | None = None) -> dict:
+    """The campaign's figures for one backend, built with ``options``, over all kept problems (the
+    ``--json`` schema)."""
     mine = [b for o in outcomes for b in o.backends if b.backend == name]
     du = np.concatenate([np.asarray(b.du_both_solved, float) for b in mine]) if mine else np.zeros(0)
     both = sum(b.both_solved for b in mine)
@@ -269,6 +276,9 @@ def summarize_backend(name: str, outcomes: list) -> dict:
     failures.sort(key=lambda f: (f["status"] is None or f["status"] >= 0, -(f["abs_du"] or np.inf)))
     return {
         "backend": name,
+        "variant": backends.variant(name, options),
+        "label": backends.label(name, options),
+        "options": dict(options or {}),
         "steps": sum(b.steps for b in mine),
         "steps_reference_solved": sum(b.reference_solved for b in mine),
         "fallback_where_reference_solved": sum(b.fallback_where_reference_solved for b in mine),
@@ -286,7 +296,8 @@ def summarize_backend(name: str, outcomes: list) -> dict:
 
 def run(count: int, seed: int = 0, steps: int = 40, names=backends.NAMES, jobs: int = 1,
         progress: bool = False, build_timeout: float | None = None, scale: str = "full",
-        log: str | Path | None = None, cache=None, scheduler: str | None = None, resume: bool = False) -> dict:
+        log: str | Path | None = None, cache=None, scheduler: str | None = None, resume: bool = False,
+        options: dict | None = None) -> dict:
     """The conformance campaign over ``count`` kept problems of the family.
 
     Parameters
@@ -316,6 +327,9 @@ def run(count: int, seed: int = 0, steps: int = 40, names=backends.NAMES, jobs: 
         run (the settings must be the log's: seed, steps, scale, backends, build timeout).
     cache : path-like, optional
         The build cache folder (``pacgen.backends.cache``); None builds every controller anew.
+    options : dict, optional
+        Backend name -> its build options (``backends.build``; the variant each backend is
+        checked in, named in every record: ``label``); a backend not in it is built with its defaults.
     scheduler : str, optional
         Run the problems as tasks of a Dask cluster instead of ``jobs`` processes: ``local:N``
         (N worker processes here) or a scheduler address (``tcp://host:8786``), as
@@ -347,21 +361,29 @@ def run(count: int, seed: int = 0, steps: int = 40, names=backends.NAMES, jobs: 
     done = {}
     if log is not None:
         settings = {"first_seed": seed, "steps": steps, "scale": scale, "backends": list(names),
-                    "build_timeout_s": build_timeout}
+                    "build_timeout_s": build_timeout,
+                    "variants": {n: backends.label(n, (options or {}).get(n)) for n in names},
+                    "options": {n: dict(sorted(dict((options or {}).get(n) or {}).items())) for n in names}}
         done = _open_log(Path(log), settings, resume)
     t0 = time.perf_counter()
     bar = ProgressBar(count, "conformance", unit="problems", enabled=progress)
     kept, discarded = _kept_outcomes(count, seed, steps, names, jobs, bar, build_timeout, scale,
                                      Path(log) if log is not None else None, None if cache is None else str(cache),
-                                     scheduler, done)
-    return summary(kept, discarded, seed, steps, names, scale, build_timeout, time.perf_counter() - t0)
+                                     scheduler, done, options)
+    return summary(kept, discarded, seed, steps, names, scale, build_timeout, time.perf_counter() - t0, options)
 
 
-def reproduce(seed: int, backend: str, steps: int, scale: str = "full") -> list:
-    """The two commands that reproduce one problem's result for one backend."""
+def option_flags(backend: str, options: dict | None) -> str:
+    """The command-line flags that give ``backend`` its build ``options`` (``Backend.cli_options``)."""
+    flags = {o.key: o.flag for o in backends.get(backend).cli_options} | {"budget": "--budget"}
+    return "".join(f" {flags[k]} {v}" for k, v in sorted((options or {}).items()) if k in flags)
+
+
+def reproduce(seed: int, backend: str, steps: int, scale: str = "full", options: dict | None = None) -> list:
+    """The two commands that reproduce one problem's result for one backend built with ``options``."""
     name = family.spec_name(seed, scale)
     return [f"pacgen random-spec --seed {seed}{family.scale_flag(scale)} --out {name}.toml",
-            f"pacgen validate {name}.toml --backend {backend} --steps {steps}"]
+            f"pacgen validate {name}.toml --backend {backend}{option_flags(backend, options)} --steps {steps}"]
 
 
 def text_report(result: dict) -> str:
@@ -371,7 +393,7 @@ def text_report(result: dict) -> str:
              + ("" if not result["discard_reasons"] else f": {result['discard_reasons']}")]
     for b in result["backends"]:
         lines.append(
-            f"  {b['backend']}: fallback where IPOPT solved {b['fallback_where_reference_solved']} of "
+            f"  {b.get('label', b['backend'])}: fallback where IPOPT solved {b['fallback_where_reference_solved']} of "
             f"{b['steps_reference_solved']} steps; |du| <= {b['tolerance_du']:g} on {b['agree_steps']} steps "
             f"({100 * b['agree_fraction']:.2f} % of those both solved), p99 |du| {b['max_abs_du_p99']:.2e}; "
             f"closed-loop cost {100 * b['cost_increase_p95']:+.2f} % (p95); validate passes on "
@@ -382,5 +404,6 @@ def text_report(result: dict) -> str:
             lines.append(f"    seed {f['seed']} step {f['step']}: status {f['status']}{du}: {f['reason']}")
         for f in b["problems_failed"][:WORST]:
             lines.append(f"    seed {f['seed']} fails validate: {f['why']}")
-            lines.append("      reproduce: " + " && ".join(reproduce(f["seed"], b["backend"], result["steps"], result["scale"])))
+            lines.append("      reproduce: " + " && ".join(reproduce(f["seed"], b["backend"], result["steps"], result["scale"],
+                                                                   b.get("options"))))
     return "\n".join(lines)

@@ -26,7 +26,7 @@ def agreement_report(a, b, result: dict) -> str:
 
 
 def text_report(problem: Problem, s: Summary) -> str:
-    lines = [f"{problem.name}: {s.runs} runs x {s.steps} steps, backend {s.backend}, seed {s.seed}, "
+    lines = [f"{problem.name}: {s.runs} runs x {s.steps} steps, controller {s.label or s.backend}, seed {s.seed}, "
              f"{s.jobs} job(s), {s.wall_s:.1f} s "
              f"(tightening {problem.options['tightening']!r}"
              + ("" if problem.options["terminal_set"] else ", no terminal set")
@@ -50,7 +50,34 @@ def text_report(problem: Problem, s: Summary) -> str:
             f"constraint {i} {v}/{af['steps']} = {r:.4f} [{lo:.4f}, {hi:.4f}]"
             for i, (v, r, (lo, hi)) in enumerate(zip(af["violations"], af["rate"], af["interval"]))))
     lines.extend("  " + line for line in verdict_lines(s))
+    lines.append("  " + coverage_text(s))
+    if s.max_fallback is not None:
+        lines.append("  " + fallback_check_text(s))
     return "\n".join(lines)
+
+
+def coverage_text(s: Summary) -> str:
+    """What the certificate does not cover: the fallback steps and the steps without the terminal set."""
+    c = s.coverage()
+    if c["covered"]:
+        return (f"CERTIFICATE: every step of the {s.runs:,} runs solved (8) with the terminal set (8h): "
+                "the runs are the controller the certificate (Corollary 3) is about.")
+    return (f"CERTIFICATE: Corollary 3 (recursive feasibility from the terminal set (8h)) does NOT cover "
+            f"{c['fallback_steps']:,} fallback steps in {c['fallback_runs']:,} runs (of them "
+            f"{c['terminal_controller_steps']:,} applied the terminal controller (13)) nor "
+            f"{c['terminal_dropped_steps']:,} steps in {c['terminal_dropped_runs']:,} runs that dropped the terminal "
+            f"set (status 2): {c['uncovered_runs']:,} of {s.runs:,} runs are not covered at every step.")
+
+
+def fallback_check_text(s: Summary) -> str:
+    """The share of fallback steps against ``--max-fallback``."""
+    f = s.fallback_check()
+    if f["passed"]:
+        return (f"Fallback check: {100 * f['steps_share']:.2f} % of the steps fell back, at most --max-fallback "
+                f"{100 * f['max_fallback']:g} %: passed.")
+    return (f"FALLBACK CHECK FAILED: {100 * f['steps_share']:.2f} % of the steps fell back, more than --max-fallback "
+            f"{100 * f['max_fallback']:g} %: the campaign measured the fallback inputs as much as the controller "
+            "(exit 1; a larger --max-fallback accepts it).")
 
 
 def cell_state(row: dict) -> str:
@@ -162,7 +189,7 @@ def figure(problem: Problem, s: Summary):
         if above:
             ax.plot(above, s.rate[above, i], "o", mfc="none", mec="red", ms=7, label="significantly above eps")
         ax.axvspan(-0.5, 0.5, color="0.85", zorder=0, label="step 0: x0 and prior only")
-        ax.set_title(f"constraint {i}: {s.runs} runs, {s.backend}, verdict: {s.outcome}", fontsize=9)
+        ax.set_title(f"constraint {i}: {s.runs} runs, {s.label or s.backend}, verdict: {s.outcome}", fontsize=9)
         ax.set_xlabel("time step k")
         ax.set_ylabel("P[violation]")
         ax.set_xlim(-0.5, s.steps + 0.5)

@@ -369,7 +369,8 @@ def run(problem: Problem, backend: str = "nlp", runs: int = 1000, steps: int | N
         factory: Callable | None = None, keep: int = 100, progress: bool = False,
         check_problem: Problem | None = None, scheduler: str | None = None, batch: bool = True,
         on_client: Callable | None = None, resume: str | Path | None = None,
-        on_chunk: Callable | None = None) -> Summary:
+        on_chunk: Callable | None = None, options: dict | None = None,
+        max_fallback: float | None = None) -> Summary:
     """R independent closed loops of one controller, in chunks over ``jobs`` processes or a Dask cluster.
 
     Each finished chunk is merged into a ``statistics.Tally`` as it arrives and dropped: what a
@@ -382,6 +383,12 @@ def run(problem: Problem, backend: str = "nlp", runs: int = 1000, steps: int | N
     backend : str
         "reference" uses the IPOPT reference; "nlp"/"rti" build the C controller once into a
         temporary directory (or use the given ``directory``) and every worker loads it.
+    options : dict, optional
+        The build options of the C controller (``backends.build``; its variant names the
+        campaign: ``Summary.label``).
+    max_fallback : float, optional
+        The largest share of steps that may fall back before the campaign fails
+        (``Summary.max_fallback``); None: the fallback share is reported, not checked.
     runs, steps, seed : int
         Runs, steps per run (default ``simulation.steps``) and master seed (default ``simulation.seed``).
     jobs : int, optional
@@ -430,7 +437,7 @@ def run(problem: Problem, backend: str = "nlp", runs: int = 1000, steps: int | N
     engines.check_scheduler(scheduler)
     jobs = min(jobs, runs)
     eps = (check_problem or problem).epsilon
-    setting = resume_file.settings(problem, backend, runs, steps, seed, keep, eps)
+    setting = resume_file.settings(problem, backend, runs, steps, seed, keep, eps, options)
     campaign = resume_file.load(resume, setting, steps, problem.nc) if resume is not None \
         else resume_file.Campaign(setting, Tally(steps, problem.nc))
     tally, fan = campaign.tally, campaign.fan
@@ -454,10 +461,11 @@ def run(problem: Problem, backend: str = "nlp", runs: int = 1000, steps: int | N
         with tempfile.TemporaryDirectory(prefix="pacgen-mc-") as tmp:
             if factory is None and backend != "reference" and directory is None:
                 backends.get(backend)
-                directory = backends.build(problem, backend, Path(tmp)).directory
+                directory = backends.build(problem, backend, Path(tmp), options=options).directory
             recipe = ControllerRecipe(backend, problem, str(directory) if directory else None, factory)
             make = WorkerFactory(recipe, steps, seed, keep, batch)
-            bar = ProgressBar(runs, f"montecarlo {backend}", enabled=progress, done=tally.runs)
+            bar = ProgressBar(runs, f"montecarlo {backends.label(backend, options)}", enabled=progress,
+                              done=tally.runs)
 
             def on_start():  # the engine's workers are up: the campaign's wall time starts here
                 clock["t0"] = bar.t0 = time.perf_counter()
@@ -488,6 +496,8 @@ def run(problem: Problem, backend: str = "nlp", runs: int = 1000, steps: int | N
         raise Interrupted(tally.runs, runs, resume)
     total = campaign.clock
     summary = tally.summary(eps, backend=backend, wall_s=total["wall_s"], seed=seed, jobs=session["workers"] or 1)
+    summary.variant, summary.label = backends.variant(backend, options), backends.label(backend, options)
+    summary.max_fallback = max_fallback
     summary.trajectories = {k: fan[k] for k in sorted(fan)}
     summary.solve_time_s = total["solve_time_s"]
     summary.workers = session["workers"] or (total["sessions"][-1]["workers"] if total["sessions"] else 1)

@@ -37,15 +37,18 @@ def problem_digest(problem) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def settings(problem, backend: str, runs: int, steps: int, seed: int, keep: int, epsilon) -> dict:
-    """What must be the same for two sessions to be one campaign, in the order a mismatch is named."""
-    return {"spec": problem.name, "backend": backend, "runs": int(runs), "steps": int(steps), "seed": int(seed),
+def settings(problem, backend: str, runs: int, steps: int, seed: int, keep: int, epsilon, options=None) -> dict:
+    """What must be the same for two sessions to be one campaign, in the order a mismatch is named
+    (``options``: the controller's build options, which pick its variant)."""
+    return {"spec": problem.name, "backend": backend, "options": dict(sorted(dict(options or {}).items())),
+            "runs": int(runs), "steps": int(steps), "seed": int(seed),
             "tightening": problem.options["tightening"], "terminal_set": bool(problem.options["terminal_set"]),
             "fan": int(keep), "epsilon": [float(e) for e in np.ravel(epsilon)],
             "problem": problem_digest(problem), "pacgen": __version__, "format": FORMAT}
 
 
-OPTION = {"spec": "SPEC", "backend": "--backend", "runs": "--runs", "steps": "--steps", "seed": "--seed",
+OPTION = {"spec": "SPEC", "backend": "--backend", "options": "the build options (--solver, --qp, --budget, ...)",
+          "runs": "--runs", "steps": "--steps", "seed": "--seed",
           "tightening": "--tightening", "terminal_set": "--no-terminal-set", "fan": "--fan",
           "epsilon": "chance_constraints.*.epsilon", "problem": "the spec's numbers (SHA-256 of the problem)",
           "pacgen": "the pacgen version", "format": "the file format"}

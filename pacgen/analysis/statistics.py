@@ -37,6 +37,12 @@ CONFIDENCE = 0.95
 ALPHA = 0.05     # family-wise error of the verdict over all (step >= 1, constraint) cells
 POWER = 0.8      # the power the warning's "runs needed" is computed for
 RESAMPLES = 1000  # bootstrap resamples of the max-T test
+# The largest share of steps that may fall back before a campaign fails (``Summary.max_fallback``,
+# ``pacgen montecarlo --max-fallback``). A fallback step applies the shifted previous plan or the
+# terminal controller (13), not the certified controller: above 1 % of the steps the campaign
+# measures that mix rather than the controller Corollary 3 is about, and 1 % is a fifth of the
+# smallest eps of the built-in examples (0.05), so the fallback steps alone cannot carry a rate at eps.
+MAX_FALLBACK = 0.01
 
 
 def clopper_pearson(k, n, confidence: float = CONFIDENCE):
@@ -386,6 +392,10 @@ class Summary:
     sessions: list = dataclasses.field(default_factory=list)      # one entry per session of a --resume campaign
     prove: float | None = None            # the margin of the one-sided proof asked for, if any
     test: str = "max-T"                   # the family-wise test: "max-T" (needs ``bits``) or "holm"
+    variant: str = ""                     # the controller's variant and its name in tables (``backends.label``)
+    label: str = ""
+    max_fallback: float | None = None     # the largest share of fallback steps that passes (None: not checked)
+    uncovered_runs: int = 0               # runs with a fallback or a dropped terminal set at some step
     _verdicts: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
 
     @property
@@ -413,8 +423,34 @@ class Summary:
     @property
     def passed(self) -> bool:
         """No cell significantly above eps (family-wise 5 %) and, with ``prove``, every
-        simultaneous upper bound within eps + ``prove``."""
-        return self.verdict.passed
+        simultaneous upper bound within eps + ``prove``; with ``max_fallback``, at most that share
+        of the steps fell back (``fallback_passed``)."""
+        return self.verdict.passed and self.fallback_passed
+
+    @property
+    def fallback_passed(self) -> bool:
+        """The share of fallback steps is at most ``max_fallback`` (True when not checked)."""
+        return self.max_fallback is None or self.fallback_share()["steps_share"] <= self.max_fallback
+
+    def coverage(self) -> dict:
+        """The steps and runs the certificate (Corollary 3: recursive feasibility from the terminal
+        set (8h) and the optimal input of (8)) does not cover: fallback steps (status < 0; of them,
+        ``terminal_controller`` applied the terminal controller (13), codes -11..-19) and steps
+        solved without the terminal set (status 2), and the runs with either at some step."""
+        steps = lambda codes: int(sum(int(np.sum(self.status_steps[c])) for c in codes))  # noqa: E731
+        runs = lambda codes: int(sum(self.status_runs.get(c, 0) for c in codes))  # noqa: E731
+        terminal = [c for c in self.status_steps if c <= st.TERMINAL_OFFSET]
+        return {"fallback_runs": self.fallback_runs, "fallback_steps": self.fallback_steps,
+                "terminal_controller_steps": steps(terminal),
+                "terminal_dropped_runs": self.status_runs.get(st.TERMINAL_RELAXED, 0),
+                "terminal_dropped_steps": steps([st.TERMINAL_RELAXED] if st.TERMINAL_RELAXED in self.status_steps else []),
+                "uncovered_runs": self.uncovered_runs, "runs": self.runs, "steps": self.runs * self.steps,
+                "covered": self.uncovered_runs == 0 and runs(terminal) == 0}
+
+    def fallback_check(self) -> dict:
+        """The share of fallback steps against ``max_fallback`` (the ``--json`` record)."""
+        return {"max_fallback": self.max_fallback, "steps_share": self.fallback_share()["steps_share"],
+                "passed": self.fallback_passed}
 
     @property
     def consistent(self) -> bool:
@@ -482,7 +518,10 @@ class Summary:
             "status_steps": {str(c): [int(n) for n in k] for c, k in sorted(self.status_steps.items())},
             "fallback_details": self.fallback_details,
             "mean_cost": self.mean_cost, "std_cost": self.std_cost,
+            "variant": self.variant, "label": self.label or self.backend,
             "passed": self.passed,
+            "fallback_check": self.fallback_check(),
+            "certificate_coverage": self.coverage(),
             "verdict": self.outcome,
             "verdict_test": self.verdict_dict(),
             "warning": self.warning(),
@@ -538,6 +577,9 @@ class Summary:
                               for name, n in sorted(self.fallback_details.items(), key=lambda kv: -kv[1])}}
 
 
+INTS = ("fallback_runs", "iteration_limit_runs", "feasible_runs", "fallback_steps", "uncovered_runs")
+
+
 class Tally:
     """What a ``Summary`` is made of, merged chunk by chunk as runs arrive: per-cell violation
     counts, status and detail counts, each chunk's cost mean and spread (combined by Chan's pairwise
@@ -551,7 +593,7 @@ class Tally:
         self.steps, self.nc = steps, nc
         self.runs = 0
         self.counts = np.zeros((steps + 1, nc), np.int64)
-        self.ints = dict.fromkeys(("fallback_runs", "iteration_limit_runs", "feasible_runs", "fallback_steps"), 0)
+        self.ints = dict.fromkeys(INTS, 0)
         self.after_violations = np.zeros(nc, np.int64)
         self.status_runs, self.fallback_details, self.fallback_detail_runs = {}, {}, {}
         self.status_steps = {}    # status code -> runs with it at step k (steps,)
@@ -573,6 +615,7 @@ class Tally:
         self.ints["iteration_limit_runs"] += int(np.sum(np.any(status == st.ITERATION_LIMIT, axis=1)))
         self.ints["feasible_runs"] += int(np.sum(np.all(status >= 0, axis=1)))
         self.ints["fallback_steps"] += int(np.sum(fell))
+        self.ints["uncovered_runs"] += int(np.sum(np.any(fell | (status == st.TERMINAL_RELAXED), axis=1)))
         for c in np.unique(status):
             self.status_runs[int(c)] = self.status_runs.get(int(c), 0) + int(np.sum(np.any(status == c, axis=1)))
             per_step = np.sum(status == c, axis=0).astype(np.int64)
@@ -649,7 +692,8 @@ class Tally:
             fallback_detail_runs=dict(sorted(self.fallback_detail_runs.items())),
             mean_cost=self.cost()[0] if runs else float("nan"),
             std_cost=float(np.sqrt(self.cost()[1] / runs)) if runs else float("nan"),
-            wall_s=wall_s, seed=seed, jobs=jobs, after_fallback=after, bits=bits)
+            wall_s=wall_s, seed=seed, jobs=jobs, after_fallback=after, bits=bits,
+            uncovered_runs=self.ints["uncovered_runs"])
 
     def state(self) -> dict:
         """Arrays and JSON text that ``from_state`` turns back into this tally (``numpy.savez``): the
@@ -671,7 +715,7 @@ class Tally:
     def from_state(cls, data) -> Tally:
         meta = json.loads(str(data["meta"]))
         t = cls(meta["steps"], meta["nc"])
-        t.runs, t.ints = meta["runs"], meta["ints"]
+        t.runs, t.ints = meta["runs"], {**dict.fromkeys(INTS, 0), **meta["ints"]}
         t.status_runs = {int(k): v for k, v in meta["status_runs"].items()}
         t.status_steps = {int(c): np.array(row, np.int64) for c, row in zip(meta["status_codes"], data["status_steps"])}
         t.fallback_details, t.fallback_detail_runs = meta["fallback_details"], meta["fallback_detail_runs"]

@@ -171,6 +171,18 @@ def get(name: str, option: str = "--backend") -> Backend:
     return REGISTRY[name]
 
 
+def variant(name: str, options=None) -> str:
+    """The variant of controller ``name`` built with ``options`` (``Backend.variant``); the IPOPT
+    reference has one, named ``reference``."""
+    return REGISTRY[name].variant(options) if name in REGISTRY else name
+
+
+def label(name: str, options=None) -> str:
+    """The name of controller ``name`` built with ``options`` in tables, legends, JSON records and
+    reports (``Backend.label``: ``nlp (stage)``); the IPOPT reference is ``reference``."""
+    return REGISTRY[name].label(options) if name in REGISTRY else name
+
+
 def select(choice: str, with_reference: bool = False, option: str = "--backend") -> list:
     """The controller names that ``choice`` means: one name, or ``all``.
 

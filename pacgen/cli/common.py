@@ -51,30 +51,82 @@ def cache_dir(args):
     return getattr(args, "cache", None) or cache.default_dir()
 
 
-def add_backend_options(parser) -> None:
-    """--budget and every backend's own flags (``Backend.cli_options``), defaults from the code."""
+def add_backend_options(parser, several: bool = False) -> None:
+    """The build options of every backend (``--budget`` and ``Backend.cli_options``), defaults from
+    the code: the one way a command that builds or runs a controller takes them (read them back with
+    ``backend_options``, or ``backend_variants`` where ``several`` lets the flag of a backend's
+    ``variant_key`` take several values, compared side by side).
+
+    The variant flags take one or more values in every command, so that a second value is refused
+    by ``backend_options`` naming the flag (exit 2) rather than taken for SPEC.
+    """
     parser.add_argument("--budget", type=int, metavar="N", help="the solve budget of every P_solve: " + "; ".join(
         f"{b.name}, {b.budget_unit} (default {b.default('budget')})" for b in backends.REGISTRY.values())
         + "; P_set_budget changes it at run time")
     for b in backends.REGISTRY.values():
         for o in b.cli_options:
             default = b.default(o.key)
-            parser.add_argument(o.flag, type=o.type, metavar=o.metavar,
+            variant = o.key == b.variant_key
+            more = (" (several values: one variant each, side by side)" if several else
+                    " (one value; `pacgen bench` compares several)") if variant else ""
+            parser.add_argument(o.flag, type=o.type, metavar=o.metavar, nargs="+" if variant else None,
                                 help=f"{b.name} backend: {o.help} (default "
-                                     f"{default if isinstance(default, str) else format(default, 'g')})")
+                                     f"{default if isinstance(default, str) else format(default, 'g')}){more}")
+    parser.set_defaults(build_options_several=several)
+
+
+def _given(backend: str, args) -> list:
+    """(CliOption, value or list of values) of every build option of ``backend`` on the command line."""
+    given = [(backends.CliOption("--budget", "budget", "N", ""), getattr(args, "budget", None))]
+    given += [(o, getattr(args, o.dest, None)) for o in backends.get(backend).cli_options]
+    return [(o, v) for o, v in given if v is not None]
 
 
 def backend_options(backend: str, args) -> dict | None:
-    """The build options of ``backend`` from the command line (None when none is given).
+    """The build options of ``backend`` from the command line (None when none is given, or for the
+    IPOPT reference, which takes none): the one check of every value.
 
     Raises
     ------
     SpecError
-        Naming the flag of a value out of its range (``CliOption.check``).
+        Naming the flag of a value out of its range (``CliOption.check``), or a variant flag given
+        several values in a command that runs one variant.
     """
-    given = [(backends.CliOption("--budget", "budget", "N", ""), getattr(args, "budget", None))]
-    given += [(o, getattr(args, o.dest, None)) for o in backends.get(backend).cli_options]
-    return {o.key: o.check(value) for o, value in given if value is not None} or None
+    if backend not in backends.REGISTRY:
+        return None
+    out = {}
+    for o, value in _given(backend, args):
+        if isinstance(value, list):
+            if len(value) > 1:
+                raise SpecError(o.flag, f"takes one value here, got {' '.join(map(str, value))} (SPEC goes "
+                                "before the options; `pacgen bench` compares several variants side by side)")
+            value = value[0]
+        out[o.key] = o.check(value)
+    return out or None
+
+
+def backend_variants(backend: str, args) -> list:
+    """The build options of each variant of ``backend`` the command line asks for: one entry per
+    value of its variant flag (``Backend.variant_key``), the other options shared; ``[None]`` when
+    no option is given. The IPOPT reference has one, ``[None]``.
+
+    Raises
+    ------
+    SpecError
+        As ``backend_options``, and for a variant value given twice.
+    """
+    if backend not in backends.REGISTRY:
+        return [None]
+    key = backends.get(backend).variant_key
+    shared, values = {}, [None]
+    for o, value in _given(backend, args):
+        if o.key == key and isinstance(value, list):
+            if len(set(value)) < len(value):
+                raise SpecError(o.flag, f"a value is given twice: {' '.join(value)}")
+            values = [o.check(v) for v in value]
+        else:
+            shared[o.key] = o.check(value[0] if isinstance(value, list) else value)
+    return [({**shared, key: v} if v is not None else shared) or None for v in values]
 
 
 def add_output(parser, flag: str, kind: str = "file", **kwargs) -> None:

@@ -5,7 +5,15 @@ from __future__ import annotations
 import json
 
 from pacgen import backends
-from pacgen.cli.common import add_backend, add_cache, add_output, add_scale, cache_dir
+from pacgen.cli.common import (
+    add_backend,
+    add_backend_options,
+    add_cache,
+    add_output,
+    add_scale,
+    backend_options,
+    cache_dir,
+)
 
 
 def cmd_conformance(args) -> int:
@@ -15,7 +23,8 @@ def cmd_conformance(args) -> int:
     result = conformance.run(args.problems, seed=args.seed, steps=args.steps, names=names,
                              jobs=args.jobs, progress=not args.quiet, build_timeout=args.build_timeout,
                              scale=args.scale, log=args.log, cache=cache_dir(args),
-                             scheduler=args.scheduler, resume=args.resume)
+                             scheduler=args.scheduler, resume=args.resume,
+                             options={n: backend_options(n, args) for n in names})
     if args.json:
         print(json.dumps(result))
     else:
@@ -40,7 +49,8 @@ def register(sub) -> None:
     add_output(p, "--log", metavar="FILE.jsonl", help="append each problem's outcome to FILE as it arrives "
                "(a new file; an existing one only with --resume)")
     p.add_argument("--resume", action="store_true", help="continue the campaign of --log FILE: keep its outcomes "
-                   "and run only the seeds it lacks (same --seed, --steps, --scale, --backend, --build-timeout)")
+                   "and run only the seeds it lacks (same --seed, --steps, --scale, --backend, the build options, --build-timeout)")
+    add_backend_options(p)
     add_cache(p)
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -8,7 +8,7 @@ import math
 from pacgen import backends
 from pacgen.analysis import engines, mc_report
 from pacgen.analysis import statistics as mc_stats
-from pacgen.cli.common import add_backend, add_output, add_spec, log
+from pacgen.cli.common import add_backend, add_backend_options, add_output, add_spec, backend_options, log
 from pacgen.errors import SpecError
 from pacgen.problem import spec
 
@@ -26,14 +26,15 @@ def cmd_montecarlo(args):
     if len(backend) != 1:
         raise SpecError("--backend", "montecarlo checks one controller at a time: "
                         + ", ".join(backends.CONTROLLERS))
+    options = backend_options(backend[0], args)
     if not args.quiet:
-        log(f"montecarlo: {args.runs} runs of {problem.name} with the {backend[0]} controller"
+        log(f"montecarlo: {args.runs} runs of {problem.name} with the {backends.label(backend[0], options)} controller"
              + ("" if backend[0] == "reference" else " (building it once first)"))
     other = mc_stats.load_counts(args.compare) if args.compare else None  # fail before the long run
     engines.check_scheduler(args.scheduler)
     summary = montecarlo.run(problem, backend[0], runs=args.runs, steps=args.steps, jobs=args.jobs,
                              seed=args.seed, progress=not args.quiet, keep=args.fan, scheduler=args.scheduler,
-                             resume=args.resume)
+                             resume=args.resume, options=options, max_fallback=args.max_fallback)
     summary.prove = args.prove
     agree = mc_stats.agreement(summary, other) if other is not None else None
     if args.plot:
@@ -81,6 +82,8 @@ def check_arguments(args) -> None:
         raise SpecError("--fan", f"must be >= 0, got {args.fan}")
     if args.prove is not None and not (math.isfinite(args.prove) and args.prove >= 0):
         raise SpecError("--prove", f"MARGIN must be a finite number >= 0, got {args.prove}")
+    if not (math.isfinite(args.max_fallback) and 0 <= args.max_fallback <= 1):
+        raise SpecError("--max-fallback", f"RATE must be a fraction of the steps in [0, 1], got {args.max_fallback}")
 
 
 def register(sub) -> None:
@@ -104,6 +107,12 @@ def register(sub) -> None:
                    help="verdict 'proved' (exit 0) only if the data prove P[violation] <= eps + MARGIN at every "
                    "cell (simultaneous upper bounds), else exit 1; without it the verdict is 'violated' (exit 1) "
                    "when some cell is significantly above eps (family-wise 5%%), else 'not shown violated'")
+    p.add_argument("--max-fallback", type=float, metavar="RATE", default=mc_stats.MAX_FALLBACK,
+                   help="the largest share of steps that may fall back (status < 0: the shifted plan or the "
+                   "terminal controller, not the certified controller) before the check fails with exit 1 "
+                   f"(default {mc_stats.MAX_FALLBACK:g}: a fifth of the examples' eps = 0.05, so the fallback "
+                   "inputs alone cannot carry a rate at eps; 1 turns the check off; docs/montecarlo.md)")
+    add_backend_options(p)
     p.add_argument("--json", action="store_true")
     p.add_argument("--no-per-step", action="store_true", help="leave the per-step tables out of --json")
     p.add_argument("--compare", metavar="RUN.json",
