@@ -41,8 +41,10 @@ from pathlib import Path
 import numpy as np
 
 from pacgen import backends
+from pacgen import backends as backends_registry  # ``run``'s argument shadows the name
 from pacgen.analysis.simulate import Noise, simulate
 from pacgen.backends import targets
+from pacgen.backends.common import default_prefix
 from pacgen.errors import SolverError, SpecError
 from pacgen.problem.spec import Problem
 
@@ -62,6 +64,11 @@ def select_backends(choice) -> list:
             if b not in out:
                 out.append(b)
     return out
+
+
+def _variant_list(options) -> list:
+    """The build options of each variant of one backend: a list of them, or one (None: the defaults)."""
+    return list(options) if isinstance(options, list) else [options]
 
 
 # ----------------------------------------------------------------------------- machine
@@ -158,8 +165,8 @@ def growth(rows: list) -> dict:
     """Per backend, the growth exponents in N (:func:`growth_exponent`) of the median step time,
     ``ram_bytes`` and ``text_bytes`` over the horizons of ``rows`` (None where not defined)."""
     out = {}
-    for b in dict.fromkeys(r["backend"] for r in rows):
-        mine = sorted((r for r in rows if r["backend"] == b), key=lambda r: r["horizon"])
+    for b in dict.fromkeys(r.get("label", r["backend"]) for r in rows):
+        mine = sorted((r for r in rows if r.get("label", r["backend"]) == b), key=lambda r: r["horizon"])
         out[b] = {name: growth_exponent([r["horizon"] for r in mine], [r[key] for r in mine])
                   for name, key in GROWTH.items()}
     return out
@@ -222,6 +229,8 @@ class Entry:
     backend: str
     horizon: int
     controller: object
+    variant: str = ""                     # the build's variant and its name in tables (``backends.label``)
+    label: str = ""
     workspace_bytes: int | None = None
     code_size: dict | None = None
     library_bytes: int | None = None
@@ -239,7 +248,8 @@ class Entry:
         stat = np.concatenate(self.statuses) if self.statuses else np.zeros(0, int)
         codes, counts = np.unique(stat, return_counts=True)
         return {
-            "backend": self.backend, "horizon": self.horizon, "loop": self.loop,
+            "backend": self.backend, "variant": self.variant, "label": self.label or self.backend,
+            "horizon": self.horizon, "loop": self.loop,
             **timing_stats(self.times),
             "iterations_median": float(np.median(it)) if it.size else None,
             "workspace_bytes": self.workspace_bytes,
@@ -271,23 +281,25 @@ def memory(workspace_bytes, sizes, compile_s, largest_frame) -> dict:
 
 
 def make_entry(problem: Problem, backend: str, build_dir: Path, cache: dict | None = None,
-               options: dict | None = None, loop: str = "python") -> Entry:
-    """The controller for one (backend, horizon), built and compiled into ``build_dir`` once;
-    with ``loop = "c"`` also its example ``main.c`` (``make main``), looping ``problem.steps``."""
-    key = (backend, problem.horizon)
+               options: dict | None = None, loop: str = "python", prefix: str | None = None) -> Entry:
+    """The controller for one (backend, its variant's ``options``, horizon), built and compiled into
+    ``build_dir`` once (as ``prefix``, the default prefix when None); with ``loop = "c"`` also its
+    example ``main.c`` (``make main``), looping ``problem.steps``."""
+    named = {"variant": backends.variant(backend, options), "label": backends.label(backend, options)}
+    key = (backend, tuple(sorted(dict(options or {}).items())), problem.horizon)
     if cache is not None and key in cache:
         return cache[key]
     if backend == "reference":
-        entry = Entry(backend, problem.horizon, TimedReference(problem))
+        entry = Entry(backend, problem.horizon, TimedReference(problem), **named)
     else:
         from pacgen.controllers.cffi_loader import load_controller
 
-        built = backends.build(problem, backend, build_dir / f"N{problem.horizon}", options=options)
+        built = backends.build(problem, backend, build_dir / f"N{problem.horizon}", prefix, options=options)
         lib_a = built.directory / f"lib{built.prefix}.a"
         ctrl = load_controller(built.directory)
 
         frame = targets.largest_frame(built.directory)
-        entry = Entry(backend, problem.horizon, ctrl, workspace_bytes=int(ctrl.workspace_size),
+        entry = Entry(backend, problem.horizon, ctrl, **named, workspace_bytes=int(ctrl.workspace_size),
                       code_size=code_size(lib_a), library_bytes=built.library_bytes,
                       compile_time_s=built.compile_time_s, largest_frame=frame if frame[0] > 0 else None)
         if loop == "c":
@@ -354,16 +366,23 @@ def run(problem: Problem, backends, steps: int | None = None, repeat: int = 5, h
     cores : "default", None or list of int
         "default" pins to one core, ``None`` leaves the affinity alone, a list pins to those CPUs.
     options : dict, optional
-        Build options per backend name (``{"nlp": {...}}``).
+        Build options per backend name (``{"nlp": {...}}``), or a list of them: one variant each,
+        timed side by side (``{"nlp": [{"solver": "stage"}, {"solver": "sqpmethod"}]}``; each is
+        built under the prefix ``<name>_<backend>_<variant>`` and named by its ``label``).
     loop : "python" or "c"
         "c" times the C backends in their generated ``main.c`` (no Python between the steps).
 
     Returns
     -------
     dict
-        ``{"machine", "settings", "results"}`` with one result row per (horizon, backend).
+        ``{"machine", "settings", "results"}`` with one result row per (horizon, backend variant).
     """
     backends = select_backends(backends)
+    variants = [(b, o) for b in backends for o in _variant_list((options or {}).get(b))]
+    labels = [backends_registry.label(b, o) for b, o in variants]
+    twice = sorted({x for x in labels if labels.count(x) > 1})
+    if twice:
+        raise SpecError("--backend", f"{', '.join(twice)} would be timed twice: give each variant once")
     steps = problem.steps if steps is None else int(steps)
     if steps < 2:
         raise SpecError("--steps", "must be at least 2 (the first step of each run is the start-up, reported apart)")
@@ -388,9 +407,11 @@ def run(problem: Problem, backends, steps: int | None = None, repeat: int = 5, h
             if loop == "c" and prob_n.steps != steps:  # main.c loops simulation.steps steps
                 prob_n = prob_n.replace(steps=steps)
             entries = []
-            for b in backends:
-                log(f"preparing {b} at N = {n} ...")
-                entries.append(make_entry(prob_n, b, root, cache, (options or {}).get(b), loop))
+            for b, o in variants:
+                several = sum(v[0] == b for v in variants) > 1
+                prefix = f"{default_prefix(prob_n, b)}_{backends_registry.variant(b, o)}" if several else None
+                log(f"preparing {backends_registry.label(b, o)} at N = {n} ...")
+                entries.append(make_entry(prob_n, b, root, cache, o, loop, prefix))
             groups.append((prob_n, entries))
         before = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
         try:
@@ -407,7 +428,10 @@ def run(problem: Problem, backends, steps: int | None = None, repeat: int = 5, h
         "machine": machine_info(pinned),
         "settings": {"spec": problem.name, "steps": steps, "repeat": repeat, "warmup": warmup,
                      "horizons": horizons, "backends": backends, "loop": loop,
-                     "options": {b: dict(o) for b, o in sorted((options or {}).items()) if o and b in backends},
+                     "options": {b: dict(o) for b, o in sorted((options or {}).items())
+                                 if o and not isinstance(o, list) and b in backends},
+                     "variants": [{"backend": b, "variant": backends_registry.variant(b, o),
+                                   "label": backends_registry.label(b, o), "options": dict(o or {})} for b, o in variants],
                      "startup": "the first solve of every run (after init/reset), apart from the percentiles",
                      "timing": {b: ("perf_counter around ReferenceController.solve" if b == "reference" else c_timing)
                                 for b in backends}},
@@ -465,13 +489,13 @@ def table(report: dict) -> str:
              f"scenario: {st['spec']}, {st['steps']} steps x {st['repeat']} repeats (interleaved, after "
              f"{st['warmup']} warm-up); C backends timed in the {'generated main.c' if st.get('loop') == 'c' else 'Python'} loop",
              "",
-             f"{'backend':10s} {'N':>4s} {'start-up us':>11s} {'median us':>10s} {'p90 us':>9s} {'p99 us':>9s} "
+             f"{'controller':16s} {'N':>4s} {'start-up us':>11s} {'median us':>10s} {'p90 us':>9s} {'p99 us':>9s} "
              f"{'max us':>9s} {'samples':>7s} {'iters':>5s} {'x ref':>8s} {'workspace B':>11s} {'RAM B':>10s} "
              f"{'text B':>10s} {'compile s':>9s}"]
     for r in report["results"]:
         ratio = r["ratio_to_reference"]
         iters = r["iterations_median"]
-        lines.append(f"{r['backend']:10s} {r['horizon']:4d} {_fmt_us(r['startup_us']):>11s} "
+        lines.append(f"{r.get('label', r['backend']):16s} {r['horizon']:4d} {_fmt_us(r['startup_us']):>11s} "
                      f"{_fmt_us(r['median_us']):>10s} {_fmt_us(r['p90_us']):>9s} "
                      f"{_fmt_us(r['p99_us']):>9s} {_fmt_us(r['max_us']):>9s} {r['samples']:7d} "
                      f"{('%.0f' % iters) if iters is not None else '-':>5s} "
@@ -489,7 +513,7 @@ def table(report: dict) -> str:
     if report.get("growth"):
         lines.append("growth in N (least-squares exponent p of c N^p over the horizons):")
         for b, g in report["growth"].items():
-            lines.append(f"  {b:10s} " + ", ".join(f"{k} {_fmt_exp(v)}" for k, v in g.items()))
+            lines.append(f"  {b:16s} " + ", ".join(f"{k} {_fmt_exp(v)}" for k, v in g.items()))
     return "\n".join(lines)
 
 
@@ -508,8 +532,8 @@ def plot(report: dict, path: str) -> None:
     from pacgen.analysis import plots  # noqa: F401  (headless backend)
 
     fig, ax = plt.subplots(figsize=(6, 4.2))
-    for b in dict.fromkeys(r["backend"] for r in report["results"]):
-        rows = sorted((r for r in report["results"] if r["backend"] == b), key=lambda r: r["horizon"])
+    for b in dict.fromkeys(r.get("label", r["backend"]) for r in report["results"]):
+        rows = sorted((r for r in report["results"] if r.get("label", r["backend"]) == b), key=lambda r: r["horizon"])
         N = np.array([r["horizon"] for r in rows], float)
         med = np.array([r["median_us"] for r in rows])
         p90 = np.array([r["p90_us"] for r in rows])

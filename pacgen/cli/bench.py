@@ -6,7 +6,7 @@ import json
 
 from pacgen import backends
 from pacgen.analysis.bench import LOOPS
-from pacgen.cli.common import add_backend, add_backend_options, add_output, add_spec, backend_options, log
+from pacgen.cli.common import add_backend, add_backend_options, add_output, add_spec, backend_variants, log
 from pacgen.errors import SpecError
 from pacgen.problem import spec
 
@@ -31,6 +31,16 @@ def _cores(values):
     return out
 
 
+def variant_options(args) -> dict:
+    """Backend name -> its build options, or the list of its variants' options when its variant flag
+    (``--solver``, ``--qp``) has several values: those are timed side by side."""
+    out = {}
+    for b in backends.NAMES:
+        variants = backend_variants(b, args)
+        out[b] = variants if len(variants) > 1 else variants[0]
+    return out
+
+
 def cmd_bench(args):
     from pacgen.analysis import bench
 
@@ -39,7 +49,7 @@ def cmd_bench(args):
         raise SpecError("--warmup", f"must be >= 0, got {args.warmup}")
     report = bench.run(problem, args.backend, steps=args.steps, repeat=args.repeat, horizons=args.horizon,
                        cores=_cores(args.cores), warmup=args.warmup, log=None if args.quiet else log,
-                       loop=args.loop, options={b: backend_options(b, args) for b in backends.NAMES})
+                       loop=args.loop, options=variant_options(args))
     if args.plot:
         bench.plot(report, args.plot)
     if args.json:
@@ -55,7 +65,7 @@ def register(sub) -> None:
     p = sub.add_parser("bench", help="time the controllers on the spec's closed loop (one process, interleaved)")
     add_spec(p)
     add_backend(p, "all", with_reference=True, multiple=True)
-    add_backend_options(p)
+    add_backend_options(p, several=True)
     p.add_argument("--steps", type=int, help="closed-loop steps per run (default simulation.steps)")
     p.add_argument("--repeat", type=int, default=5, help="interleaved runs per controller (default 5)")
     p.add_argument("--horizon", type=int, nargs="+", metavar="N", help="horizon sweep, e.g. 10 20 40 80")
