@@ -373,17 +373,11 @@ def run(count: int, seed: int = 0, steps: int = 40, names=backends.NAMES, jobs: 
     return summary(kept, discarded, seed, steps, names, scale, build_timeout, time.perf_counter() - t0, options)
 
 
-def option_flags(backend: str, options: dict | None) -> str:
-    """The command-line flags that give ``backend`` its build ``options`` (``Backend.cli_options``)."""
-    flags = {o.key: o.flag for o in backends.get(backend).cli_options} | {"budget": "--budget"}
-    return "".join(f" {flags[k]} {v}" for k, v in sorted((options or {}).items()) if k in flags)
-
-
 def reproduce(seed: int, backend: str, steps: int, scale: str = "full", options: dict | None = None) -> list:
     """The two commands that reproduce one problem's result for one backend built with ``options``."""
     name = family.spec_name(seed, scale)
     return [f"pacgen random-spec --seed {seed}{family.scale_flag(scale)} --out {name}.toml",
-            f"pacgen validate {name}.toml --backend {backend}{option_flags(backend, options)} --steps {steps}"]
+            f"pacgen validate {name}.toml --backend {backend}{backends.get(backend).flags(options)} --steps {steps}"]
 
 
 def text_report(result: dict) -> str:

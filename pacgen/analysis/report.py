@@ -32,6 +32,41 @@ RUNS, QUICK_RUNS = 1000, 200   # Monte Carlo runs of a report, and of a --quick 
 
 
 @dataclasses.dataclass(frozen=True)
+class Check:
+    """One verdict of the page: section ``anchor`` checked ``what``; ``passed`` None for a section
+    that shows evidence without a pass/fail rule."""
+
+    anchor: str
+    section: str
+    what: str
+    passed: bool | None
+    detail: str = ""
+
+
+def option_flags(options: dict | None) -> str:
+    """The build-option flags of every backend's ``options`` once each (``--budget`` is shared)."""
+    pairs = []
+    for name, opts in (options or {}).items():
+        words = backends.get(name).flags(opts).split()
+        pairs += [p for p in zip(words[::2], words[1::2]) if p not in pairs]
+    return "".join(f" {flag} {value}" for flag, value in pairs)
+
+
+def summary_html(checks: list) -> str:
+    """The verdict of every section, first on the page: how many checks failed and which."""
+    ruled = [c for c in checks if c.passed is not None]
+    failed = [c for c in ruled if not c.passed]
+    head = (f"<p>Summary: {html.verdict(not failed, f'all {len(ruled)} checks pass', f'{len(failed)} of {len(ruled)} checks FAIL')}"
+            + ("." if not failed else ": " + html.esc(", ".join(f"{c.section} ({c.what})" for c in failed)) + ".")
+            + " The command exits with 1 when a check fails.</p>")
+    rows = [[html.Raw(f'<a href="#{html.esc(c.anchor)}">{html.esc(c.section)}</a>'), c.what,
+             html.verdict(c.passed) if c.passed is not None else "evidence, no pass/fail rule", c.detail]
+            for c in checks]
+    return ('<section id="summary"><h2>Summary of the verdicts</h2>' + head
+            + html.table(["section", "check", "verdict", "detail"], rows) + "</section>")
+
+
+@dataclasses.dataclass(frozen=True)
 class Settings:
     """How much work each section does (``quick`` or full)."""
 
@@ -148,8 +183,9 @@ def problem_section(problem: Problem, spec_arg: str) -> str:
             + html.command(f"pacgen simulate {spec_arg}"))
 
 
-def design_section(problem: Problem, spec_arg: str) -> tuple[str, object]:
-    """The certificate of Sections III-IV, each condition with its margin; returns (html, design)."""
+def design_section(problem: Problem, spec_arg: str) -> tuple[str, object, Check]:
+    """The certificate of Sections III-IV, each condition with its margin; returns (html, design,
+    the certificate's check)."""
     from pacgen import design
 
     d, conds, notes = design.certificate(problem)
@@ -168,7 +204,10 @@ def design_section(problem: Problem, spec_arg: str) -> tuple[str, object]:
             + "".join(f"<p>Note: {html.esc(n)}</p>" for n in notes)
             + reference_risk_html(problem)
             + html.command(f"pacgen design {spec_arg}"))
-    return body, d
+    failed = [c.name for c in conds if not c.passed]
+    return body, d, Check("design", "Stabilizing design", "every condition of the certificate", ok,
+                          f"{len(conds) - len(failed)} of {len(conds)} conditions pass"
+                          + (f", failing: {', '.join(failed)}" if failed else ""))
 
 
 def reference_risk_html(problem: Problem) -> str:
@@ -250,14 +289,14 @@ def closed_loop_section(problem: Problem, spec_arg: str, d, s: Settings, log) ->
     return body + html.command(f"pacgen simulate {spec_arg} --plot closed_loop.png")
 
 
-def bench_section(bench_report: dict, spec_arg: str, s: Settings) -> str:
+def bench_section(bench_report: dict, spec_arg: str, s: Settings, flags: str = "") -> str:
     """The timing table (start-up apart) and the horizon scaling plot."""
     from pacgen.analysis import bench
 
     rows = []
     for r in bench_report["results"]:
         cs = r.get("code_size")
-        rows.append([r["backend"], r["horizon"], _fmt(r["startup_us"]), _fmt(r["median_us"]), _fmt(r["p90_us"]),
+        rows.append([r.get("label", r["backend"]), r["horizon"], _fmt(r["startup_us"]), _fmt(r["median_us"]), _fmt(r["p90_us"]),
                      _fmt(r["p99_us"]), _fmt(r["max_us"]), r["samples"],
                      _fmt(r["ratio_to_reference"]), _fmt(r["workspace_bytes"]), _fmt(cs["total"] if cs else None)])
     m = bench_report["machine"]
@@ -266,40 +305,47 @@ def bench_section(bench_report: dict, spec_arg: str, s: Settings) -> str:
             f"{s.bench_steps} steps x {s.bench_repeat} interleaved runs, {html.esc(m['date_utc'])}. Start-up: the first "
             "solve after init; median to max: the other steps. C backends timed inside C, the reference around "
             "its Python call.</p>"
-            + html.table(["backend", "N", "start-up [us]", "median [us]", "p90 [us]", "p99 [us]", "max [us]",
+            + html.table(["controller", "N", "start-up [us]", "median [us]", "p90 [us]", "p99 [us]", "max [us]",
                           "samples", "median / reference", "workspace [B]", "code [B]"], rows,
                          numeric=set(range(1, 11)))
             + html.figure(_png(bench.plot, bench_report), "Median solve time (markers) and p90-p99 (bars) against "
                           "the horizon N" + ("." if len(s.horizons) > 1 else " (one horizon with --quick; the full "
                                              "report sweeps N/2, N and 2N)."), "horizon scaling")
             + html.command(f"pacgen bench {spec_arg} --backend all --steps {s.bench_steps} --repeat {s.bench_repeat} "
-                           f"--horizon {horizons} --plot scaling.png"))
+                           f"--horizon {horizons}{flags} --plot scaling.png"))
 
 
-def validation_section(problem: Problem, spec_arg: str, directories: dict, s: Settings) -> str:
-    """Every C backend against IPOPT on the same states and noise."""
+def validation_section(problem: Problem, spec_arg: str, directories: dict, s: Settings,
+                       flags: str = "") -> tuple[str, list]:
+    """Every C backend against IPOPT on the same states and noise; returns (html, one check per backend)."""
     from pacgen.analysis.validate import reference_runs, validate_backend
     from pacgen.controllers.cffi_loader import load_controller
 
     runs = reference_runs(problem, s.validate_steps, 1)
-    rows = []
-    for name, directory in directories.items():
-        rep = validate_backend(problem, load_controller(directory), runs)
-        rows.append([name, html.verdict(rep.passed), f"{rep.max_abs_du:.3g}", f"{rep.max_abs_dx_closed_loop:.3g}",
+    rows, checks = [], []
+    for directory in directories.values():
+        ctrl = load_controller(directory)
+        rep = validate_backend(problem, ctrl, runs)
+        checks.append(Check("validation", "Validation", f"{ctrl.label} against IPOPT", bool(rep.passed),
+                            f"max |du| {rep.max_abs_du:.3g} (tolerance {rep.extra['tolerance_du']:g})"))
+        rows.append([ctrl.label, html.verdict(rep.passed), f"{rep.max_abs_du:.3g}", f"{rep.max_abs_dx_closed_loop:.3g}",
                      f"{100 * max(rep.cost_increase, default=0.0):+.3f} %", st.counts_text(rep.statuses)])
     return (f"<p>{s.validate_steps} closed-loop steps: the reference's states and noise replayed through each C "
             "controller, and each C controller's own closed loop on the same noise.</p>"
-            + html.table(["backend", "verdict", "max |du| (replayed steps)", "max |dx| (own closed loop)",
+            + html.table(["controller", "verdict", "max |du| (replayed steps)", "max |dx| (own closed loop)",
                           "closed-loop cost vs IPOPT", "statuses"], rows, numeric={2, 3, 4})
-            + html.command(f"pacgen validate {spec_arg} --backend all --steps {s.validate_steps}"))
+            + html.command(f"pacgen validate {spec_arg} --backend all{flags} --steps {s.validate_steps}")), checks
 
 
-def montecarlo_section(problem: Problem, spec_arg: str, backend: str, directory, s: Settings, log) -> str:
-    """Violation rate over time with its band against eps, the trajectory fan, and the verdict."""
+def montecarlo_section(problem: Problem, spec_arg: str, backend: str, directory, s: Settings, log,
+                       options: dict | None = None, max_fallback: float | None = None) -> tuple[str, Check]:
+    """Violation rate over time with its band against eps, the trajectory fan, the verdict, the
+    fallback check and what the certificate does not cover; returns (html, the campaign's check)."""
     from pacgen.analysis import mc_report
     from pacgen.analysis import montecarlo as mc
 
-    summary = mc.run(problem, backend, runs=s.runs, directory=directory, keep=60, progress=False)
+    summary = mc.run(problem, backend, runs=s.runs, directory=directory, keep=60, progress=False,
+                     options=options, max_fallback=max_fallback)
     log(f"  {s.runs} runs in {summary.wall_s:.1f} s")
     rows = [[r["index"], f"{r['epsilon']:g}", f"{r['max_rate']:.4f} (step {r['max_rate_step']})",
              f"{r['max_upper_bound']:.4f}", f"{r['proved_margin']:.4f}",
@@ -307,8 +353,15 @@ def montecarlo_section(problem: Problem, spec_arg: str, backend: str, directory,
             for r in summary.constraint_rows()]
     lines = mc_report.verdict_lines(summary)
     lines[0] = lines[0].split(". ", 1)[1]          # "VERDICT: X." stands in the first sentence, coloured
-    outcome = html.verdict(summary.passed, summary.outcome.upper(), summary.outcome.upper())
-    return (f"<p>{s.runs} independent closed loops of the {html.esc(backend)} controller, {summary.steps} steps, "
+    lines += [mc_report.coverage_text(summary)] + ([mc_report.fallback_check_text(summary)]
+                                                  if max_fallback is not None else [])
+    outcome = html.verdict(summary.consistent, summary.outcome.upper(), summary.outcome.upper())
+    share = summary.fallback_share()["steps_share"]
+    check = Check("montecarlo", "Monte Carlo", f"chance constraints (4) of {summary.label}"
+                  + (f", at most {100 * max_fallback:g} % fallback steps" if max_fallback is not None else ""),
+                  bool(summary.passed), f"{summary.outcome}, {100 * share:.2f} % of the steps fell back")
+    more = f" --max-fallback {max_fallback:g}" if max_fallback is not None else ""
+    return (f"<p>{s.runs} independent closed loops of the {html.esc(summary.label)} controller, {summary.steps} steps, "
             f"xe drawn from the prior per run. Verdict: {outcome}.</p>"
             + "".join(f"<p>{html.esc(line)}</p>" for line in lines)
             + html.table(["constraint", "eps", "max rate (step)", "max upper 95% bound", "proved margin",
@@ -317,7 +370,8 @@ def montecarlo_section(problem: Problem, spec_arg: str, backend: str, directory,
                           "Top: violation rate per step with its exact 95% band against eps. Bottom: a fan of "
                           f"{len(summary.trajectories)} runs' constraint margins (below 0: violated).",
                           "Monte Carlo")
-            + html.command(f"pacgen montecarlo {spec_arg} --backend {backend} --runs {s.runs} --plot mc.png"))
+            + html.command(f"pacgen montecarlo {spec_arg} --backend {backend}{backends.get(backend).flags(options)}"
+                           f" --runs {s.runs}{more} --plot mc.png")), check
 
 
 def machine_section(bench_report: dict, spec_arg: str) -> str:
@@ -337,8 +391,17 @@ def machine_section(bench_report: dict, spec_arg: str) -> str:
 # ----------------------------------------------------------------------------- the page
 
 def write(problem: Problem, spec_arg: str, out_dir: str | Path, runs: int | None = None, quick: bool = False,
-          log=None, settings: Settings | None = None) -> Path:
-    """Compute every section and write ``out_dir/report.html``; returns its path.
+          log=None, settings: Settings | None = None, options: dict | None = None,
+          max_fallback: float | None = None) -> Path:
+    """``write_checked`` without its checks: the path of the page."""
+    return write_checked(problem, spec_arg, out_dir, runs, quick, log, settings, options, max_fallback)[0]
+
+
+def write_checked(problem: Problem, spec_arg: str, out_dir: str | Path, runs: int | None = None,
+                  quick: bool = False, log=None, settings: Settings | None = None, options: dict | None = None,
+                  max_fallback: float | None = None) -> tuple[Path, list]:
+    """Compute every section and write ``out_dir/report.html``, which opens with the verdict of
+    every section; returns its path and the checks (``Check``).
 
     Parameters
     ----------
@@ -355,52 +418,76 @@ def write(problem: Problem, spec_arg: str, out_dir: str | Path, runs: int | None
         Receives one progress message per stage.
     settings : Settings, optional
         Replaces what ``quick`` and ``runs`` choose (smaller pages for tests).
+    options : dict, optional
+        Backend name -> its build options (``backends.build``): every C controller of the page is
+        that variant, named by its label, and the rerun commands carry the flags.
+    max_fallback : float, optional
+        The Monte Carlo check's largest share of fallback steps (``statistics.MAX_FALLBACK`` by
+        default; ``pacgen montecarlo --max-fallback``).
     """
     from pacgen.analysis import bench
+    from pacgen.analysis.statistics import MAX_FALLBACK
 
     settings = settings or Settings.make(problem, quick, runs)
+    max_fallback = MAX_FALLBACK if max_fallback is None else max_fallback
+    options = {name: opts for name, opts in (options or {}).items() if opts}
+    flags = option_flags(options)
     out = writable_dir(out_dir)
     log = log or (lambda msg: None)
     t0 = time.perf_counter()
     stages = 6
-    sections = []
+    sections, checks = [], []
 
     def stage(i, what):
         log(f"report [{i}/{stages}] {what} ({time.perf_counter() - t0:.0f} s)")
 
+    def evidence(anchor, section, what):
+        checks.append(Check(anchor, section, what, None))
+
     stage(1, "problem and design certificate")
     sections.append(("problem", "The problem", problem_section(problem, spec_arg)))
-    design_html, d = design_section(problem, spec_arg)
+    evidence("problem", "The problem", "dimensions, sensing model, constraints")
+    design_html, d, design_check = design_section(problem, spec_arg)
     sections.append(("design", "Stabilizing design and certificate", design_html))
+    checks.append(design_check)
     stage(2, "closed loop, Fig. 2 region and terminal set")
     sections.append(("closed-loop", "Closed loop, terminal set and feasibility region",
                      closed_loop_section(problem, spec_arg, d, settings, log)))
+    evidence("closed-loop", "Closed loop", "the IPOPT reference closed loop, Fig. 2 region, terminal set")
+    labels = [backends.label(name, options.get(name)) for name in backends.NAMES]
     with tempfile.TemporaryDirectory(prefix="pacgen-report-") as tmp:
-        stage(3, f"building and timing {', '.join(backends.CONTROLLERS)} at N = "
+        stage(3, f"building and timing {', '.join([backends.REFERENCE] + labels)} at N = "
                  f"{', '.join(map(str, settings.horizons))}")
         bench_report = bench.run(problem, "all", steps=settings.bench_steps, repeat=settings.bench_repeat,
-                                 horizons=list(settings.horizons), build_dir=tmp)
+                                 horizons=list(settings.horizons), build_dir=tmp, options=options)
         directories = {name: Path(tmp) / f"N{problem.horizon}" / default_prefix(problem, name)
                        for name in backends.NAMES}
         stage(4, "validation against IPOPT")
-        sections.append(("validation", "Validation of the C controllers against IPOPT",
-                         validation_section(problem, spec_arg, directories, settings)))
-        sections.append(("bench", "Timing and horizon scaling", bench_section(bench_report, spec_arg, settings)))
+        validation_html, validation_checks = validation_section(problem, spec_arg, directories, settings, flags)
+        sections.append(("validation", "Validation of the C controllers against IPOPT", validation_html))
+        checks += validation_checks
+        sections.append(("bench", "Timing and horizon scaling", bench_section(bench_report, spec_arg, settings, flags)))
+        evidence("bench", "Timing", "solve times, memory and horizon scaling")
         mc_backend = min(backends.NAMES, key=lambda b: next(
             r["median_us"] for r in bench_report["results"] if r["backend"] == b and r["horizon"] == problem.horizon))
-        stage(5, f"Monte Carlo, {settings.runs} runs of {mc_backend}")
-        sections.append(("montecarlo", "Monte Carlo check of the chance constraints (4)",
-                         montecarlo_section(problem, spec_arg, mc_backend, directories[mc_backend], settings, log)))
+        stage(5, f"Monte Carlo, {settings.runs} runs of {backends.label(mc_backend, options.get(mc_backend))}")
+        mc_html, mc_check = montecarlo_section(problem, spec_arg, mc_backend, directories[mc_backend], settings, log,
+                                               options.get(mc_backend), max_fallback)
+        sections.append(("montecarlo", "Monte Carlo check of the chance constraints (4)", mc_html))
+        checks.append(mc_check)
     stage(6, "versions, machine and the page")
     sections.append(("machine", "Versions and machine", machine_section(bench_report, spec_arg)))
+    evidence("machine", "Versions and machine", "what the page ran on")
     date = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     command = f"pacgen report {spec_arg} --out {out_dir}" + (" --quick" if quick else "") + \
-        (f" --runs {runs}" if runs is not None else "")
+        (f" --runs {runs}" if runs is not None else "") + flags + \
+        (f" --max-fallback {max_fallback:g}" if max_fallback != MAX_FALLBACK else "")
     intro = (f"<p>Generated by pacgen {html.esc(__version__)} on {html.esc(date)} in {time.perf_counter() - t0:.0f} s"
              f"{' (--quick: fewer steps, runs and horizons)' if quick else ''}. Equation numbers refer to "
              "Bonzanini, Mesbah, Di Cairano, <i>On the Stability Properties of Perception-aware "
-             "Chance-constrained MPC in Uncertain Environments</i>.</p>" + html.command(command))
+             "Chance-constrained MPC in Uncertain Environments</i>.</p>" + html.command(command)
+             + summary_html(checks))
     path = out / "report.html"
     path.write_text(html.page(f"pacgen report: {problem.name}", intro, sections, f"pacgen {html.esc(__version__)}."))
     log(f"report written to {path} ({time.perf_counter() - t0:.0f} s)")
-    return path
+    return path, checks

@@ -160,15 +160,18 @@ def _worst(summary) -> dict:
 
 
 def run_point(problem, metric: str, backend: str, runs: int, steps: int | None, seed: int | None,
-              scheduler: str | None, jobs: int | None, repeat: int, root: Path, progress: bool) -> dict:
-    """One grid point: the builds (once each), the Monte Carlo campaign and/or the timing."""
+              scheduler: str | None, jobs: int | None, repeat: int, root: Path, progress: bool,
+              options: dict | None = None) -> dict:
+    """One grid point: the builds (once each, backend ``b`` with ``options[b]``), the Monte Carlo
+    campaign and/or the timing."""
+    options = options or {}
     from pacgen.analysis import bench
 
     row = {"workspace_bytes": {}}
     built = {}
     if metric in ("bench", "both"):
         report = bench.run(problem, list(BENCH_BACKENDS), steps=steps, repeat=repeat, cores=None,
-                           build_dir=root, log=None)
+                           build_dir=root, log=None, options=options)
         for r in report["results"]:
             row[f"{r['backend']}_median_us"] = r["median_us"]
             row["workspace_bytes"][r["backend"]] = r["workspace_bytes"]
@@ -176,11 +179,11 @@ def run_point(problem, metric: str, backend: str, runs: int, steps: int | None, 
     if metric in ("montecarlo", "both"):
         directory = built.get(backend)
         if directory is None and backend != "reference":
-            b = backends.build(problem, backend, root / f"N{problem.horizon}")
+            b = backends.build(problem, backend, root / f"N{problem.horizon}", options=options.get(backend))
             directory = b.directory
             row["workspace_bytes"][backend] = b.workspace_bytes
         s = montecarlo.run(problem, backend, runs=runs, steps=steps, jobs=jobs, seed=seed, directory=directory,
-                           scheduler=scheduler, keep=0, progress=progress)
+                           scheduler=scheduler, keep=0, progress=progress, options=options.get(backend))
         row.update(_worst(s), consistent=bool(s.consistent), fallback_runs=int(s.fallback_runs),
                    mean_cost=float(s.mean_cost), runs=s.runs, wall_s=s.wall_s)
     return row
@@ -188,7 +191,7 @@ def run_point(problem, metric: str, backend: str, runs: int, steps: int | None, 
 
 def run(source: str, sets: list, runs: int = 1000, metric: str = "montecarlo", backend: str = "rti",
         steps: int | None = None, seed: int | None = None, scheduler: str | None = None, jobs: int | None = None,
-        repeat: int = 3, log: Callable | None = None, progress: bool = False) -> dict:
+        repeat: int = 3, log: Callable | None = None, progress: bool = False, options: dict | None = None) -> dict:
     """Every grid point of ``sets`` on ``source``: ``{"grid": {KEY: [values]}, "results": [row, ...]}``.
 
     Parameters
@@ -206,6 +209,9 @@ def run(source: str, sets: list, runs: int = 1000, metric: str = "montecarlo", b
         Timed closed loops per backend (``bench``).
     log, progress
         A per-point message callback, and whether each campaign draws its progress bar.
+    options : dict, optional
+        Backend name -> its build options (``backends.build``) at every point; the report names
+        each controller by its label (``labels``).
 
     Returns
     -------
@@ -234,11 +240,14 @@ def run(source: str, sets: list, runs: int = 1000, metric: str = "montecarlo", b
             log(f"sweep: point {i + 1}/{len(points)}: " + ", ".join(f"{k}={v}" for k, v in point.items()))
             try:
                 row = run_point(problem, metric, backend, runs, steps, seed, scheduler, jobs, repeat,
-                                Path(tmp) / f"g{i}", progress)
+                                Path(tmp) / f"g{i}", progress, options)
             except PacgenError as exc:
                 row = {"error": str(exc)}
             results.append({"point": point, **row})
-    return {"grid": grid, "metric": metric, "backend": backend, "runs": runs, "results": results}
+    labels = {b: backends.label(b, (options or {}).get(b)) for b in (backend, *BENCH_BACKENDS)}
+    return {"grid": grid, "metric": metric, "backend": backend, "variant": backends.variant(backend, (options or {}).get(backend)),
+            "label": labels[backend], "labels": labels, "options": {b: dict(o) for b, o in (options or {}).items() if o},
+            "runs": runs, "results": results}
 
 
 # ----------------------------------------------------------------------------- reporting
@@ -252,7 +261,7 @@ def table(report: dict) -> str:
     """One line per grid point."""
     keys = list(report["grid"])
     head = keys + ["worst rate [95% CI]", "consistent", "fallback runs", "mean cost"] \
-        + [f"{b} us" for b in BENCH_BACKENDS] + ["workspace B"]
+        + [f"{report.get('labels', {}).get(b, b)} us" for b in BENCH_BACKENDS] + ["workspace B"]
     lines = []
     for r in report["results"]:
         cells = [json.dumps(r["point"][k]) for k in keys]
@@ -295,7 +304,8 @@ def plot(report: dict, path: str) -> None:
     if has_bench:
         ax = next(ax_iter)
         for b in BENCH_BACKENDS:
-            ax.plot(x, [r.get(f"{b}_median_us", np.nan) for r in rows], "o-", label=f"{b} median")
+            ax.plot(x, [r.get(f"{b}_median_us", np.nan) for r in rows], "o-",
+                    label=f"{report.get('labels', {}).get(b, b)} median")
         ax.set_yscale("log")
         ax.set_ylabel("solve time [us]")
         ax.legend(fontsize=8)

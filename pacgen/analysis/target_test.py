@@ -50,6 +50,8 @@ class TargetReport:
     stack_bytes: int            # deepest stack of init and the solves, measured on the target
     soft_double_calls: int
     tolerance: float
+    variant: str = ""           # the build's variant and its name in tables (``backends.label``)
+    label: str = ""
 
     @property
     def passed(self) -> bool:
@@ -57,7 +59,7 @@ class TargetReport:
 
     def as_json(self) -> dict:
         """The fields of ``pacgen target-test --json``."""
-        keys = ("target", "backend", "real", "steps", "max_abs_du_vs_host_double", "statuses", "instructions",
+        keys = ("target", "backend", "variant", "label", "real", "steps", "max_abs_du_vs_host_double", "statuses", "instructions",
                 "flash_bytes", "ram_bytes")
         return {k: getattr(self, k) for k in keys}
 
@@ -188,7 +190,7 @@ def run(problem, backend: str, target: str = "cortex-m4", precision: str = "floa
         work_dir = tmp
     root = Path(work_dir)
     try:
-        log(f"building {backend} ({precision}) for {tgt.name} ...")
+        log(f"building {backends.label(backend, options)} ({precision}) for {tgt.name} ...")
         built = backends.build(problem, backend, root / tgt.name, precision=precision, options=options, target=tgt.name)
         log(f"building {backend} (double) for the host ...")
         host = backends.build(problem, backend, root / "host", built.prefix, options=options)
@@ -204,4 +206,5 @@ def run(problem, backend: str, target: str = "cortex-m4", precision: str = "floa
     fp = built.footprint
     return TargetReport(tgt.name, backend, precision, steps, float(np.max(np.abs(on_target.u - on_host.u))),
                         on_target.statuses, on_host.statuses, instruction_counts(on_target), fp["flash_bytes"],
-                        fp["ram_bytes"], on_target.stack_bytes, fp["soft_double_calls"], tolerance)
+                        fp["ram_bytes"], on_target.stack_bytes, fp["soft_double_calls"], tolerance,
+                        backends.variant(backend, options), backends.label(backend, options))

@@ -117,6 +117,13 @@ class Backend:
         """The name of a build in tables and legends: ``nlp (stage)``, ``rti (osqp)``."""
         return f"{self.name} ({self.variant(options)})"
 
+    def flags(self, options=None) -> str:
+        """The command-line flags that give a build ``options`` (" --solver stage --budget 40"), for
+        the commands a report or a campaign prints to rerun it."""
+        given = dict(getattr(options, "overrides", None) or options or {})
+        flag = {"budget": "--budget"} | {o.key: o.flag for o in self.cli_options}
+        return "".join(f" {flag[k]} {given[k]}" for k in sorted(given) if k in flag)
+
 
 REGISTRY = {
     "nlp": Backend("nlp", "pacgen.backends.nlp", "exact NLP: an SQP to convergence, generated C (CasADi "

@@ -51,11 +51,22 @@ def cmd_build(args) -> int:
               "against the host build")
     elif not args.no_validate:
         runs = reference_runs(problem, min(problem.steps, 15), 1)
-        for r in results:
-            rep = validate_backend(problem, load_controller(r.directory), runs)
-            print(f"quick validation of {r.prefix} ({rep.steps} steps vs IPOPT): max |du| = {rep.max_abs_du:.2e}, "
-                  f"closed-loop max |dx| = {rep.max_abs_dx_closed_loop:.2e}: "
+        failed = []
+        for backend, r in zip(names, results):
+            ctrl = load_controller(r.directory)
+            rep = validate_backend(problem, ctrl, runs)
+            print(f"quick validation of {r.prefix}, {ctrl.label} ({rep.steps} steps vs IPOPT): max |du| = "
+                  f"{rep.max_abs_du:.2e}, closed-loop max |dx| = {rep.max_abs_dx_closed_loop:.2e}: "
                   f"{'PASS' if rep.passed else 'FAIL'}")
+            if not rep.passed:
+                failed.append((backend, r))
+        for backend, r in failed:
+            flags = backends.get(backend).flags(backend_options(backend, args))
+            print(f"pacgen build: the quick validation of {r.prefix} FAILED (exit 1); the library stays in "
+                  f"{r.directory}/. Details: pacgen validate {args.spec} --backend {backend}{flags}; "
+                  "--no-validate skips the check.", file=sys.stderr)
+        if failed:
+            return 1
     return 0
 
 

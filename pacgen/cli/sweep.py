@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import json
 
-from pacgen.cli.common import add_backend, add_output, add_spec, log
+from pacgen import backends
+from pacgen.cli.common import add_backend, add_backend_options, add_output, add_spec, backend_options, log
 
 
 def cmd_sweep(args):
@@ -12,7 +13,8 @@ def cmd_sweep(args):
 
     report = sweep.run(args.spec, args.set, runs=args.runs, metric=args.metric, backend=args.backend,
                        steps=args.steps, seed=args.seed, scheduler=args.scheduler, jobs=args.jobs,
-                       repeat=args.repeat, log=None if args.quiet else log, progress=not args.quiet)
+                       repeat=args.repeat, log=None if args.quiet else log, progress=not args.quiet,
+                       options={b: backend_options(b, args) for b in backends.NAMES})
     if args.plot:
         sweep.plot(report, args.plot)
     text = json.dumps(report) if args.json else sweep.table(report)
@@ -37,6 +39,7 @@ def register(sub) -> None:
     p.add_argument("--scheduler", metavar="ADDRESS", help="Dask: local:N or tcp://host:8786 (docs/scale.md)")
     p.add_argument("--repeat", type=int, default=3, help="timed closed loops per backend and point (default 3)")
     add_output(p, "--plot", metavar="FILE.png", help="worst violation rate and solve times per grid point")
+    add_backend_options(p)
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=cmd_sweep)

@@ -41,13 +41,13 @@ def cmd_target_test(args) -> int:
                             args.keep, args.tolerance, log)
         reports.append(r)
         if not args.json:
-            print(_summary(r, f"{problem.name}_{backend}"), flush=True)
+            print(_summary(r, f"{problem.name}_{backend}, {r.label}"), flush=True)
     if args.json:
         data = [r.as_json() for r in reports]
         print(json.dumps(data[0] if len(data) == 1 else data))
     failed = [r for r in reports if not r.passed]
     for r in failed:
-        log(f"pacgen target-test: {r.backend} on {r.target} ({r.real}) differs from the host double build by "
+        log(f"pacgen target-test: {r.label} on {r.target} ({r.real}) differs from the host double build by "
             f"max |du| = {r.max_abs_du_vs_host_double:.3e} > {r.tolerance:g}")
     return 1 if failed else 0
 

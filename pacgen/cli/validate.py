@@ -27,18 +27,20 @@ def cmd_validate(args) -> int:
     steps = args.steps or problem.steps
     print(f"reference closed loops: {args.seeds} seed(s) x {steps} steps ...", file=sys.stderr, flush=True)
     runs = reference_runs(problem, steps, args.seeds)
-    reports = []
+    reports, names_of = [], {}
     with tempfile.TemporaryDirectory(prefix="pacgen-validate-") as tmp:
         for backend in names:
             print(f"building and validating {backend} ...", file=sys.stderr, flush=True)
             built = backends.build(problem, backend, Path(tmp), None, options=backend_options(backend, args),
                                    cache=cache_dir(args))
-            reports.append(validate_backend(problem, load_controller(built.directory), runs))
+            ctrl = load_controller(built.directory)
+            reports.append(validate_backend(problem, ctrl, runs))
+            names_of[id(reports[-1])] = {"variant": ctrl.variant, "label": ctrl.label}
     if args.json:
-        print(json.dumps({"backends": [r.to_dict() for r in reports]}))
+        print(json.dumps({"backends": [{**r.to_dict(), **names_of[id(r)]} for r in reports]}))
     else:
         for r in reports:
-            print(f"{r.backend}: max |du| = {r.max_abs_du:.3e} (tolerance {r.extra['tolerance_du']:.0e}), "
+            print(f"{names_of[id(r)]['label']}: max |du| = {r.max_abs_du:.3e} (tolerance {r.extra['tolerance_du']:.0e}), "
                   f"closed-loop max |dx| = {r.max_abs_dx_closed_loop:.3e}, {r.steps} steps, "
                   f"statuses {st.counts_text(r.statuses)}: {'PASS' if r.passed else 'FAIL'}")
             if r.extra.get("details"):
