@@ -8,6 +8,7 @@ import io
 import re
 import shutil
 import subprocess
+import sys
 
 import matplotlib.image
 import numpy as np
@@ -62,6 +63,34 @@ def test_the_page_has_every_section_its_commands_and_inlined_figures(page):
     assert re.search(r"Verdict: <span class=\"(pass|fail)\">(VIOLATED|NOT SHOWN VIOLATED)</span>", text)
     assert "The data prove P[violation] &lt;= eps + " in text and "Fallbacks: " in text
     assert [m for m in messages if m.startswith("report [")][-1].startswith("report [6/6]")
+
+
+def test_the_page_opens_with_the_verdict_of_every_section(page):
+    text = page[1]
+    summary = text.index('<section id="summary">')
+    assert summary < text.index("<nav>") < text.index('<section id="problem">')
+    block = text[summary:text.index("</section>", summary)]
+    for anchor in SECTIONS:
+        assert f'href="#{anchor}"' in block
+    assert re.search(r"Summary: <span class=\"(pass|fail)\">(all \d+ checks pass|\d+ of \d+ checks FAIL)</span>", block)
+    for label in ("nlp", "rti"):                 # the variant of every controller is named
+        assert re.search(rf"{label} \((stage|sqpmethod|riccati|osqp)\) against IPOPT", block)
+
+
+def test_report_with_a_failed_check_exits_1_and_says_so_at_the_top(tmp_path):
+    """A budget of one iteration fails the validation (and the Monte Carlo fallback check): the
+    page and the command's output open with the failed checks, and the exit code is 1."""
+    proc = subprocess.run([sys.executable, "-m", "pacgen", "report", "paper_input", "--quick", "--runs", "12",
+                           "--budget", "1", "--quiet", "--out", str(tmp_path)], capture_output=True, text=True,
+                          timeout=900)
+    assert proc.returncode == 1, (proc.stdout, proc.stderr)
+    assert re.search(r"summary: \d+ of \d+ checks pass; FAILED: .*Validation", proc.stdout)
+    assert "Traceback" not in proc.stderr
+    text = (tmp_path / "report.html").read_text()
+    block = text[text.index('<section id="summary">'):text.index("<nav>")]
+    assert re.search(r'Summary: <span class="fail">\d+ of \d+ checks FAIL</span>', block)
+    assert block.count('<span class="fail">FAIL</span>') >= 2          # both C controllers' validation
+    assert "--budget 1" in text                                          # the rerun commands carry the option
 
 
 def test_table_and_text_are_escaped():

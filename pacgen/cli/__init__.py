@@ -16,6 +16,9 @@ from pacgen.version import __version__
 
 COMMANDS = ("examples", "random_spec", "simulate", "design", "build", "target_test", "validate", "bench", "montecarlo",
             "sweep", "conformance", "report", "cache")
+# the commands that build or run a C controller: each takes every build option of the registry
+# (``common.add_backend_options``), read and checked by ``common.backend_options``
+CONTROLLER_COMMANDS = ("build", "target_test", "validate", "bench", "montecarlo", "sweep", "conformance", "report")
 
 
 def build_parser() -> argparse.ArgumentParser:

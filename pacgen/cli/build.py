@@ -33,11 +33,12 @@ def cmd_build(args) -> int:
     precision = "float" if args.float else "double"
     target = targets.get(args.target)
     out = Path(args.out)
+    options = {backend: backend_options(backend, args) for backend in names}   # checked before any work
     results = []
     for backend in names:
         print(f"building {backend} backend of {problem.name} for {target.name} ...", file=sys.stderr, flush=True)
         results.append(backends.build(problem, backend, out, args.name, precision=precision,
-                                      options=backend_options(backend, args), target=target.name,
+                                      options=options[backend], target=target.name,
                                       cache=cache_dir(args)))
     for r in results:
         how = "from the build cache" if r.cached else f"compiled in {r.compile_time_s:.1f} s"
@@ -61,7 +62,7 @@ def cmd_build(args) -> int:
             if not rep.passed:
                 failed.append((backend, r))
         for backend, r in failed:
-            flags = backends.get(backend).flags(backend_options(backend, args))
+            flags = backends.get(backend).flags(options[backend])
             print(f"pacgen build: the quick validation of {r.prefix} FAILED (exit 1); the library stays in "
                   f"{r.directory}/. Details: pacgen validate {args.spec} --backend {backend}{flags}; "
                   "--no-validate skips the check.", file=sys.stderr)

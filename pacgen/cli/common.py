@@ -72,7 +72,6 @@ def add_backend_options(parser, several: bool = False) -> None:
             parser.add_argument(o.flag, type=o.type, metavar=o.metavar, nargs="+" if variant else None,
                                 help=f"{b.name} backend: {o.help} (default "
                                      f"{default if isinstance(default, str) else format(default, 'g')}){more}")
-    parser.set_defaults(build_options_several=several)
 
 
 def _given(backend: str, args) -> list:

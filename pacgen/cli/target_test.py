@@ -33,11 +33,12 @@ def cmd_target_test(args) -> int:
         raise SpecError("--steps", "must be a positive integer")
     if not args.tolerance > 0:
         raise SpecError("--tolerance", "must be a positive number")
+    options = {backend: backend_options(backend, args) for backend in names}   # checked before any work
     targets.check_emulator(targets.get(args.target))
     precision = "float" if args.float else "double"
     reports = []
     for backend in names:
-        r = target_test.run(problem, backend, args.target, precision, args.steps, backend_options(backend, args),
+        r = target_test.run(problem, backend, args.target, precision, args.steps, options[backend],
                             args.keep, args.tolerance, log)
         reports.append(r)
         if not args.json:

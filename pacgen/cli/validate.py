@@ -25,22 +25,23 @@ def cmd_validate(args) -> int:
     if args.seeds < 1:
         raise SpecError("--seeds", "must be a positive integer")
     steps = args.steps or problem.steps
+    options = {backend: backend_options(backend, args) for backend in names}   # checked before any work
     print(f"reference closed loops: {args.seeds} seed(s) x {steps} steps ...", file=sys.stderr, flush=True)
     runs = reference_runs(problem, steps, args.seeds)
-    reports, names_of = [], {}
+    reports, named = [], []
     with tempfile.TemporaryDirectory(prefix="pacgen-validate-") as tmp:
         for backend in names:
             print(f"building and validating {backend} ...", file=sys.stderr, flush=True)
-            built = backends.build(problem, backend, Path(tmp), None, options=backend_options(backend, args),
+            built = backends.build(problem, backend, Path(tmp), None, options=options[backend],
                                    cache=cache_dir(args))
             ctrl = load_controller(built.directory)
             reports.append(validate_backend(problem, ctrl, runs))
-            names_of[id(reports[-1])] = {"variant": ctrl.variant, "label": ctrl.label}
+            named.append({"variant": ctrl.variant, "label": ctrl.label})
     if args.json:
-        print(json.dumps({"backends": [{**r.to_dict(), **names_of[id(r)]} for r in reports]}))
+        print(json.dumps({"backends": [{**r.to_dict(), **n} for r, n in zip(reports, named)]}))
     else:
-        for r in reports:
-            print(f"{names_of[id(r)]['label']}: max |du| = {r.max_abs_du:.3e} (tolerance {r.extra['tolerance_du']:.0e}), "
+        for r, n in zip(reports, named):
+            print(f"{n['label']}: max |du| = {r.max_abs_du:.3e} (tolerance {r.extra['tolerance_du']:.0e}), "
                   f"closed-loop max |dx| = {r.max_abs_dx_closed_loop:.3e}, {r.steps} steps, "
                   f"statuses {st.counts_text(r.statuses)}: {'PASS' if r.passed else 'FAIL'}")
             if r.extra.get("details"):
