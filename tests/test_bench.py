@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import stat
 
 import numpy as np
@@ -20,7 +21,7 @@ from pacgen.analysis import bench
 from pacgen.backends import targets
 from pacgen.problem import spec
 
-ROW_KEYS = {"backend", "horizon", "loop", "startup_us", "startup_max_us", "startup_samples", "median_us", "p90_us",
+ROW_KEYS = {"backend", "variant", "label", "horizon", "loop", "startup_us", "startup_max_us", "startup_samples", "median_us", "p90_us",
             "p99_us", "max_us", "samples", "iterations_median", "ratio_to_reference"}
 
 SIZE_OUTPUT = """   text\t   data\t    bss\t    dec\t    hex\tfilename
@@ -97,7 +98,8 @@ def test_growth_per_backend_and_in_the_table():
               "settings": {"spec": "s", "steps": 3, "repeat": 1, "warmup": 0},
               "results": [], "growth": g}
     text = bench.table(report)
-    assert "nlp        time N^2.00, ram N^1.00, text N^0.50" in text and "reference  time N^1.50, ram -" in text
+    assert re.search(r"nlp +time N\^2\.00, ram N\^1\.00, text N\^0\.50", text)
+    assert re.search(r"reference +time N\^1\.50, ram -", text)
 
 
 def test_machine_info_names_the_cpu_and_cores():

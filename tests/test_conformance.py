@@ -9,7 +9,7 @@ import numpy as np
 import pgbuild
 import pytest
 
-from pacgen import cli
+from pacgen import backends, cli
 from pacgen.analysis import conformance
 from pacgen.controllers.result import SolveResult
 from pacgen.errors import SpecError
@@ -140,7 +140,8 @@ def test_log_keeps_every_outcome_as_it_arrives(tmp_path):
     result = conformance.run(1, seed=0, steps=2, names=("rti",), scale="small", log=log)
     header, *rows = [json.loads(line) for line in log.read_text().splitlines()]
     assert header["campaign"] == {"first_seed": 0, "steps": 2, "scale": "small", "backends": ["rti"],
-                                  "build_timeout_s": None}
+                                  "build_timeout_s": None, "variants": {"rti": backends.label("rti")},
+                                  "options": {"rti": {}}}
     assert [r["seed"] for r in rows if r["discarded"] is None] == result["seeds"]
     assert rows[-1]["backends"][0]["backend"] == "rti"
 
@@ -208,7 +209,7 @@ def test_conformance_scheduler_is_checked_before_any_work(kw, option):
 
 def _fake_problem(calls):
     """A stand-in for check_problem (every third seed discarded) that records the seeds it ran."""
-    def check(seed, steps, names, build_timeout=None, scale="full", cache=None):
+    def check(seed, steps, names, build_timeout=None, scale="full", cache=None, options=None):
         calls.append(seed)
         if seed % 3 == 2:
             return conformance.ProblemOutcome(seed, "design: no terminal set")
@@ -237,7 +238,8 @@ def test_resume_runs_only_the_seeds_the_log_lacks_and_gives_the_same_result(tmp_
 
 
 @pytest.mark.parametrize("change, word", [({"steps": 4}, "steps"), ({"scale": "full"}, "scale"),
-                                          ({"names": ("rti",)}, "backends"), ({"seed": 1}, "first_seed")])
+                                          ({"names": ("rti",)}, "backends"), ({"seed": 1}, "first_seed"),
+                                          ({"options": {"nlp": {"solver": backends.get("nlp").variants()[1]}}}, "variants")])
 def test_resume_refuses_a_log_of_another_campaign(tmp_path, monkeypatch, change, word):
     monkeypatch.setattr(conformance, "check_problem", _fake_problem([]))
     log = tmp_path / "c.jsonl"
