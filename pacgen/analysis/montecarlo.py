@@ -457,11 +457,13 @@ def run(problem: Problem, backend: str = "nlp", runs: int = 1000, steps: int | N
         clock["save_s"] = clock["saved"] - t
 
     interrupted, stop = False, {"signals": 0}
+    named = _variant(backend, options, directory)
     if todo:
         with tempfile.TemporaryDirectory(prefix="pacgen-mc-") as tmp:
             if factory is None and backend != "reference" and directory is None:
                 backends.get(backend)
                 directory = backends.build(problem, backend, Path(tmp), options=options).directory
+                named = _variant(backend, options, directory)
             recipe = ControllerRecipe(backend, problem, str(directory) if directory else None, factory)
             make = WorkerFactory(recipe, steps, seed, keep, batch)
             bar = ProgressBar(runs, f"montecarlo {backends.label(backend, options)}", enabled=progress,
@@ -496,7 +498,7 @@ def run(problem: Problem, backend: str = "nlp", runs: int = 1000, steps: int | N
         raise Interrupted(tally.runs, runs, resume)
     total = campaign.clock
     summary = tally.summary(eps, backend=backend, wall_s=total["wall_s"], seed=seed, jobs=session["workers"] or 1)
-    summary.variant, summary.label = backends.variant(backend, options), backends.label(backend, options)
+    summary.variant, summary.label = named
     summary.max_fallback = max_fallback
     summary.trajectories = {k: fan[k] for k in sorted(fan)}
     summary.solve_time_s = total["solve_time_s"]
@@ -505,6 +507,18 @@ def run(problem: Problem, backend: str = "nlp", runs: int = 1000, steps: int | N
     summary.sessions = total["sessions"]
     summary.peak_memory = peak_memory(peaks, total)
     return summary
+
+
+def _variant(backend: str, options, directory) -> tuple:
+    """(variant, label) of the campaign's controller: a given build directory's own (its problem.json
+    names the variant it was built as), else the one ``options`` build."""
+    if directory is not None and backend in backends.REGISTRY:
+        import json
+
+        built = json.loads((Path(directory) / "problem.json").read_text()).get("variant")
+        if built:
+            options = {backends.get(backend).variant_key: built}
+    return backends.variant(backend, options), backends.label(backend, options)
 
 
 def _merged_clock(clock: dict, session: dict, wall: float, peaks: dict, final: bool) -> dict:

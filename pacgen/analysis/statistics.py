@@ -794,4 +794,4 @@ def load_counts(path: str | Path) -> Counts:
     if counts.ndim != 2 or runs < 1 or np.any(counts < 0) or np.any(counts > runs):
         raise SpecError("--compare", f"{path}: per_step.violations must be a (steps+1) x constraints table of "
                         f"counts between 0 and runs = {runs}")
-    return Counts(runs, counts, str(d.get("backend", "")))
+    return Counts(runs, counts, str(d.get("label") or d.get("backend", "")))

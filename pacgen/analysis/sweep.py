@@ -260,7 +260,8 @@ def _cell(row: dict, key: str, fmt: str) -> str:
 def table(report: dict) -> str:
     """One line per grid point."""
     keys = list(report["grid"])
-    head = keys + ["worst rate [95% CI]", "consistent", "fallback runs", "mean cost"] \
+    mc = f" of {report['label']}" if report.get("label") else ""
+    head = keys + [f"worst rate{mc} [95% CI]", "consistent", "fallback runs", "mean cost"] \
         + [f"{report.get('labels', {}).get(b, b)} us" for b in BENCH_BACKENDS] + ["workspace B"]
     lines = []
     for r in report["results"]:
