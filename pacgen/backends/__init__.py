@@ -131,6 +131,13 @@ class Backend:
         """The name of a build in tables and legends: ``nlp (stage)``, ``rti (osqp)``."""
         return f"{self.name} ({self.variant(options)})"
 
+    def flags(self, options=None) -> str:
+        """The command-line flags that give a build ``options`` (" --solver stage --budget 40"), for
+        the commands a report or a campaign prints to rerun it."""
+        given = dict(getattr(options, "overrides", None) or options or {})
+        flag = {"budget": "--budget"} | {o.key: o.flag for o in self.cli_options}
+        return "".join(f" {flag[k]} {given[k]}" for k in sorted(given) if k in flag)
+
 
 REGISTRY = {
     "nlp": Backend("nlp", "pacgen.backends.nlp", "exact NLP: an SQP to convergence, generated C (the stage "
@@ -181,6 +188,18 @@ def get(name: str, option: str = "--backend") -> Backend:
     if name not in REGISTRY:
         raise SpecError(option, f"unknown backend {name!r}; choose one of {', '.join(NAMES)}")
     return REGISTRY[name]
+
+
+def variant(name: str, options=None) -> str:
+    """The variant of controller ``name`` built with ``options`` (``Backend.variant``); the IPOPT
+    reference has one, named ``reference``."""
+    return REGISTRY[name].variant(options) if name in REGISTRY else name
+
+
+def label(name: str, options=None) -> str:
+    """The name of controller ``name`` built with ``options`` in tables, legends, JSON records and
+    reports (``Backend.label``: ``nlp (stage)``); the IPOPT reference is ``reference``."""
+    return REGISTRY[name].label(options) if name in REGISTRY else name
 
 
 def select(choice: str, with_reference: bool = False, option: str = "--backend") -> list:
