@@ -20,7 +20,7 @@ enum { NXS = ${nxs}, NZS = ${nxs} + ${prefix}_NU, NCS = ${ncs}, NC_N = ${nc_n}, 
        NROWS = N * NCS + NC_N, /* rows over the horizon: stage k < N at k NCS, stage N last */
        NHP = NZS * (NZS + 1) / 2 /* a stage Hessian's packed lower triangle (pg_qp_opts.h_packed) */ };
 
-/* The QP core's structs fit the sizes its memory block was computed with (pacgen/backends/stage_qp.py);
+/* The QP core's structs fit the sizes its memory block was computed with (pacgen/backends/structured/stage_qp.py);
  * a negative array size stops the build otherwise. */
 typedef char qp_structs_fit[(sizeof(pgqp_stage) <= ${qp_stage_bytes} && sizeof(struct pg_qp_ws) <= ${qp_ws_bytes}) ? 1 : -1];
 typedef char stage_work_fits[(${prefix}_st_STAGES_SZ_ARG <= sizeof(((${prefix}_workspace *)0)->arg) / sizeof(void *) &&

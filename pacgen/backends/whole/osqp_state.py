@@ -116,7 +116,7 @@ def rewrite(osqp_dir: Path, prefix: str, elsize: dict) -> int:
             # a struct bound: 8 bytes per initializer entry, strings (OSQPInfo's status) 32 more, padding
             words += len(entries) + 4 * body.count('"') // 2 + 1
     header = f"""/*
- * OSQP's solver workspace for {prefix}, rewritten by pacgen (pacgen/backends/osqp_state.py): the
+ * OSQP's solver workspace for {prefix}, rewritten by pacgen (pacgen/backends/whole/osqp_state.py): the
  * mutable part is {pre}state, which the caller's workspace holds; {pre}bind fills one.
  */
 #ifndef {pre.upper()}STATE_H
@@ -137,7 +137,7 @@ OSQPInt {pre}bind({pre}state *s);
 #endif
 """
     source = f"""/*
- * OSQP's solver workspace for {prefix}, rewritten by pacgen (pacgen/backends/osqp_state.py) from
+ * OSQP's solver workspace for {prefix}, rewritten by pacgen (pacgen/backends/whole/osqp_state.py) from
  * OSQP's code generation: constant arrays (never written by the solver) and the initial values of
  * the mutable ones are const (flash); the mutable part lives in the caller's {pre}state.
  */
