@@ -48,9 +48,16 @@ def step_range(text: str) -> list:
     return values
 
 
-def problems(names: list, count: int, seed: int, scale: str):
-    """(label, Problem) of the built-in examples, then of the first ``count`` kept draws."""
+def problems(names: list, count: int, seed: int, scale: str, seeds: list = ()):
+    """(label, Problem) of the built-in examples, the kept draws of ``seeds``, then of the first
+    ``count`` kept draws from ``seed``."""
     out = [(n, spec.load(n)) for n in names]
+    for s in seeds:
+        p, why = family.keep(s, scale)
+        if p is None:
+            print(f"{scale} seed {s} discarded: {why}", flush=True)
+        else:
+            out.append((f"{scale} seed {s}", p))
     s = seed
     while count > 0:
         p, _ = family.keep(s, scale)
@@ -87,6 +94,7 @@ def main(argv=None) -> int:
     ap.add_argument("--problems", default="paper_input,paper_state,paper_kalman")
     ap.add_argument("--family", type=int, default=10, help="kept draws of the family")
     ap.add_argument("--seed", type=int, default=0, help="first seed of the draws")
+    ap.add_argument("--seeds", default="", help="draws of these seeds (comma-separated), before the --family ones")
     ap.add_argument("--scale", choices=list(family.SCALES), default="small")
     ap.add_argument("--steps", default="5-40")
     ap.add_argument("--all-noise-first", action="store_true",
@@ -99,7 +107,8 @@ def main(argv=None) -> int:
               "problems": []}
     names = [n for n in args.problems.split(",") if n]
     with tempfile.TemporaryDirectory(prefix="pacgen-vsteps-") as tmp:
-        for label, p in problems(names, args.family, args.seed, args.scale):
+        seeds = [int(v) for v in args.seeds.split(",") if v]
+        for label, p in problems(names, args.family, args.seed, args.scale, seeds):
             t0 = time.perf_counter()
             per = check(p, steps, Path(tmp), stepwise=not args.all_noise_first)
             result["problems"].append({"problem": label, "backends": per, "wall_s": time.perf_counter() - t0})
@@ -113,7 +122,7 @@ def main(argv=None) -> int:
                       f"  {time.perf_counter() - t0:.0f} s", flush=True)
     RESULTS.mkdir(exist_ok=True)
     tag = "_all_noise_first" if args.all_noise_first else ""
-    out = RESULTS / f"validate_steps_{args.scale}{tag}_{started:%Y%m%d}.json"
+    out = RESULTS / f"validate_steps_{args.scale}{tag}_{started:%Y%m%d_%H%M}.json"
     out.write_text(json.dumps(result, indent=1))
     print(f"wrote {out}")
     changes = sum(len({(r["passed"], r["decided_by"]) for r in rec["runs"]}) > 1

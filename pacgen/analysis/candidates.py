@@ -74,11 +74,14 @@ def relative_gap(a: float, b: float) -> float:
     return (a - b) / max(1.0, abs(b))
 
 
+RANKS = ("feasible on (8)", "feasible only without (8h)", "infeasible")   # Evaluation.rank in words
+
+
 def decide(c: Evaluation, reference: Evaluation) -> tuple:
     """(verdict, reason) from two evaluations: feasibility first (on (8), then without (8h)), then
     V_N; within ``OBJECTIVE_TOLERANCE`` of each other two plans of the same feasibility are
     ``equivalent``, and so are two infeasible plans of equal violation."""
-    names = ("feasible on (8)", "feasible only without (8h)", "infeasible")
+    names = RANKS
     if c.rank != reference.rank:
         verdict = C_WORSE if c.rank > reference.rank else REFERENCE_WORSE
         return verdict, f"C's plan {names[c.rank]}, the reference's {names[reference.rank]}"

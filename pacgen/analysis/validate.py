@@ -111,9 +111,9 @@ def judge_step(judge: candidates.Judge, ref, k: int, res, controller) -> dict:
     prm = step_params(judge, ref, k, controller)
     ref_plan = ref.plans[k].plan_u if k < len(ref.plans) and ref.status[k] >= 0 else None
     if ref_plan is None:
-        c = judge.evaluate(res.plan_u, prm, resolve=False)
+        c = judge.evaluate(res.plan_u, prm)
         verdict = candidates.C_WORSE if c.rank == 2 else candidates.REFERENCE_WORSE
-        return {"verdict": verdict, "reason": f"the reference fell back; the C's plan {'in' if c.rank == 2 else ''}feasible",
+        return {"verdict": verdict, "reason": f"the reference fell back; the C's plan is {candidates.RANKS[c.rank]}",
                 "c": c.to_dict(), "reference": None}
     return judge.compare(res.plan_u, ref_plan, prm).to_dict()
 
@@ -134,6 +134,8 @@ def validate_backend(problem: Problem, controller, runs, tolerance: float | None
     replay, cost_increase = [], []
     for noise, ref in runs:
         controller.reset()
+        apart = None   # the last judged step after which the two plans differ (their fallbacks too)
+        reference_failed = 0
         for k in range(ref.u.shape[0]):
             res = controller.solve(ref.x[k], ref.mu[k], ref.Sigma[k])
             statuses[int(res.status)] += 1
@@ -142,15 +144,27 @@ def validate_backend(problem: Problem, controller, runs, tolerance: float | None
             step_du = float(np.max(np.abs(res.u - ref.u[k])))
             du = max(du, step_du)
             comparison = {}
-            if judging and step_du > tol and res.status >= 0:
+            reference_fell_back = ref.status[k] < 0 <= res.status
+            if res.status >= 0 and ((judging and step_du > tol) or reference_fell_back):
                 judge = judge or candidates.Judge(OCP(problem, design.terminal(problem)))
                 comparison = judge_step(judge, ref, k, res, controller)
-            replay.append(ReplayStep(k, int(ref.status[k]), int(res.status), step_du, failure_reason(res),
-                                     st.detail_name(int(res.detail)), comparison))
+            elif res.status < 0 and ref.status[k] < 0 and step_du > tol and apart is not None:
+                # both fell back, each to its own last plan, which differ since the judged step
+                comparison = {"verdict": apart.judgement, "c": None, "reference": None,
+                              "reason": f"both fell back, each to its own plan: they differ since step "
+                                        f"{apart.step} ({apart.judgement})"}
+            step = ReplayStep(k, int(ref.status[k]), int(res.status), step_du, failure_reason(res),
+                              st.detail_name(int(res.detail)), comparison)
+            if step.judgement in (candidates.REFERENCE_WORSE, candidates.EQUIVALENT) and step.comparison.get("c"):
+                apart = step
+            elif res.status >= 0 and ref.status[k] >= 0 and step_du <= tol:
+                apart = None
+            reference_failed += bool(reference_fell_back and step.judgement == candidates.REFERENCE_WORSE)
+            replay.append(step)
             steps += 1
         own = simulate(problem, controller, steps=ref.u.shape[0], noise=noise)
         dx = max(dx, float(np.max(np.abs(own.x - ref.x))))
-        pairs.append((ref, own))
+        pairs.append((ref, own, reference_failed))
         cost_increase.append(relative_increase(float(own.stage_cost.sum()), float(ref.stage_cost.sum())))
     extra = {"tolerance_du": tol, "details": dict(sorted(details.items()))}  # replayed steps with a detail
     if getattr(controller, "label", None):
@@ -199,15 +213,18 @@ def decisive_criteria(extra: dict, replay: list) -> list:
                               f"chance constraints (4) {'as' if e['chance_constraints_satisfied'] else 'violated more than'} "
                               f"the reference's ({e['violations']} violations, reference {e['violations_reference']})",
                               e["violations"], e["violations_reference"]))
+        compared = e["runs_compared"] > 0
+        skipped = (f" not compared: the reference loop fell back at {e['reference_fallbacks_where_c_solved']} "
+                   "step(s) where the C solved")
         for key, name, what in (("final_state_error", "final_state", "final |dx|"),
                                 ("final_sigma_error", "final_sigma", "final |dSigma|")):
             ok = e[key] <= e["tolerance_final"]
-            out.append(_criterion(name, ok, f"{what} = {e[key]:.2e} {'<=' if ok else '>'} {e['tolerance_final']:g}",
-                                  e[key], e["tolerance_final"]))
+            text = f"{what} = {e[key]:.2e} {'<=' if ok else '>'} {e['tolerance_final']:g}" if compared else what + skipped
+            out.append(_criterion(name, ok, text, e[key], e["tolerance_final"], compared))
         ok = e["cost_increase"] <= e["tolerance_cost_increase"]
-        out.append(_criterion("cost_increase", ok, f"closed-loop cost {100 * e['cost_increase']:+.3f} % "
-                              f"{'<=' if ok else '>'} +{100 * e['tolerance_cost_increase']:g} % vs reference",
-                              e["cost_increase"], e["tolerance_cost_increase"]))
+        text = (f"closed-loop cost {100 * e['cost_increase']:+.3f} % {'<=' if ok else '>'} "
+                f"+{100 * e['tolerance_cost_increase']:g} % vs reference") if compared else "closed-loop cost" + skipped
+        out.append(_criterion("cost_increase", ok, text, e["cost_increase"], e["tolerance_cost_increase"], compared))
     checked = extra.get("du_checked", True)
     v, tol = extra["max_abs_du_counted"], extra["tolerance_du"]
     judged = extra["judged"]
@@ -293,17 +310,25 @@ def closed_loop_criteria(problem: Problem, controller, pairs, du: float, tol: fl
     viol_own = viol_ref = 0
     chance_ok, final_x, final_S, ratio = True, 0.0, 0.0, -np.inf
     tight_own, tight_ref = -np.inf, -np.inf
-    for ref, own in pairs:
+    compared = failed = 0
+    for ref, own, reference_failed in pairs:
         vr, vo = ref.violated.sum(axis=0), own.violated.sum(axis=0)
         viol_ref, viol_own = viol_ref + int(vr.sum()), viol_own + int(vo.sum())
         er, eo = _tightening_excess(problem, ref), _tightening_excess(problem, own)
         tight_ref, tight_own = max(tight_ref, float(er.max())), max(tight_own, float(eo.max()))
         chance_ok = chance_ok and bool(np.all(vo <= vr))
+        if reference_failed:
+            # the reference loop fell back where the C solved (a worse reference): its final
+            # state and cost are no yardstick for the C's own loop
+            failed += reference_failed
+            continue
+        compared += 1
         final_x = max(final_x, float(np.max(np.abs(own.x[-1] - ref.x[-1]))))
         final_S = max(final_S, float(np.max(np.abs(own.Sigma[-1] - ref.Sigma[-1]))))
         c_ref, c_own = float(ref.stage_cost.sum()), float(own.stage_cost.sum())
         ratio = max(ratio, relative_increase(c_own, c_ref))
     du_checked = iterations >= rule.du_iterations
+    ratio = max(ratio, 0.0) if compared == 0 else ratio
     passed = (chance_ok and final_x <= rule.final_tolerance and final_S <= rule.final_tolerance
               and ratio <= rule.cost_margin and (du <= tol or not du_checked))
     return passed, {
@@ -315,4 +340,5 @@ def closed_loop_criteria(problem: Problem, controller, pairs, du: float, tol: fl
         "final_state_error": final_x, "final_sigma_error": final_S,
         "cost_increase": ratio,
         "tolerance_final": rule.final_tolerance, "tolerance_cost_increase": rule.cost_margin,
+        "runs_compared": compared, "reference_fallbacks_where_c_solved": failed,
     }
