@@ -15,7 +15,9 @@ problem and backend: the verdicts over the range and whether they change.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
+import fcntl
 import json
 import platform
 import sys
@@ -89,6 +91,20 @@ def check(problem, steps: list, tmp: Path, stepwise: bool = True) -> dict:
     return {b: {"label": c.label, "runs": rows[b]} for b, c in built.items()}
 
 
+@contextlib.contextmanager
+def held(path: str | None):
+    """The exclusive flock of ``path`` while the block runs (nothing without a path)."""
+    if not path:
+        yield
+        return
+    with open(path, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--problems", default="paper_input,paper_state,paper_kalman")
@@ -97,6 +113,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", default="", help="draws of these seeds (comma-separated), before the --family ones")
     ap.add_argument("--scale", choices=list(family.SCALES), default="small")
     ap.add_argument("--steps", default="5-40")
+    ap.add_argument("--lock", help="a lock file held (flock) while each problem runs, not between problems")
     ap.add_argument("--all-noise-first", action="store_true",
                     help="the noise draws of pacgen simulate (all psi, then all zeta): each step count another scenario")
     args = ap.parse_args(argv)
@@ -109,8 +126,9 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="pacgen-vsteps-") as tmp:
         seeds = [int(v) for v in args.seeds.split(",") if v]
         for label, p in problems(names, args.family, args.seed, args.scale, seeds):
-            t0 = time.perf_counter()
-            per = check(p, steps, Path(tmp), stepwise=not args.all_noise_first)
+            with held(args.lock):
+                t0 = time.perf_counter()
+                per = check(p, steps, Path(tmp), stepwise=not args.all_noise_first)
             result["problems"].append({"problem": label, "backends": per, "wall_s": time.perf_counter() - t0})
             for rec in per.values():
                 verdicts = [(r["passed"], r["decided_by"]) for r in rec["runs"]]
