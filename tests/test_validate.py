@@ -111,6 +111,32 @@ def test_a_worse_reference_is_reported_and_does_not_fail_the_c(judged):
     assert step["verdict"] == "reference worse" and step["c"]["objective"] < step["reference"]["objective"]
 
 
+def test_a_reference_that_fell_back_where_the_c_solved_is_the_worse_one(judged):
+    """Where IPOPT fell back and the C solved with a feasible plan, the step is "reference worse",
+    not a C failure, and so is the next step where both fall back, each to its own plan."""
+    p, noise, ref, judge, prm = judged
+    other = judge.ocp.unpack(judge.ocp.forward_guess(prm), prm)["u"]
+    plans = [dataclasses.replace(r) for r in ref.plans]
+    plans[STEP] = dataclasses.replace(plans[STEP], u=other[0].copy(), plan_u=None, status=st.SOLVER_FAILED)
+    u, status = ref.u.copy(), ref.status.copy()
+    u[STEP], status[STEP] = other[0], st.SOLVER_FAILED
+    u[STEP + 1], status[STEP + 1] = other[1], st.SOLVER_FAILED
+    failed_ref = dataclasses.replace(ref, u=u, status=status, plans=plans)
+
+    class FallsBackNext(_Replayer):
+        def solve(self, x, mu, Sigma):
+            res = super().solve(x, mu, Sigma)
+            if self.k - 1 == STEP + 1:     # both fall back here: the C to its own plan's u_1
+                return dataclasses.replace(res, u=self.ref.plans[STEP].plan_u[1].copy(), status=st.SOLVER_FAILED,
+                                           plan_u=None)
+            return res
+
+    rep = validate.validate_backend(p, FallsBackNext(p, ref, {}), [(noise, failed_ref)], judge=judge)
+    verdicts = {j["step"]: j["verdict"] for j in rep.to_dict()["judged_steps"]}
+    assert verdicts == {STEP: "reference worse", STEP + 1: "reference worse"}, rep.to_dict()["judged_steps"]
+    assert rep.passed and rep.extra["fallback_where_reference_solved"] == 0, rep.verdict_text
+
+
 def test_a_run_of_k_steps_is_the_start_of_a_longer_one(paper_input):
     """validate's noise is drawn step by step: the reference loop of 5 steps is the first 5 steps
     of the 9-step loop (the default draws of different lengths are different scenarios)."""
