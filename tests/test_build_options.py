@@ -88,6 +88,19 @@ def test_a_second_variant_value_is_refused_naming_the_option(command, capsys):
     assert flag in err and "bench" in err and "Traceback" not in err
 
 
+@pytest.mark.parametrize("argv, flag", [
+    (["montecarlo", "paper_input", "--backend", "rti", "--solver", "stage"], "--solver"),
+    (["build", "paper_input", "--backend", "nlp", "--rti-iterations", "3"], "--rti-iterations"),
+    (["validate", "paper_input", "--backend", "nlp", "--qp", "osqp"], "--qp"),
+    (["montecarlo", "paper_input", "--backend", "reference", "--budget", "5"], "--budget"),
+    (["bench", "paper_input", "--backend", "reference", "nlp", "--qp", "osqp", "riccati"], "--qp")])
+def test_an_option_of_a_backend_the_command_does_not_run_is_refused(argv, flag, capsys):
+    """Not silently ignored: exit 2 naming the flag, before any work."""
+    assert cli.main([*argv, "--quiet"] if argv[0] in ("montecarlo", "bench") else argv) == 2
+    err = capsys.readouterr().err
+    assert f"{flag}:" in err and "Traceback" not in err
+
+
 def test_bench_takes_the_variants_of_one_backend_side_by_side():
     parser = subparsers()["bench"]
     nlp, rti = backends.get("nlp"), backends.get("rti")

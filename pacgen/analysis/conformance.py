@@ -256,7 +256,7 @@ def summary(kept: list, discarded: list, seed: int, steps: int, names, scale: st
 
 def summarize_backend(name: str, outcomes: list, options: dict | None = None) -> dict:
     """The campaign's figures for one backend, built with ``options``, over all kept problems (the
-    ``--json`` schema)."""
+    ``--json`` schema); its variant is the one its outcomes recorded (a log read back names its own)."""
     mine = [b for o in outcomes for b in o.backends if b.backend == name]
     du = np.concatenate([np.asarray(b.du_both_solved, float) for b in mine]) if mine else np.zeros(0)
     both = sum(b.both_solved for b in mine)
@@ -266,8 +266,8 @@ def summarize_backend(name: str, outcomes: list, options: dict | None = None) ->
     failures.sort(key=lambda f: (f["status"] is None or f["status"] >= 0, -(f["abs_du"] or np.inf)))
     return {
         "backend": name,
-        "variant": backends.variant(name, options),
-        "label": backends.label(name, options),
+        "variant": next((b.variant for b in mine if b.variant), backends.variant(name, options)),
+        "label": next((b.label for b in mine if b.label), backends.label(name, options)),
         "options": dict(options or {}),
         "steps": sum(b.steps for b in mine),
         "steps_reference_solved": sum(b.reference_solved for b in mine),

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import json
 
-from pacgen import backends
 from pacgen.analysis.bench import LOOPS
-from pacgen.cli.common import add_backend, add_backend_options, add_output, add_spec, backend_variants, log
+from pacgen.cli.common import add_backend, add_backend_options, add_output, add_spec, log, selected_options
 from pacgen.errors import SpecError
 from pacgen.problem import spec
 
@@ -31,16 +30,6 @@ def _cores(values):
     return out
 
 
-def variant_options(args) -> dict:
-    """Backend name -> its build options, or the list of its variants' options when its variant flag
-    (``--solver``, ``--qp``) has several values: those are timed side by side."""
-    out = {}
-    for b in backends.NAMES:
-        variants = backend_variants(b, args)
-        out[b] = variants if len(variants) > 1 else variants[0]
-    return out
-
-
 def cmd_bench(args):
     from pacgen.analysis import bench
 
@@ -49,7 +38,7 @@ def cmd_bench(args):
         raise SpecError("--warmup", f"must be >= 0, got {args.warmup}")
     report = bench.run(problem, args.backend, steps=args.steps, repeat=args.repeat, horizons=args.horizon,
                        cores=_cores(args.cores), warmup=args.warmup, log=None if args.quiet else log,
-                       loop=args.loop, options=variant_options(args))
+                       loop=args.loop, options=selected_options(bench.select_backends(args.backend), args, several=True))
     if args.plot:
         bench.plot(report, args.plot)
     if args.json:

@@ -13,8 +13,8 @@ from pacgen.cli.common import (
     add_cache,
     add_output,
     add_spec,
-    backend_options,
     cache_dir,
+    selected_options,
 )
 from pacgen.errors import SpecError
 from pacgen.problem import spec
@@ -33,7 +33,7 @@ def cmd_build(args) -> int:
     precision = "float" if args.float else "double"
     target = targets.get(args.target)
     out = Path(args.out)
-    options = {backend: backend_options(backend, args) for backend in names}   # checked before any work
+    options = selected_options(names, args)   # checked before any work
     results = []
     for backend in names:
         print(f"building {backend} backend of {problem.name} for {target.name} ...", file=sys.stderr, flush=True)

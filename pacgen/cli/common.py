@@ -128,6 +128,30 @@ def backend_variants(backend: str, args) -> list:
     return [({**shared, key: v} if v is not None else shared) or None for v in values]
 
 
+def selected_options(names, args, several: bool = False) -> dict:
+    """Controller name -> its build options for the controllers ``names`` a command runs (the
+    IPOPT reference included: it takes none), each value checked once (``backend_options``; with
+    ``several``, ``backend_variants``: a list of the variants' options where a variant flag has
+    several values). A flag of a backend the command does not run is refused, not ignored.
+
+    Raises
+    ------
+    SpecError
+        As ``backend_options``, or naming a flag that no controller of ``names`` takes.
+    """
+    runs = [n for n in names if n in backends.REGISTRY]
+    for b in backends.REGISTRY.values():
+        flags = [o.flag for o in b.cli_options if getattr(args, o.dest, None) is not None]
+        if flags and b.name not in runs:
+            raise SpecError(flags[0], f"is an option of the {b.name} backend, which this command does not run "
+                            f"here (controllers: {', '.join(names) or 'none'})")
+    if getattr(args, "budget", None) is not None and not runs:
+        raise SpecError("--budget", f"the {', '.join(names)} controller has no solve budget to set")
+    if several:
+        return {n: (v if len(v := backend_variants(n, args)) > 1 else v[0]) for n in names}
+    return {n: backend_options(n, args) for n in names}
+
+
 def add_output(parser, flag: str, kind: str = "file", **kwargs) -> None:
     """An output path option (``kind`` "file" or "dir"), checked before the command does any work."""
     parser.add_argument(flag, **kwargs)

@@ -11,8 +11,8 @@ from pacgen.cli.common import (
     add_cache,
     add_output,
     add_scale,
-    backend_options,
     cache_dir,
+    selected_options,
 )
 
 
@@ -24,7 +24,7 @@ def cmd_conformance(args) -> int:
                              jobs=args.jobs, progress=not args.quiet, build_timeout=args.build_timeout,
                              scale=args.scale, log=args.log, cache=cache_dir(args),
                              scheduler=args.scheduler, resume=args.resume,
-                             options={n: backend_options(n, args) for n in names})
+                             options=selected_options(names, args))
     if args.json:
         print(json.dumps(result))
     else:

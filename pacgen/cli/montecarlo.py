@@ -8,7 +8,7 @@ import math
 from pacgen import backends
 from pacgen.analysis import engines, mc_report
 from pacgen.analysis import statistics as mc_stats
-from pacgen.cli.common import add_backend, add_backend_options, add_output, add_spec, backend_options, log
+from pacgen.cli.common import add_backend, add_backend_options, add_output, add_spec, log, selected_options
 from pacgen.errors import SpecError
 from pacgen.problem import spec
 
@@ -26,7 +26,7 @@ def cmd_montecarlo(args):
     if len(backend) != 1:
         raise SpecError("--backend", "montecarlo checks one controller at a time: "
                         + ", ".join(backends.CONTROLLERS))
-    options = backend_options(backend[0], args)
+    options = selected_options(backend, args)[backend[0]]
     if not args.quiet:
         log(f"montecarlo: {args.runs} runs of {problem.name} with the {backends.label(backend[0], options)} controller"
              + ("" if backend[0] == "reference" else " (building it once first)"))

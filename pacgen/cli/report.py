@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from pacgen import backends
-from pacgen.cli.common import add_backend_options, add_output, add_spec, backend_options, log
+from pacgen.cli.common import add_backend_options, add_output, add_spec, log, selected_options
 from pacgen.errors import SpecError
 from pacgen.problem import spec
 
@@ -15,7 +15,7 @@ def cmd_report(args):
 
     problem = spec.load(args.spec)
     settings = report.Settings.make(problem, args.quick, args.runs)  # bad numbers fail before any work
-    options = {name: backend_options(name, args) for name in backends.NAMES}
+    options = selected_options(backends.NAMES, args)
     if not (math.isfinite(args.max_fallback) and 0 <= args.max_fallback <= 1):
         raise SpecError("--max-fallback", f"RATE must be a fraction of the steps in [0, 1], got {args.max_fallback}")
     path, checks = report.write_checked(problem, args.spec, args.out, runs=args.runs, quick=args.quick,

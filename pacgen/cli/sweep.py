@@ -5,7 +5,15 @@ from __future__ import annotations
 import json
 
 from pacgen import backends
-from pacgen.cli.common import add_backend, add_backend_options, add_output, add_spec, backend_options, log
+from pacgen.cli.common import add_backend, add_backend_options, add_output, add_spec, log, selected_options
+
+
+def sweep_controllers(args) -> list:
+    """The controllers a sweep builds: the Monte Carlo one, and every backend when it times them."""
+    names = backends.select(args.backend, with_reference=True)
+    if args.metric != "montecarlo":
+        names += [n for n in backends.NAMES if n not in names]
+    return names
 
 
 def cmd_sweep(args):
@@ -14,7 +22,7 @@ def cmd_sweep(args):
     report = sweep.run(args.spec, args.set, runs=args.runs, metric=args.metric, backend=args.backend,
                        steps=args.steps, seed=args.seed, scheduler=args.scheduler, jobs=args.jobs,
                        repeat=args.repeat, log=None if args.quiet else log, progress=not args.quiet,
-                       options={b: backend_options(b, args) for b in backends.NAMES})
+                       options=selected_options(sweep_controllers(args), args))
     if args.plot:
         sweep.plot(report, args.plot)
     text = json.dumps(report) if args.json else sweep.table(report)

@@ -6,7 +6,7 @@ import json
 
 from pacgen import backends
 from pacgen.backends import targets
-from pacgen.cli.common import add_backend, add_backend_options, add_output, add_spec, backend_options, log
+from pacgen.cli.common import add_backend, add_backend_options, add_output, add_spec, log, selected_options
 from pacgen.controllers import status as st
 from pacgen.errors import SpecError
 from pacgen.problem import spec
@@ -33,7 +33,7 @@ def cmd_target_test(args) -> int:
         raise SpecError("--steps", "must be a positive integer")
     if not args.tolerance > 0:
         raise SpecError("--tolerance", "must be a positive number")
-    options = {backend: backend_options(backend, args) for backend in names}   # checked before any work
+    options = selected_options(names, args)   # checked before any work
     targets.check_emulator(targets.get(args.target))
     precision = "float" if args.float else "double"
     reports = []

@@ -8,7 +8,7 @@ import tempfile
 from pathlib import Path
 
 from pacgen import backends
-from pacgen.cli.common import add_backend, add_backend_options, add_cache, add_spec, backend_options, cache_dir
+from pacgen.cli.common import add_backend, add_backend_options, add_cache, add_spec, cache_dir, selected_options
 from pacgen.controllers import status as st
 from pacgen.errors import SpecError
 from pacgen.problem import spec
@@ -25,7 +25,7 @@ def cmd_validate(args) -> int:
     if args.seeds < 1:
         raise SpecError("--seeds", "must be a positive integer")
     steps = args.steps or problem.steps
-    options = {backend: backend_options(backend, args) for backend in names}   # checked before any work
+    options = selected_options(names, args)   # checked before any work
     print(f"reference closed loops: {args.seeds} seed(s) x {steps} steps ...", file=sys.stderr, flush=True)
     runs = reference_runs(problem, steps, args.seeds)
     reports, named = [], []
