@@ -16,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pacgen import cli
-from pacgen.analysis import bench
+from pacgen.analysis import bench, deadline
 from pacgen.backends import targets
 from pacgen.problem import spec
 
@@ -230,3 +230,37 @@ def test_bench_c_loop_times_the_generated_main(capsys):
 def test_bench_bad_numbers_name_the_option(capsys, args, option):
     assert cli.main(["bench", "--backend", "reference", "--quiet", *args]) == 2
     assert option in capsys.readouterr().err
+
+
+def spec_with_dt(tmp_path, dt: float) -> str:
+    """paper_input with a sampling time (a file SPEC for the command line)."""
+    path = tmp_path / f"dt_{dt:g}.toml"
+    path.write_text(spec.builtin_text("paper_input").replace("\nhorizon = ", f"\ndt = {dt!r}\nhorizon = ", 1))
+    return str(path)
+
+
+def test_deadline_count_counts_the_solves_slower_than_dt():
+    d = deadline.count([[1e-3, 3e-3], [2e-3, np.nan]], 2e-3)
+    assert d == {"dt_s": 2e-3, "misses": 1, "solves": 3, "worst_s": 3e-3}     # 2e-3 is on time
+    assert deadline.count([1.0], None) is None and deadline.line(None) is None
+    both = deadline.merged([d, deadline.count([5e-3, 1e-4], 2e-3), None], 2e-3)
+    assert both["misses"] == 2 and both["solves"] == 5 and both["worst_s"] == 5e-3
+    assert "2 of 5 solves" in deadline.line(both) and "dt = 2 ms" in deadline.line(both)
+
+
+def test_bench_counts_deadline_misses_only_with_dt(tmp_path, capsys):
+    """Every solve takes more than a nanosecond and less than a day: with dt = 1 ns all steps
+    miss, with dt = 1 day none; without dt the report says nothing of deadlines."""
+    args = ["--backend", "reference", "--steps", "3", "--repeat", "1", "--quiet"]
+    for dt, missed in ((1e-9, True), (86400.0, False)):
+        assert cli.main(["bench", spec_with_dt(tmp_path, dt), *args, "--json"]) == 0
+        out = json.loads(capsys.readouterr().out)
+        d = out["results"][0]["deadline"]
+        assert out["settings"]["dt_s"] == dt and d["solves"] == 3 and d["misses"] == (3 if missed else 0)
+    assert cli.main(["bench", spec_with_dt(tmp_path, 1e-9), *args]) == 0
+    assert "deadline misses (solve slower than dt = 1e-06 ms, on this host): 3 of 3" in capsys.readouterr().out
+    assert cli.main(["bench", *args, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert "deadline" not in out["results"][0] and out["settings"]["dt_s"] is None
+    assert cli.main(["bench", *args]) == 0
+    assert "deadline" not in capsys.readouterr().out

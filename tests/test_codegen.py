@@ -23,6 +23,7 @@ from pacgen.backends import common as codegen
 from pacgen.backends import nlp
 from pacgen.design import terminal as design_terminal
 from pacgen.ocp import OCP
+from pacgen.problem import spec
 
 GENERATED = pgbuild.REPO / "generated" / "paper_input_nlp"
 API = ("workspace_size", "init", "set_reference", "set_budget", "solve", "estimate", "sensing", "get_info",
@@ -255,6 +256,16 @@ def _symbols(args, path) -> list:
     proc = pgbuild.run(["nm", *args, path])
     assert proc.returncode == 0, proc.stderr
     return [ln.split()[-1] for ln in proc.stdout.splitlines() if len(ln.split()) == 3]
+
+
+def test_header_names_the_coordinates_units_and_dt(built_input):
+    """The header's comment lists every entry of x, u and xe with the spec's name and unit, and dt."""
+    header = (built_input.directory / f"{built_input.prefix}.h").read_text().split("*/")[0]
+    assert "Sampling time: not given" in header
+    assert re.search(r"^ \*   x\[1\]  x\[1\]$", header, re.M) and re.search(r"^ \*   xe\[1\]  xe\[1\]$", header, re.M)
+    text = codegen.coordinates_comment(spec.load("quadrotor"))
+    assert "dt = 0.2 s" in text and " *   x[3]  v_x [m/s]" in text and " *   u[3]  perception\n" in text
+    assert text.rstrip().endswith("xe[1]  side wall y [m]") and "*/" not in text
 
 
 def test_exported_symbols_carry_the_prefix(built_input):

@@ -16,6 +16,7 @@ from pacgen.analysis import montecarlo as mc
 from pacgen.analysis import statistics as mc_stats
 from pacgen.analysis.simulate import simulate
 from pacgen.controllers.result import SolveResult
+from pacgen.problem import spec
 
 
 @pytest.fixture(scope="module")
@@ -370,6 +371,28 @@ def test_cli_montecarlo_json_schema(capsys, built_input, monkeypatch):
     code = cli.main(["montecarlo", "--backend", "nlp", "--runs", "12", "--steps", "3", "--jobs", "2",
                      "--seed", "5", "--quiet", "--prove", "1"])
     assert code == 0 and "VERDICT: PROVED within eps + 1 at every cell" in capsys.readouterr().out
+
+
+def test_montecarlo_counts_deadline_misses_only_with_dt(paper_input, built_input, capsys, monkeypatch, tmp_path):
+    """The solves measured in C take more than a nanosecond and less than a day: dt = 1 ns misses
+    every step, dt = 1 day none, no dt says nothing (library, --json and text)."""
+    kw = dict(runs=6, steps=3, seed=2, directory=built_input.directory, jobs=1)
+    assert mc.run(paper_input, "nlp", **kw).deadline is None
+    late = mc.run(paper_input.replace(dt=1e-9), "nlp", **kw).deadline
+    assert late["misses"] == late["solves"] == 18 and late["worst_s"] > 1e-9
+    assert mc.run(paper_input.replace(dt=86400.0), "nlp", **kw).deadline["misses"] == 0
+    monkeypatch.setattr(mc, "run", _run_with_dir(mc.run, built_input.directory))
+    argv = ["montecarlo", "--backend", "nlp", "--runs", "4", "--steps", "3", "--jobs", "1", "--quiet"]
+    cli.main(argv + ["--json"])
+    assert "deadline" not in json.loads(capsys.readouterr().out)
+    cli.main(argv)
+    assert "deadline" not in capsys.readouterr().out
+    path = tmp_path / "dt.toml"
+    path.write_text(spec.builtin_text("paper_input").replace("\nhorizon = ", "\ndt = 1e-9\nhorizon = ", 1))
+    cli.main(argv[:1] + [str(path)] + argv[1:] + ["--json"])
+    assert json.loads(capsys.readouterr().out)["deadline"]["misses"] == 12
+    cli.main(argv[:1] + [str(path)] + argv[1:])
+    assert "deadline misses (solve slower than dt = 1e-06 ms, on this host): 12 of 12 solves" in capsys.readouterr().out
 
 
 def _run_with_dir(real, directory):

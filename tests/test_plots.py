@@ -39,13 +39,13 @@ def test_every_closed_loop_panel_has_a_legend_and_the_axes_fit_the_data(name):
     g = np.meshgrid(np.linspace(-10, 10, 5), np.linspace(-10, 10, 5))
     region = (g[0], g[1], g[0] + g[1] < 3, (0, 1))
     fig = plots.closed_loop_figure(p, trajs, region=region, labels=["seed 0", "seed 1"])
-    axes = [ax for ax in fig.axes if ax.get_legend() is not None or ax.get_ylabel() != "u2 (right axis, dashed)"]
+    axes = [ax for ax in fig.axes if ax.get_legend() is not None or not ax.get_ylabel().endswith("(right axis, dashed)")]
     assert len(axes) == p.nx + 3                      # states, inputs, covariance, region
     for ax in axes:
         assert legend_texts(ax), ax.get_ylabel()
     for i in range(p.nx):
         texts = " | ".join(legend_texts(axes[i]))
-        for what in (f"x{i + 1}, seed 0", "reference r^x", "box bounds"):
+        for what in (f"{p.state_names[i]}, seed 0", "reference r^x", "box bounds"):
             assert what in texts, (i, texts)
         lo, hi = axes[i].get_ylim()
         data = np.concatenate([t.x[:, i] for t in trajs])
@@ -54,7 +54,7 @@ def test_every_closed_loop_panel_has_a_legend_and_the_axes_fit_the_data(name):
         assert "outside the view" in texts
     bounded = " | ".join(legend_texts(axes[0]))
     assert "tightened bound -gamma (9)" in bounded and "true environment" in bounded
-    assert "u1, seed 0" in legend_texts(axes[p.nx]) and "u2 (right axis)" in legend_texts(axes[p.nx])
+    assert "u[0], seed 0" in legend_texts(axes[p.nx]) and "u[1] (right axis)" in legend_texts(axes[p.nx])
     cov = axes[p.nx + 1].get_legend()
     components = [h for h, t in zip(cov.legend_handles, legend_texts(axes[p.nx + 1])) if t.startswith("Sigma^e")]
     runs = [h for h, t in zip(cov.legend_handles, legend_texts(axes[p.nx + 1])) if t.startswith("seed")]
@@ -63,6 +63,16 @@ def test_every_closed_loop_panel_has_a_legend_and_the_axes_fit_the_data(name):
     assert len(run_colors) == 2 and not run_colors & {mcolors.to_hex(h.get_color()) for h in components}
     region_texts = " | ".join(legend_texts(axes[-1]))
     assert "feasible" in region_texts and "reference r^x" in region_texts and "seed 1" in region_texts
+
+
+def test_the_panels_carry_the_spec_names_units_and_dt():
+    p = spec.load("quadrotor")
+    fig = plots.closed_loop_figure(p, [trajectory(p, 0)])
+    ylabels = [ax.get_ylabel() for ax in fig.axes]
+    assert "p_x [m]" in ylabels and "v_z [m/s]" in ylabels and "a_x [m/s^2]" in ylabels
+    assert "a_y [m/s^2] (right axis, dashed)" in ylabels
+    assert any("dt = 0.2 s" in ax.get_xlabel() for ax in fig.axes)
+    assert any("wall ahead x" in t for ax in fig.axes for t in legend_texts(ax))
 
 
 def test_a_missing_region_is_stated_in_the_figure():

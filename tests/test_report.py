@@ -29,7 +29,8 @@ SECTIONS = ("problem", "design", "closed-loop", "validation", "bench", "montecar
 def page(tmp_path_factory):
     out = tmp_path_factory.mktemp("report")
     messages = []
-    path = report.write(spec.load("paper_input"), "paper_input", out, settings=TINY, log=messages.append)
+    problem = spec.load("paper_input").replace(dt=1e-9, state_names=("position", "velocity"), state_units=("m", "m/s"))
+    path = report.write(problem, "paper_input", out, settings=TINY, log=messages.append)
     return path, path.read_text(), messages
 
 
@@ -52,7 +53,8 @@ def test_the_page_has_every_section_its_commands_and_inlined_figures(page):
                     "pacgen bench paper_input", "pacgen montecarlo paper_input --backend"):
         assert command in text
     images = re.findall(r'<img src="data:image/png;base64,([A-Za-z0-9+/=]+)"', text)
-    assert len(images) == 4 == text.count("<img ")          # closed loop, terminal set, scaling, Monte Carlo
+    assert len(images) == 3 == text.count("<img ")          # closed loop, terminal set, Monte Carlo
+    assert "No horizon-scaling plot: one horizon (N = 10) was timed" in text   # one point is no curve
     for data in images:
         pixels = matplotlib.image.imread(io.BytesIO(base64.b64decode(data)), format="png")
         assert pixels.shape[0] > 100 and pixels.shape[1] > 100
@@ -62,6 +64,26 @@ def test_the_page_has_every_section_its_commands_and_inlined_figures(page):
     assert re.search(r"Verdict: <span class=\"(pass|fail)\">(VIOLATED|NOT SHOWN VIOLATED)</span>", text)
     assert "The data prove P[violation] &lt;= eps + " in text and "Fallbacks: " in text
     assert [m for m in messages if m.startswith("report [")][-1].startswith("report [6/6]")
+
+
+def test_the_page_names_the_coordinates_and_counts_deadline_misses(page):
+    """dt = 1 ns: every timed solve misses its deadline, in the timing table and the Monte Carlo text."""
+    text = page[1]
+    assert "<td>x[1]</td><td>velocity</td><td>m/s</td>" in text and "<td>u[1]</td><td>u[1]</td><td>-</td>" in text
+    assert "<th>deadline misses</th>" in text and "sampling time dt = 1e-09 s" in text
+    rows = re.findall(r"<td[^>]*>(\d+) of (\d+)</td>", text)
+    assert rows and all(a == b for a, b in rows)
+    assert re.search(r"deadline misses \(solve slower than dt = 1e-06 ms, on this host\): (\d+) of \1 solves", text)
+
+
+def test_without_dt_the_page_says_nothing_of_deadlines():
+    p = spec.load("paper_input")
+    assert "<td>dt</td><td>not given</td>" in report.problem_section(p, "paper_input").replace(' class="num"', "")
+    row = {"backend": "reference", "horizon": 10, "startup_us": 1.0, "median_us": 1.0, "p90_us": 1.0, "p99_us": 1.0,
+           "max_us": 1.0, "samples": 3, "ratio_to_reference": 1.0, "workspace_bytes": None, "code_size": None}
+    bench_report = {"machine": {"cpu_model": "cpu", "pinned_cores": [1], "date_utc": "today"},
+                    "settings": {"dt_s": None}, "results": [row]}
+    assert "deadline" not in report.bench_section(bench_report, "paper_input", TINY).lower()
 
 
 def test_table_and_text_are_escaped():
@@ -78,8 +100,8 @@ def test_headless_chromium_loads_every_figure_without_errors(page, tmp_path):
     status = re.search(r'<span id="page-status"([^>]*)>([^<]*)</span>', proc.stdout)
     assert status, proc.stdout[-2000:]
     attrs = dict(re.findall(r'data-(\w+)="(\d+)"', status.group(1)))
-    assert attrs == {"images": "4", "loaded": "4", "errors": "0"}, status.group(0)
-    assert "4 of 4 figures loaded" in status.group(2)
+    assert attrs == {"images": "3", "loaded": "3", "errors": "0"}, status.group(0)
+    assert "3 of 3 figures loaded" in status.group(2)
     console = [line for line in proc.stderr.splitlines() if ":CONSOLE" in line]
     assert console == []
 

@@ -186,6 +186,17 @@ BAD = [
     ("u-bounds-crossed", _set(("system", "u_min"), [6.0, 0.0]), "system.u_min", "exceed"),
     ("param-string", _set(("parameters", "beta"), "0.8"), "parameters.beta", "number"),
     ("table-not-table", _set(("cost",), 3), "cost", "table"),
+    # sampling time, names and units of the coordinates
+    ("dt-zero", _set(("dt",), 0.0), "dt", "positive"),
+    ("dt-string", _set(("dt",), "0.1 s"), "dt", "positive"),
+    ("dt-bool", _set(("dt",), True), "dt", "positive"),
+    ("state-names-length", _set(("system", "state_names"), ["p"]), "system.state_names", "nx = 2 from system.A"),
+    ("input-units-length", _set(("system", "input_units"), ["m"] * 3), "system.input_units", "nu = 2 from system.B"),
+    ("env-names-length", _set(("environment", "names"), ["wall"]), "environment.names", "ne = 2 from environment.A"),
+    ("env-units-not-strings", _set(("environment", "units"), [1.0, 2.0]), "environment.units", "strings"),
+    ("state-name-empty", _set(("system", "state_names"), ["p", ""]), "system.state_names[1]", "non-empty"),
+    ("input-name-comment", _set(("system", "input_names"), ["a */ b", "c"]), "system.input_names[0]", "*/"),
+    ("state-unit-long", _set(("system", "state_units"), ["m" * 41, "m"]), "system.state_units[0]", "40"),
 ]
 
 
@@ -209,6 +220,21 @@ def test_unmutated_base_and_boundary_values_are_accepted():
     d["reference"]["x"] = [-3.0, 0.0]  # any (x1, 0) is a steady state of the double integrator
     d["name"] = "a_1"
     spec.from_dict(d)
+
+
+def test_dt_names_and_units_default_load_and_round_trip():
+    p = spec.from_dict(base_dict())
+    assert p.dt is None and p.state_names == ("x[0]", "x[1]") and p.input_units == ("", "")
+    assert p.env_names == ("xe[0]", "xe[1]") and p.label("state", 1) == "x[1]"
+    d = base_dict()
+    d["dt"] = 1
+    d["system"].update(state_names=["p", "v"], state_units=["m", "m/s"], input_names=["a", "look"])
+    d["environment"].update(names=["wall", "post"], units=["m", ""])
+    q = spec.from_dict(d)
+    assert q.dt == 1.0 and q.label("state", 1) == "v [m/s]" and q.label("input", 1) == "look"
+    assert q.label("env", 0) == "wall [m]" and q.label("env", 1) == "post"
+    again = spec.from_dict(__import__("tomllib").loads(spec.to_toml(q)))
+    assert again.to_dict() == q.to_dict()
 
 
 def test_bad_spec_from_toml_file(tmp_path):

@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from pacgen import backends
+from pacgen.analysis import deadline
 from pacgen.analysis.simulate import Noise, simulate
 from pacgen.backends import targets
 from pacgen.errors import SolverError, SpecError
@@ -400,13 +401,16 @@ def run(problem: Problem, backends, steps: int | None = None, repeat: int = 5, h
             if before is not None:
                 os.sched_setaffinity(0, before)
         results = [e.row() for _prob_n, entries in groups for e in entries]
+        if problem.dt is not None:   # every timed step, the start-up included, against the sampling time
+            for r, e in zip(results, [e for _prob_n, entries in groups for e in entries]):
+                r["deadline"] = deadline.count(np.concatenate(e.times), problem.dt)
         add_ratios(results)
     fitted = growth(results) if len(horizons) >= 2 else None
     c_timing = "inside C (P_info.solve_time_s)" + (", in the generated main.c loop" if loop == "c" else "")
     return {
         "machine": machine_info(pinned),
         "settings": {"spec": problem.name, "steps": steps, "repeat": repeat, "warmup": warmup,
-                     "horizons": horizons, "backends": backends, "loop": loop,
+                     "horizons": horizons, "backends": backends, "loop": loop, "dt_s": problem.dt,
                      "options": {b: dict(o) for b, o in sorted((options or {}).items()) if o and b in backends},
                      "startup": "the first solve of every run (after init/reset), apart from the percentiles",
                      "timing": {b: ("perf_counter around ReferenceController.solve" if b == "reference" else c_timing)
@@ -479,6 +483,9 @@ def table(report: dict) -> str:
                      f"{_fmt_int(r['workspace_bytes']):>11s} {_fmt_int(r.get('ram_bytes')):>10s} "
                      f"{_fmt_int(r.get('text_bytes')):>10s} "
                      f"{('%.1f' % r['compile_s']) if r.get('compile_s') is not None else '-':>9s}")
+    for r in report["results"]:
+        if r.get("deadline"):
+            lines.append(f"{r['backend']} N = {r['horizon']}: " + deadline.line(r["deadline"], "timed solves"))
     rt = next((r["realtime"] for r in report["results"] if r.get("realtime")), None)
     if rt:
         lines.append(f"C loop scheduling: {rt['policy']}" + (f" ({rt['reason']})" if rt.get("reason") else

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from pacgen import backends
-from pacgen.analysis import engines
+from pacgen.analysis import deadline, engines
 from pacgen.analysis import resume as resume_file
 from pacgen.analysis.batch import BatchLoop, OrderedCost, affine, violation_flags
 from pacgen.analysis.progress import ProgressBar
@@ -234,6 +234,7 @@ class Worker:
                 "detail": out["detail"].astype(np.int8), "iterations": out["iterations"].astype(np.int32),
                 "cost": np.sum(stage, axis=1),
                 "solve_time_s": float(np.sum(out["solve_time_s"])), "kept": out["kept"],
+                "deadline": deadline.count(out["solve_time_s"], self.problem.dt),
                 "pid": os.getpid(), "maxrss_kb": peak_rss_kb()}
 
     def _batch_chunk(self, start: int, noises: list) -> dict:
@@ -468,6 +469,7 @@ def run(problem: Problem, backend: str = "nlp", runs: int = 1000, steps: int | N
                 tally.add(part["start"], part["violated"], part["status"], part["detail"], part["cost"])
                 fan.update(part["kept"])
                 session["solve_time_s"] += part["solve_time_s"]
+                session["deadline"] = deadline.merged([session.get("deadline"), part.get("deadline")], problem.dt)
                 session["runs"] += len(part["cost"])
                 peaks[part["pid"]] = max(peaks.get(part["pid"], 0), part["maxrss_kb"])
                 bar.update(len(part["cost"]))
@@ -493,6 +495,7 @@ def run(problem: Problem, backend: str = "nlp", runs: int = 1000, steps: int | N
     summary.workers = session["workers"] or (total["sessions"][-1]["workers"] if total["sessions"] else 1)
     summary.overhead_ratio = total["wall_s"] / total["busy_s"] if total["busy_s"] > 0 else float("nan")
     summary.sessions = total["sessions"]
+    summary.deadline = deadline.merged([s.get("deadline") for s in total["sessions"]], problem.dt)
     summary.peak_memory = peak_memory(peaks, total)
     return summary
 
@@ -505,7 +508,8 @@ def _merged_clock(clock: dict, session: dict, wall: float, peaks: dict, final: b
     workers = max(1, session["workers"] or len(peaks) or 1)
     this = {"id": session["id"], "runs": session["runs"], "wall_s": wall, "solve_time_s": session["solve_time_s"], "workers": workers,
             "peak_main_kb": peak_rss_kb(), "peak_worker_kb": max(peaks.values(), default=0),
-            "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "open": not final}
+            "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "open": not final,
+            "deadline": session.get("deadline")}
     if session["runs"] or not final:
         sessions.append(this)
     return {"wall_s": sum(s["wall_s"] for s in sessions),

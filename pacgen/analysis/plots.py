@@ -87,7 +87,7 @@ def closed_loop_figure(problem: Problem, trajectories: list, region=None, labels
         ax = axes[i]
         data = []
         for j, t in enumerate(trajectories):
-            ax.plot(k, t.x[:, i], lw=1.4, color=run_color(j), label=f"x{i + 1}, {labels[j]}")
+            ax.plot(k, t.x[:, i], lw=1.4, color=run_color(j), label=f"{p.state_names[i]}, {labels[j]}")
             data.append(t.x[:, i])
         for c in range(p.nc):
             if bounded_state(p, c) != i:
@@ -102,20 +102,20 @@ def closed_loop_figure(problem: Problem, trajectories: list, region=None, labels
         ax.axhline(p.r_x[i], label=f"reference r^x = {p.r_x[i]:g}", **REFERENCE)
         data.append([p.r_x[i]])
         fit(ax, data)
-        box_lines(ax, p.x_min[i], p.x_max[i], f"x{i + 1}")
-        ax.set_ylabel(f"x{i + 1}")
+        box_lines(ax, p.x_min[i], p.x_max[i], p.state_names[i])
+        ax.set_ylabel(p.label("state", i))
         ax.legend(fontsize=6.5, loc="best", ncol=2)
     input_panel(p, axes[p.nx], trajectories, labels, k)
     ax = axes[p.nx + 1]
     for j, t in enumerate(trajectories):
         for i in range(p.ne):
             ax.semilogy(k, t.Sigma[:, i, i], lw=1.2, color=run_color(j), ls=COMPONENT_STYLES[i % len(COMPONENT_STYLES)])
-    handles = [Line2D([], [], color="black", ls=COMPONENT_STYLES[i % len(COMPONENT_STYLES)], label=f"Sigma^e_{i + 1}{i + 1}")
+    handles = [Line2D([], [], color="black", ls=COMPONENT_STYLES[i % len(COMPONENT_STYLES)], label=f"Sigma^e_{i + 1}{i + 1} ({p.env_names[i]})")
                for i in range(p.ne)]
     handles += [Line2D([], [], color=run_color(j), label=labels[j]) for j in range(len(trajectories))]
     ax.legend(handles=handles, fontsize=6.5, ncol=2)
     ax.set_ylabel("Sigma^e (diagonal)")
-    ax.set_xlabel("time step k")
+    ax.set_xlabel("time step k" + (f" (dt = {p.dt:g} s)" if p.dt is not None else ""))
     if region is not None:
         region_panel(p, axes[-1], trajectories, labels, region)
     elif region_reason:
@@ -127,20 +127,20 @@ def input_panel(p: Problem, ax, trajectories, labels, k) -> None:
     """u1 per run on the left axis; a second input (the perception input) dashed on the right."""
     data = []
     for j, t in enumerate(trajectories):
-        ax.step(k[:-1], t.u[:, 0], where="post", lw=1.4, color=run_color(j), label=f"u1, {labels[j]}")
+        ax.step(k[:-1], t.u[:, 0], where="post", lw=1.4, color=run_color(j), label=f"{p.input_names[0]}, {labels[j]}")
         data.append(t.u[:, 0])
     ax.axhline(p.r_u[0], label=f"reference r^u = {p.r_u[0]:g}", **REFERENCE)
     fit(ax, data + [[p.r_u[0]]])
-    box_lines(ax, p.u_min[0], p.u_max[0], "u1")
-    ax.set_ylabel("u1")
+    box_lines(ax, p.u_min[0], p.u_max[0], p.input_names[0])
+    ax.set_ylabel(p.label("input", 0))
     handles, names = ax.get_legend_handles_labels()
     if p.nu > 1:
         twin = ax.twinx()
         for j, t in enumerate(trajectories):
             twin.step(k[:-1], t.u[:, 1], "--", where="post", color=run_color(j), lw=1.0, alpha=0.8)
-        twin.set_ylabel("u2 (right axis, dashed)")
-        handles.append(Line2D([], [], color="0.3", ls="--", label="u2 (right axis)"))
-        names.append("u2 (right axis)")
+        twin.set_ylabel(f"{p.label('input', 1)} (right axis, dashed)")
+        handles.append(Line2D([], [], color="0.3", ls="--", label=f"{p.input_names[1]} (right axis)"))
+        names.append(f"{p.input_names[1]} (right axis)")
     ax.legend(handles, names, fontsize=6.5, loc="best", ncol=2)
 
 
@@ -160,11 +160,12 @@ def region_panel(p: Problem, ax, trajectories, labels, region) -> None:
         (ax.axvline if i == I else ax.axhline)(env, label="true environment bound" if first else None, **ENVIRONMENT)
         first = False
     ax.plot(p.r_x[I], p.r_x[J], "kx", ms=9, label="reference r^x")
-    ax.set_xlabel(f"x{I + 1}")
-    ax.set_ylabel(f"x{J + 1}")
+    ax.set_xlabel(p.label("state", I))
+    ax.set_ylabel(p.label("state", J))
     others = [i for i in range(p.nx) if i not in (I, J)]
-    fixed = "" if not others else ", " + ", ".join(f"x{i + 1} = {p.x0[i]:g}" for i in others) + " (x0)"
-    ax.set_title(f"initial recursive-feasibility region (Fig. 2) on x{I + 1}, x{J + 1}{fixed}", fontsize=8)
+    fixed = "" if not others else ", " + ", ".join(f"{p.state_names[i]} = {p.x0[i]:g}" for i in others) + " (x0)"
+    ax.set_title(f"initial recursive-feasibility region (Fig. 2) on {p.state_names[I]}, {p.state_names[J]}{fixed}",
+                 fontsize=8)
     ax.legend(fontsize=6.5, loc="best")
 
 
@@ -193,10 +194,10 @@ def terminal_set_figure(problem: Problem, slices: list, region=None, axes=(0, 1)
         ax.fill(V[:, 0], V[:, 1], facecolor="none", edgecolor=color, lw=1.8, label=label)
     ax.plot(p.r_x[I], p.r_x[J], "kx", ms=9, label="reference r^x")
     ax.plot(p.x0[I], p.x0[J], "ko", ms=5, mfc="none", label="x0")
-    ax.set_xlabel(f"x{I + 1}")
-    ax.set_ylabel(f"x{J + 1}")
+    ax.set_xlabel(p.label("state", I))
+    ax.set_ylabel(p.label("state", J))
     ax.legend(fontsize=7, loc="best")
     others = [i for i in range(p.nx) if i not in (I, J)]
-    fixed = "" if not others else " (" + ", ".join(f"x{i + 1} = {p.r_x[i]:g}" for i in others) + ")"
+    fixed = "" if not others else " (" + ", ".join(f"{p.state_names[i]} = {p.r_x[i]:g}" for i in others) + ")"
     ax.set_title(f"terminal set O_inf(eta) (14) at the reference{fixed}", fontsize=9)
     return fig

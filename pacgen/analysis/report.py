@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from pacgen import backends
-from pacgen.analysis import html
+from pacgen.analysis import deadline, html
 from pacgen.backends.common import default_prefix
 from pacgen.controllers import status as st
 from pacgen.errors import DesignError, SpecError
@@ -127,7 +127,11 @@ def problem_section(problem: Problem, spec_arg: str) -> str:
         ["states", "nx", p.nx], ["inputs", "nu", p.nu], ["environment states", "ne", p.ne],
         ["environment measurements", "nye", p.nye], ["measurement noise", "nzeta", p.nzeta],
         ["process noise of the environment", "npsi", p.npsi], ["chance constraints", "nc", p.nc],
-        ["horizon", "N", p.horizon], ["closed-loop steps", "steps", p.steps]], numeric={2})
+        ["horizon", "N", p.horizon], ["closed-loop steps", "steps", p.steps],
+        ["sampling time [s]", "dt", "not given" if p.dt is None else f"{p.dt:g}"]], numeric={2})
+    coordinates = html.table(["coordinate", "name", "unit"], [
+        [f"{stem}[{i}]", getattr(p, f"{kind}_names")[i], getattr(p, f"{kind}_units")[i] or "-"]
+        for kind, stem, n in (("state", "x", p.nx), ("input", "u", p.nu), ("env", "xe", p.ne)) for i in range(n)])
     sensing = html.table(["matrix", "entries (expressions of x, u, xe and the parameters)"], [
         ["C^e", _entries(d["C"])], ["D^e", _entries(d["D"])], ["A^e", _matrix(p.Ae)], ["B^e", _matrix(p.Be)],
         ["Sigma^zeta", _matrix(p.Sigma_zeta)], ["Sigma^psi", _matrix(p.Sigma_psi)]])
@@ -143,7 +147,8 @@ def problem_section(problem: Problem, spec_arg: str) -> str:
     cons = html.table(["constraint", "rows", "eps"], rows)
     start = html.table(["initial state x0", "prior mean mu0", "prior covariance Sigma0"],
                        [[_matrix(p.x0), _matrix(p.mu0), _matrix(p.Sigma0)]])
-    return (words + "<h3>Dimensions</h3>" + dims + "<h3>Sensing model (19)</h3>" + sensing
+    return (words + "<h3>Dimensions</h3>" + dims + "<h3>Coordinates</h3>" + coordinates
+            + "<h3>Sensing model (19)</h3>" + sensing
             + f"<p>Parameters: {html.esc(params)}.</p><h3>Constraints</h3>" + cons + start
             + html.command(f"pacgen simulate {spec_arg}"))
 
@@ -255,23 +260,32 @@ def bench_section(bench_report: dict, spec_arg: str, s: Settings) -> str:
     from pacgen.analysis import bench
 
     rows = []
+    dt = bench_report["settings"].get("dt_s")
     for r in bench_report["results"]:
         cs = r.get("code_size")
         rows.append([r["backend"], r["horizon"], _fmt(r["startup_us"]), _fmt(r["median_us"]), _fmt(r["p90_us"]),
                      _fmt(r["p99_us"]), _fmt(r["max_us"]), r["samples"],
-                     _fmt(r["ratio_to_reference"]), _fmt(r["workspace_bytes"]), _fmt(cs["total"] if cs else None)])
+                     _fmt(r["ratio_to_reference"]), _fmt(r["workspace_bytes"]), _fmt(cs["total"] if cs else None)]
+                    + ([f"{r['deadline']['misses']} of {r['deadline']['solves']}"] if dt is not None else []))
     m = bench_report["machine"]
     horizons = " ".join(str(n) for n in s.horizons)
+    if len(s.horizons) > 1:
+        scaling = html.figure(_png(bench.plot, bench_report), "Median solve time (markers) and p90-p99 (bars) "
+                              "against the horizon N.", "horizon scaling")
+    else:   # one point is no scaling curve
+        scaling = (f"<p>No horizon-scaling plot: one horizon (N = {s.horizons[0]}) was timed; the full report "
+                   "sweeps N/2, N and 2N.</p>")
     return (f"<p>Solve time per step on {html.esc(m['cpu_model'])} (pinned to {html.esc(_cores(m['pinned_cores']))}), "
             f"{s.bench_steps} steps x {s.bench_repeat} interleaved runs, {html.esc(m['date_utc'])}. Start-up: the first "
             "solve after init; median to max: the other steps. C backends timed inside C, the reference around "
-            "its Python call.</p>"
+            "its Python call."
+            + ("" if dt is None else f" Deadline misses: timed steps (the start-up included) slower than the "
+               f"sampling time dt = {dt:g} s, on this host.") + "</p>"
             + html.table(["backend", "N", "start-up [us]", "median [us]", "p90 [us]", "p99 [us]", "max [us]",
-                          "samples", "median / reference", "workspace [B]", "code [B]"], rows,
+                          "samples", "median / reference", "workspace [B]", "code [B]"]
+                         + (["deadline misses"] if dt is not None else []), rows,
                          numeric=set(range(1, 11)))
-            + html.figure(_png(bench.plot, bench_report), "Median solve time (markers) and p90-p99 (bars) against "
-                          "the horizon N" + ("." if len(s.horizons) > 1 else " (one horizon with --quick; the full "
-                                             "report sweeps N/2, N and 2N)."), "horizon scaling")
+            + scaling
             + html.command(f"pacgen bench {spec_arg} --backend all --steps {s.bench_steps} --repeat {s.bench_repeat} "
                            f"--horizon {horizons} --plot scaling.png"))
 
@@ -308,6 +322,8 @@ def montecarlo_section(problem: Problem, spec_arg: str, backend: str, directory,
     lines = mc_report.verdict_lines(summary)
     lines[0] = lines[0].split(". ", 1)[1]          # "VERDICT: X." stands in the first sentence, coloured
     outcome = html.verdict(summary.passed, summary.outcome.upper(), summary.outcome.upper())
+    if summary.deadline is not None:
+        lines.append(deadline.line(summary.deadline) + ".")
     return (f"<p>{s.runs} independent closed loops of the {html.esc(backend)} controller, {summary.steps} steps, "
             f"xe drawn from the prior per run. Verdict: {outcome}.</p>"
             + "".join(f"<p>{html.esc(line)}</p>" for line in lines)

@@ -384,6 +384,7 @@ class Summary:
     overhead_ratio: float = float("nan")  # wall / (solve time / workers), over all sessions,
     peak_memory: dict = dataclasses.field(default_factory=dict)   # MB per process (``montecarlo.peak_memory``)
     sessions: list = dataclasses.field(default_factory=list)      # one entry per session of a --resume campaign
+    deadline: dict | None = None          # solves slower than the spec's dt (``deadline.count``); None: no dt
     prove: float | None = None            # the margin of the one-sided proof asked for, if any
     test: str = "max-T"                   # the family-wise test: "max-T" (needs ``bits``) or "holm"
     _verdicts: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)

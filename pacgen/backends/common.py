@@ -185,9 +185,22 @@ def common_values(problem: Problem, prefix: str, backend: str, real: str = "doub
     p = problem
     values = dict(precision.template_values(real), prefix=prefix, name=p.name, version=__version__, backend=backend,
                   nx=p.nx, nu=p.nu, ne=p.ne, nye=p.nye, N=p.horizon, nc=p.nc, nzeta=p.nzeta, npsi=p.npsi,
-                  detail_defines=detail_defines(prefix), detail_cases=detail_cases())
+                  detail_defines=detail_defines(prefix), detail_cases=detail_cases(),
+                  coordinates=coordinates_comment(p))
     values["sim_api"] = render("sim_api.h", **values) if has_simulator(real) else ""
     return values
+
+
+def coordinates_comment(p: Problem) -> str:
+    """The header's comment lines naming every array entry (names and units of the spec) and the
+    sampling time; the spec's strings cannot close a C comment (``spec.LABELS``)."""
+    lines = [f" * Sampling time dt = {p.dt:g} s: a solve slower than dt misses its deadline." if p.dt is not None
+             else " * Sampling time: not given in the spec (dt)."]
+    for what, kind, stem, n in (("States x", "state", "x", p.nx), ("Inputs u", "input", "u", p.nu),
+                                ("Environment xe (mu_e, Sigma_e)", "env", "xe", p.ne)):
+        lines.append(f" * {what}:")
+        lines += [f" *   {stem}[{i}]  {p.label(kind, i)}" for i in range(n)]
+    return "\n".join(lines)
 
 
 def has_simulator(real: str) -> bool:

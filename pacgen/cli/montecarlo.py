@@ -6,7 +6,7 @@ import json
 import math
 
 from pacgen import backends
-from pacgen.analysis import engines, mc_report
+from pacgen.analysis import deadline, engines, mc_report
 from pacgen.analysis import statistics as mc_stats
 from pacgen.cli.common import add_backend, add_output, add_spec, log
 from pacgen.errors import SpecError
@@ -44,6 +44,8 @@ def cmd_montecarlo(args):
         out["tightening"] = problem.options["tightening"]
         out["terminal_set"] = bool(problem.options["terminal_set"])
         out.update(engine_fields(summary, args.scheduler))
+        if summary.deadline is not None:
+            out["deadline"] = summary.deadline
         if agree is not None:
             out["agreement"] = {"with": str(args.compare), "backend": other.backend, "runs": other.runs, **agree}
         print(json.dumps(out))
@@ -54,6 +56,8 @@ def cmd_montecarlo(args):
               f"overhead ratio {e['overhead_ratio']:.2f} (wall / (solve time / workers)); peak memory "
               f"{e['peak_memory'].get('main_mb', 0):.0f} MB here, {e['peak_memory'].get('max_worker_mb', 0):.0f} MB per worker"
               + (f"; {len(e['sessions'])} sessions (--resume)" if len(e["sessions"]) > 1 else ""))
+        if summary.deadline is not None:
+            print("  " + deadline.line(summary.deadline))
         if agree is not None:
             print(mc_report.agreement_report(summary, other, agree))
         if args.plot:

@@ -30,10 +30,11 @@ BUILTIN = ("paper_input", "paper_state", "paper_kalman", "quadrotor", "quadrotor
 
 # Allowed keys per table; anything else is rejected so that a typo never goes unnoticed.
 SCHEMA = {
-    "": {"name", "horizon", "system", "parameters", "environment", "estimator",
+    "": {"name", "horizon", "dt", "system", "parameters", "environment", "estimator",
          "chance_constraints", "cost", "reference", "options", "simulation", "terminal"},
-    "system": {"A", "B", "E", "x_min", "x_max", "u_min", "u_max", "Hx", "Kx", "Hu", "Ku"},
-    "environment": {"A", "B", "C", "D", "mu_psi", "Sigma_psi", "mu_zeta", "Sigma_zeta"},
+    "system": {"A", "B", "E", "x_min", "x_max", "u_min", "u_max", "Hx", "Kx", "Hu", "Ku",
+               "state_names", "state_units", "input_names", "input_units"},
+    "environment": {"A", "B", "C", "D", "mu_psi", "Sigma_psi", "mu_zeta", "Sigma_zeta", "names", "units"},
     "estimator": {"gain", "L", "Sigma_y"},
     "chance_constraints": {"h_s", "h_e", "h_b", "epsilon"},
     "cost": {"Q", "R", "S", "W", "P"},
@@ -52,6 +53,12 @@ OPTION_DEFAULTS = {"tightening": "predicted", "ipopt_tol": 1e-10, "ipopt_max_ite
 MAX_ENTRIES = 256
 MAX_FILE_BYTES = 4 * 2**20
 BOUNDS = ("x_min", "x_max", "u_min", "u_max")   # the only entries that may be infinite (no bound)
+# Names and units of the coordinates (plots, the report, the C header's comment): printable ASCII
+# that cannot end a C comment. Problem field -> (spec field, dimension, default name stem).
+MAX_LABEL = 40
+LABELS = {"state_names": ("system.state_names", "nx", "x"), "state_units": ("system.state_units", "nx", None),
+          "input_names": ("system.input_names", "nu", "u"), "input_units": ("system.input_units", "nu", None),
+          "env_names": ("environment.names", "ne", "xe"), "env_units": ("environment.units", "ne", None)}
 MAX_DIMENSION = {"ne": 16, "horizon": 1000, "steps": 1_000_000, "seed": 2**63 - 1}
 
 
@@ -72,6 +79,7 @@ class Problem:
 
     name: str
     horizon: int
+    dt: float | None          # sampling time in seconds (None: not given; deadline misses need it)
     # system (11)-(12)
     A: np.ndarray
     B: np.ndarray
@@ -125,6 +133,13 @@ class Problem:
     xe: np.ndarray | None
     steps: int
     seed: int
+    # names and units of x, u and xe (tuples of strings; a unit may be "")
+    state_names: tuple
+    state_units: tuple
+    input_names: tuple
+    input_units: tuple
+    env_names: tuple
+    env_units: tuple
 
     # dimensions, read off the matrices that define them
     nx = _dimension("A", 0, "states of (11)")
@@ -134,6 +149,12 @@ class Problem:
     nc = _dimension("h_s", 0, "chance constraints (4)")
     npsi = _dimension("Be", 1, "process-noise entries psi of (19a)")
     nzeta = _dimension("Sigma_zeta", 0, "measurement-noise entries zeta of (19b)")
+
+    def label(self, kind: str, i: int) -> str:
+        """The name of coordinate ``i`` of ``kind`` ("state", "input" or "env") with its unit:
+        ``p_x [m]``, or the name alone when the unit is empty."""
+        name, unit = getattr(self, f"{kind}_names")[i], getattr(self, f"{kind}_units")[i]
+        return f"{name} [{unit}]" if unit else name
 
     def replace(self, **changes) -> "Problem":
         """A new validated problem with some fields changed (e.g. horizon for a sweep)."""
@@ -151,7 +172,7 @@ class Problem:
             elif callable(value):
                 value = f"<python callable {getattr(value, '__name__', 'function')}>"
             elif isinstance(value, tuple):
-                value = [list(row) for row in value]
+                value = [list(row) if isinstance(row, tuple) else row for row in value]
             out[f.name] = value
         return out
 
@@ -252,6 +273,7 @@ def from_dict(data: dict) -> Problem:
     out = dict(
         name=data.get("name", "pacgen_problem"),
         horizon=data.get("horizon", 10),
+        dt=data.get("dt"),
         A=A, B=B, E=_matrix(sys_, "E", "system.E", default=np.eye(nx)),
         x_min=vec(sys_, "x_min", "system.x_min", nx, -np.inf), x_max=vec(sys_, "x_max", "system.x_max", nx, np.inf),
         u_min=vec(sys_, "u_min", "system.u_min", nu, -np.inf), u_max=vec(sys_, "u_max", "system.u_max", nu, np.inf),
@@ -288,6 +310,8 @@ def from_dict(data: dict) -> Problem:
         Sigma0=_matrix(sim, "Sigma0", "simulation.Sigma0", default=np.eye(ne)),
         xe=vec(sim, "xe", "simulation.xe", ne) if "xe" in sim else None,
         steps=sim.get("steps", 40), seed=sim.get("seed", 0),
+        **{field: (env if spec_field.startswith("environment") else sys_).get(spec_field.split(".")[1])
+           for field, (spec_field, _, _) in LABELS.items()},
     )
     if out["Sigma_y"] is None:  # callable C: measurement size known only from Sigma_y
         raise SpecError("estimator.Sigma_y", "required when environment.C is a Python callable")
@@ -309,6 +333,12 @@ def _checked(d: dict) -> Problem:
             raise SpecError(field, f"must be at most {MAX_DIMENSION[key]}, got {d[key]}")
     nx, nu, ne = d["A"].shape[0], d["B"].shape[1], d["Ae"].shape[0]
     dims = _Dims(nx=(nx, "system.A"), nu=(nu, "system.B"), ne=(ne, "environment.A"))
+    if d["dt"] is not None:
+        if isinstance(d["dt"], bool) or not isinstance(d["dt"], (int, float)) or not 0 < d["dt"] < math.inf:
+            raise SpecError("dt", f"must be a positive number of seconds, got {_shown(d['dt'])}")
+        d["dt"] = float(d["dt"])
+    for field, (spec_field, dim, stem) in LABELS.items():
+        d[field] = _labels(d[field], spec_field, dims, dim, stem)
     dims.check(d["A"], ("nx", "nx"), "system.A")
     dims.check(d["B"], ("nx", "nu"), "system.B")
     if d["E"].ndim != 2 or d["E"].shape[1] != nx:
@@ -382,6 +412,23 @@ def _checked(d: dict) -> Problem:
             d[key] = _frozen(value)
     d["options"] = dict(d["options"])
     return Problem(**d)
+
+
+def _labels(value, field: str, dims: "_Dims", dim: str, stem: str | None) -> tuple:
+    """Names (``stem`` set: default ``x[0]``, ...) or units (default "") of one kind of coordinate:
+    one string per coordinate, printable ASCII of at most MAX_LABEL characters, no C comment mark."""
+    n = dims.shape((dim,))[0]
+    if value is None:
+        return tuple(f"{stem}[{i}]" for i in range(n)) if stem else ("",) * n
+    if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+        raise SpecError(field, "must be an array of strings")
+    if len(value) != n:
+        raise SpecError(field, f"must have {n} entries, got {len(value)} ({dims.origin(dim)})")
+    for i, v in enumerate(value):
+        if (stem and not v) or len(v) > MAX_LABEL or not all(" " <= c <= "~" for c in v) or "*/" in v or "/*" in v:
+            raise SpecError(f"{field}[{i}]", f"{_shown(v)}: {'a non-empty' if stem else 'a'} string of printable "
+                            f"ASCII, at most {MAX_LABEL} characters, without /* or */")
+    return tuple(value)
 
 
 def _parse_sensing(d, nx, nu, ne):
@@ -615,6 +662,7 @@ _TOML_FIELDS = {
     "x0": ("simulation", "x0"), "mu0": ("simulation", "mu0"), "Sigma0": ("simulation", "Sigma0"),
     "xe": ("simulation", "xe"), "steps": ("simulation", "steps"), "seed": ("simulation", "seed"),
     "K_f": ("terminal", "K_f"),
+    **{field: tuple(spec_field.split(".")) for field, (spec_field, _, _) in LABELS.items()},
 }
 
 
@@ -653,6 +701,8 @@ def to_toml(problem: Problem) -> str:
     tables["parameters"] = d["parameters"]
     tables["options"] = d["options"]
     lines = [f"name = {_toml_value(d['name'])}", f"horizon = {d['horizon']}"]
+    if d["dt"] is not None:
+        lines.append(f"dt = {_toml_value(d['dt'])}")
     for table, entries in tables.items():
         if entries:
             lines.append(f"\n[{table}]")

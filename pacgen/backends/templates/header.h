@@ -11,6 +11,7 @@
  * No function allocates heap memory. All arrays are ${prefix}_real (${real}), matrices row-major.
  * Thread safety: ${thread_note}
  * Units are those of the problem specification (the library does not rescale).
+${coordinates}
  */
 #ifndef ${prefix}_H
 #define ${prefix}_H
