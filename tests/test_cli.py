@@ -60,7 +60,7 @@ def test_init_then_simulate(tmp_path):
     out = tmp_path / "run.npz"
     proc = pacgen("simulate", path, "--steps", "6", "--seed", "3", "--save", out)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.startswith("paper_input: 6 steps, seed 3")
+    assert proc.stdout.startswith("my_problem: 6 steps, seed 3")
     with np.load(out) as data:
         assert data["x"].shape == (7, 2) and data["u"].shape == (6, 2)
 

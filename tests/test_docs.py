@@ -73,3 +73,18 @@ def test_license_citation_and_readme_agree():
     readme = (ROOT / "README.md").read_text()
     assert len(readme.splitlines()) <= 150
     assert "[LICENSE](LICENSE)" in readme and "[CITATION.cff](CITATION.cff)" in readme
+
+
+def schema_keys() -> set:
+    """Every key the spec parser accepts: the top-level ones and ``table.key`` of each table."""
+    from pacgen.problem.spec import SCHEMA
+
+    return {f"{table}.{key}" if table else key for table, keys in SCHEMA.items() for key in keys}
+
+
+def test_docs_spec_lists_exactly_the_keys_the_parser_accepts():
+    text = (ROOT / "docs" / "spec.md").read_text()
+    section = text.split("## Every key", 1)[1].split("\n## ", 1)[0]
+    documented = re.findall(r"^\| `([\w.]+)` \|", section, re.M)
+    assert len(documented) == len(set(documented)), "a key is listed twice"
+    assert set(documented) == schema_keys(), (set(documented) ^ schema_keys())

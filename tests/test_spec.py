@@ -237,6 +237,31 @@ def test_dt_names_and_units_default_load_and_round_trip():
     assert again.to_dict() == q.to_dict()
 
 
+def _uncommented(text: str, mark: str) -> str:
+    return "\n".join(line[len(mark):] if line.startswith(mark) else line for line in text.splitlines())
+
+
+def test_init_template_loads_with_and_without_every_optional_key():
+    """The template of ``pacgen init`` loads as it is; with its commented-out keys switched on it
+    still loads and then holds every key of SCHEMA; its Kalman lines replace the Luenberger gain."""
+    import tomllib
+
+    text = spec.template()
+    plain = spec.from_dict(tomllib.loads(text))
+    assert plain.name == "my_problem" and plain.dt is None and plain.K_f is None
+    full = tomllib.loads(_uncommented(text, spec.OPTIONAL_MARK))
+    for table, keys in spec.SCHEMA.items():
+        for entries in (full[table] if table == "chance_constraints" else [full.get(table, full)] if table else [full]):
+            assert keys <= set(entries), (table, keys - set(entries))
+    p = spec.from_dict(full)
+    assert p.dt == 0.1 and p.K_f is not None and p.Hx.shape == (1, 2) and p.env_units == ("m",)
+    assert p.r_x_max[0] > p.r_x[0] > p.r_x_min[0]          # the reference set of (14) is a box
+    kalman = [line for line in text.splitlines()
+              if not (line.startswith("gain = ") or line.startswith("L = "))]
+    k = spec.from_dict(tomllib.loads(_uncommented("\n".join(kalman), spec.KALMAN_MARK)))
+    assert k.gain == "kalman" and k.L is None
+
+
 def test_bad_spec_from_toml_file(tmp_path):
     text = spec.builtin_text("paper_input").replace("[cost]", "[cost]\nQc = 1.0")
     path = tmp_path / "bad.toml"

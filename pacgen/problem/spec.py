@@ -713,7 +713,12 @@ def to_toml(problem: Problem) -> str:
     return "\n".join(lines) + "\n"
 
 
+TEMPLATE = "template"   # examples/template.toml: not a built-in example, the text of ``pacgen init``
+OPTIONAL_MARK, KALMAN_MARK = "#> ", "#k "   # the template's commented-out keys, and its Kalman variant
+
+
 def template() -> str:
-    """A commented spec template for ``pacgen init``: the built-in input-dependent example."""
-    return builtin_text("paper_input")
+    """The spec template of ``pacgen init``: a generic problem that loads as it is, with every
+    optional key commented out (``OPTIONAL_MARK`` lines; the Kalman gain on ``KALMAN_MARK`` lines)."""
+    return builtin_text(TEMPLATE)
 
