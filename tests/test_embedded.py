@@ -24,7 +24,9 @@ pytestmark = pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None or shu
                                 reason="the Cortex-M4 toolchain or QEMU is not installed (.ci/run installs them)")
 STEPS = 6
 JSON_KEYS = {"target", "backend", "real", "steps", "max_abs_du_vs_host_double", "statuses", "instructions",
-             "flash_bytes", "ram_bytes"}
+             "flash_bytes", "ram_bytes", "budget_used", "bound"}
+# The controllers on the stage QP core, which state a worst-case bound (pacgen.backends.solve_bound).
+STAGE_BUILDS = {"rti": {"qp": "riccati"}, "nlp": {"solver": "stage"}}
 
 
 def pacgen_cli(*args, env=None):
@@ -88,6 +90,50 @@ def test_footprint_matches_size_and_the_header(runs, backend):
     assert f"typedef float {prefix}_real;" in header and ws % 4 == 0
 
 
+@pytest.fixture(scope="module")
+def stage_runs(tmp_path_factory):
+    """target-test of the stage controllers of paper_input in float, one at a small budget (4 QPs'
+    worth of its start-up), so that the bound is tight enough for the check to mean something."""
+    problem = spec.load("paper_input")
+    out = {}
+    for backend, options in STAGE_BUILDS.items():
+        out[backend] = target_test.run(problem, backend, "cortex-m4", "float", STEPS, options=options,
+                                       work_dir=tmp_path_factory.mktemp(f"m4_stage_{backend}"))
+    out["rti_budget"] = target_test.run(problem, "rti", "cortex-m4", "float", STEPS,
+                                        options={"qp": "riccati", "budget": 24},
+                                        work_dir=tmp_path_factory.mktemp("m4_stage_budget"))
+    return out
+
+
+@pytest.mark.parametrize("name", [*STAGE_BUILDS, "rti_budget"])
+def test_no_solve_exceeds_the_worst_case_bound(stage_runs, name):
+    report = stage_runs[name]
+    b = report.bound
+    assert b is not None and report.within_bound
+    assert max(report.instructions["startup"], report.instructions["max"]) <= b["instructions"]
+    assert all(0 < used <= b["budget"] for used in report.budget_used)
+    assert report.passed and all(s >= 0 for s in report.statuses)
+
+
+def test_bound_follows_the_budget(stage_runs):
+    """The stated bound is the budget's: a smaller budget, a proportionally smaller bound."""
+    full, small = stage_runs["rti"].bound, stage_runs["rti_budget"].bound
+    assert small["budget"] == 24 and small["iterations"] == 24
+    assert small["instructions"] < full["instructions"] * 24 / full["budget"] * 2
+    assert small["per_iteration"] == full["per_iteration"]
+
+
+def test_target_test_fails_a_solve_over_its_bound(monkeypatch, capsys):
+    """A bound below what the solves take (a constant of the count scaled down): exit 1, the figures named."""
+    from pacgen import cli
+    from pacgen.backends import solve_bound
+
+    monkeypatch.setitem(solve_bound.INSTRUCTIONS_PER_OP, "float", 1e-3)
+    code = cli.main(["target-test", "paper_input", "--backend", "rti", "--qp", "riccati", "--float", "--steps", "2"])
+    err = capsys.readouterr().err
+    assert code == 1 and re.search(r"a solve took [\d,]+ instructions > the build's worst-case bound [\d,]+", err), err
+
+
 def test_instruction_counts_use_the_calibration():
     out = target_test.LoopOutput([0, 0, 0, 0], np.array([100.0, 4.0, 6.0, 5.0]), np.zeros((4, 1)), (2000, 50), 0)
     assert target_test.instruction_counts(out) == {"startup": 4000, "median": 200, "max": 240}
@@ -113,6 +159,7 @@ def test_target_test_json_and_tolerance_failure(tmp_path):
     assert proc.returncode == 0, proc.stderr
     data = json.loads(proc.stdout)
     assert set(data) == JSON_KEYS and set(data["instructions"]) == {"startup", "median", "max"}
+    assert data["bound"] is None or (data["bound"]["within"] and data["bound"]["instructions"] >= data["instructions"]["max"])
     assert data["real"] == "float" and data["steps"] == 3 and len(data["statuses"]) == 3
     # a tolerance no float build meets: reported with the measured figure, exit 1, no traceback
     proc = pacgen_cli("target-test", "--backend", "rti", "--float", "--steps", "3", "--tolerance", "1e-12")

@@ -11,11 +11,17 @@ clock by 1 ns), and the program reads the board timer around each solve. The tic
 instruction follow from a calibration loop of known length in the same run, so the counts do
 not depend on the board clock QEMU models. Step 0 is the start-up (the first solve after init);
 ``median`` and ``max`` are over the steady steps 1..K-1.
+
+Worst-case bound: a build that states one (problem.json's ``solve_bound``, pacgen.backends.solve_bound;
+the controllers on the stage QP core) is checked against it: no solve, the start-up included, may
+take more instructions (``within_bound``; ``pacgen target-test`` exits 1 otherwise). Builds without
+one (the whole-problem sqpmethod and OSQP variants) report ``bound: null``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import re
 import shutil
 import subprocess
@@ -50,16 +56,30 @@ class TargetReport:
     stack_bytes: int            # deepest stack of init and the solves, measured on the target
     soft_double_calls: int
     tolerance: float
+    bound: dict | None = None   # the build's solve_bound (instructions of one solve at most), if it states one
+    budget_used: list = dataclasses.field(default_factory=list)   # of the solve budget, per step
 
     @property
     def passed(self) -> bool:
         return bool(self.max_abs_du_vs_host_double <= self.tolerance)
 
+    @property
+    def within_bound(self) -> bool:
+        """No solve took more instructions than the build's worst-case bound (True without one)."""
+        if self.bound is None:
+            return True
+        return max(self.instructions["startup"], self.instructions["max"]) <= self.bound["instructions"]
+
     def as_json(self) -> dict:
         """The fields of ``pacgen target-test --json``."""
         keys = ("target", "backend", "real", "steps", "max_abs_du_vs_host_double", "statuses", "instructions",
-                "flash_bytes", "ram_bytes")
-        return {k: getattr(self, k) for k in keys}
+                "flash_bytes", "ram_bytes", "budget_used")
+        out = {k: getattr(self, k) for k in keys}
+        out["bound"] = None if self.bound is None else {
+            "instructions": self.bound["instructions"], "within": self.within_bound,
+            "over_median": self.bound["instructions"] / max(1, self.instructions["median"]),
+            **{k: self.bound[k] for k in ("fixed", "per_qp", "per_iteration", "qps", "iterations", "budget")}}
+        return out
 
 
 def loop_source(problem, prefix: str, steps: int, seed: int) -> str:
@@ -119,6 +139,8 @@ class LoopOutput:
     u: np.ndarray
     calibration: tuple      # (instructions, ticks) of the calibration loop
     stack_bytes: int
+    budget_used: list = dataclasses.field(default_factory=list)   # of the solve budget, per step
+    iterations: list = dataclasses.field(default_factory=list)    # solver iterations (info.iterations), per step
 
 
 def parse_output(text: str, steps: int, nu: int) -> LoopOutput:
@@ -129,8 +151,9 @@ def parse_output(text: str, steps: int, nu: int) -> LoopOutput:
     cal = re.search(r"^calibrate (\d+) (\d+)$", text, re.M)
     stack = re.search(r"^stack (\d+)$", text, re.M)
     return LoopOutput([int(r[2]) for r in rows], np.array([int(r[3]) for r in rows], float),
-                      np.array([[float(v) for v in r[4:4 + nu]] for r in rows]),
-                      (int(cal.group(1)), int(cal.group(2))) if cal else (0, 0), int(stack.group(1)) if stack else 0)
+                      np.array([[float(v) for v in r[6:6 + nu]] for r in rows]),
+                      (int(cal.group(1)), int(cal.group(2))) if cal else (0, 0), int(stack.group(1)) if stack else 0,
+                      [int(r[4]) for r in rows], [int(r[5]) for r in rows])
 
 
 def instruction_counts(out: LoopOutput) -> dict:
@@ -198,10 +221,12 @@ def run(problem, backend: str, target: str = "cortex-m4", precision: str = "floa
         log(f"running {steps} steps under QEMU ({tgt.board.machine}) and on the host ...")
         on_target = parse_output(run_qemu(tgt, elf), steps, problem.nu)
         on_host = parse_output(_run([exe], "the host closed loop", QEMU_TIMEOUT_S), steps, problem.nu)
+        meta = json.loads((built.directory / "problem.json").read_text())
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
     fp = built.footprint
     return TargetReport(tgt.name, backend, precision, steps, float(np.max(np.abs(on_target.u - on_host.u))),
                         on_target.statuses, on_host.statuses, instruction_counts(on_target), fp["flash_bytes"],
-                        fp["ram_bytes"], on_target.stack_bytes, fp["soft_double_calls"], tolerance)
+                        fp["ram_bytes"], on_target.stack_bytes, fp["soft_double_calls"], tolerance,
+                        meta.get("solve_bound"), on_target.budget_used)

@@ -18,7 +18,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from pacgen.backends import common as cg
-from pacgen.backends import stage_qp
+from pacgen.backends import solve_bound, stage_qp
 from pacgen.design import Terminal
 from pacgen.errors import SpecError
 from pacgen.problem.spec import Problem
@@ -29,6 +29,9 @@ GLUE_TEMPLATES = ("stage_qp.c", "nlp_starts.c", "nlp_stage_glue.c")
 # The nlp options this solver reads (the others configure CasADi's sqpmethod and are refused).
 OPTIONS = ("solver", "budget", "max_iter", "convexify")
 CONVEXIFY = ("blockwise", "blockwise-gn")
+
+# The attempts of one solve at most (templates/nlp_stage_glue.c).
+ATTEMPTS = 6
 
 # Interior-point iterations of one QP at most (each one Riccati factorization: a bound in time).
 QP_MAX_ITER = 50
@@ -73,6 +76,11 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, r
     b = stage_qp.setup(problem, out_dir, prefix, terminal, real, convexify)
     st, N = b.stages, problem.horizon
     r = f"{prefix}_real"
+    # six attempts (two starts and the projected input, each with and without (8h)), each of at most
+    # max_iter SQP iterations of one QP and a line search, and its stage QPs at the start point
+    wcet = solve_bound.bound(b.dims, st.functions, b.funcs, real, budget, ATTEMPTS * (max_iter + 1), QP_MAX_ITER,
+                             plans=2 * ATTEMPTS + 1, sqp_evaluations=solve_bound.LINE_SEARCH_TRIALS + 2,
+                             memsize_bytes=b.qpmem)
     values = cg.common_values(problem, prefix, "nlp", real)
     values.update(
         thread_note=stage_qp.THREAD_NOTE,
@@ -83,7 +91,7 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, r
                         f"workspace (pg_qp_memsize) */\n"
                         f"/* SQP on the stage functions and the stage QP core (docs/nlp.md): at most {max_iter} SQP "
                         f"iterations per attempt,\n * {QP_MAX_ITER} interior-point iterations per QP; "
-                        f"{prefix}_info.iterations counts SQP iterations. */\n",
+                        f"{prefix}_info.iterations counts SQP iterations. */\n" + wcet.header_defines(prefix),
         workspace_members=stage_qp.workspace_members(b, [
             f"    {r} d[{(N + 1) * (st.nxs + problem.nu)}];  /* the QP's step, stage by stage */",
             f"    {r} z_try[{b.ocp.nw}];  /* the line search's trial point */",
@@ -102,6 +110,6 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, r
                 decrease_tol="%.17g" % tol["decrease"], kkt_tol="%.17g" % tol["kkt"])
     files[f"{prefix}.c"] = cg.glue_source(GLUE_TEMPLATES, glue)
     return stage_qp.write(b, out_dir, files, values, "nlp", "stage", {
-        "solver": "stage", "sqp_options": opts,
+        "solver": "stage", "sqp_options": opts, "solve_bound": wcet.as_json(),
         "stage_sqp": {"max_iter": max_iter, "qp_max_iter": QP_MAX_ITER, "convexify": convexify, "budget": budget,
                       **{f"{k}_tol": v for k, v in tol.items()}}})

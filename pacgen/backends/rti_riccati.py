@@ -21,7 +21,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from pacgen.backends import common as cg
-from pacgen.backends import stage_qp
+from pacgen.backends import solve_bound, stage_qp
 from pacgen.design import Terminal
 from pacgen.problem.spec import Problem
 
@@ -52,11 +52,14 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, o
     budget = int(opts["budget"]) if "budget" in over else RICCATI_DEFAULTS["riccati_budget"]
     startup_tol = float(opts["startup_tol"])
     max_iter = RICCATI_DEFAULTS["riccati_max_iter"]
+    wcet = solve_bound.bound(b.dims, stages.functions, b.funcs, real, budget,
+                             max_qps(iterations, startup, int(opts["rti_max_qps"])), max_iter, plans=3,
+                             memsize_bytes=b.qpmem)
     values = cg.common_values(problem, prefix, "rti", real)
     values.update(
         thread_note=stage_qp.THREAD_NOTE,
         backend_defines=_backend_defines(prefix, stages.nxs, stages.nc, stages.nc_N, b.qpmem, iterations, startup,
-                                         rho, max_iter, startup_tol),
+                                         rho, max_iter, startup_tol) + wcet.header_defines(prefix),
         workspace_members=stage_qp.workspace_members(b, _own_members(b)),
         budget=budget, budget_max=budget_max, budget_unit="interior-point iterations of the QP core",
         budget_scope="every QP: start-up, with and without (8h), recovery")
@@ -66,10 +69,18 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, o
                 max_qps=int(opts["rti_max_qps"]), extra_tol="%.17g" % float(opts["rti_extra_tol"]))
     files[f"{prefix}.c"] = cg.glue_source(GLUE_TEMPLATES, glue)
     return stage_qp.write(b, out_dir, files, values, "rti", "riccati", {
-        "qp": "riccati",
+        "qp": "riccati", "solve_bound": wcet.as_json(),
         "rti": {"iterations": iterations, "startup_iterations": startup, "startup_tol": startup_tol,
                 "rho_prox": rho, "qp_max_iter": max_iter, "budget": budget, "qp": "riccati",
                 "rti_max_qps": int(opts["rti_max_qps"]), "rti_extra_tol": float(opts["rti_extra_tol"])}})
+
+
+def max_qps(iterations: int, startup: int, most: int) -> int:
+    """The QPs one solve can start (templates/rti_common.c): the start-up's QPs with and without
+    (8h); or a step's with and without (8h), the recovery's RECOVERY_QPS and the further QPs up to
+    ``most`` in the step."""
+    recovery = 5
+    return max(2 * startup, 2 * iterations + recovery + max(0, most - min(iterations, recovery)))
 
 
 def _backend_defines(prefix: str, nxs: int, nc: int, nc_n: int, qpmem: int, iterations: int, startup: int,

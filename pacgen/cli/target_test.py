@@ -21,7 +21,17 @@ def _summary(r, prefix: str) -> str:
         f"  instructions per solve (QEMU -icount): start-up {i['startup']:,}, steady median {i['median']:,}, "
         f"max {i['max']:,}",
         f"  flash {r.flash_bytes:,} B, RAM {r.ram_bytes:,} B, stack {r.stack_bytes:,} B (measured), "
-        f"soft-double call sites {r.soft_double_calls:,}"])
+        f"soft-double call sites {r.soft_double_calls:,}",
+        _bound_line(r)])
+
+
+def _bound_line(r) -> str:
+    if r.bound is None:
+        return "  worst-case bound: none stated by this build"
+    b = r.bound
+    return (f"  worst-case bound {b['instructions']:,} instructions per solve ({b['instructions'] / max(1, r.instructions['median']):.1f} x "
+            f"the median; {b['iterations']:,} interior-point iterations x {b['per_iteration']:,} + {b['qps']} QPs x "
+            f"{b['per_qp']:,} + {b['fixed']:,}): {'held' if r.within_bound else 'EXCEEDED'}")
 
 
 def cmd_target_test(args) -> int:
@@ -49,7 +59,12 @@ def cmd_target_test(args) -> int:
     for r in failed:
         log(f"pacgen target-test: {r.backend} on {r.target} ({r.real}) differs from the host double build by "
             f"max |du| = {r.max_abs_du_vs_host_double:.3e} > {r.tolerance:g}")
-    return 1 if failed else 0
+    over = [r for r in reports if not r.within_bound]
+    for r in over:
+        log(f"pacgen target-test: {r.backend} on {r.target} ({r.real}): a solve took "
+            f"{max(r.instructions['startup'], r.instructions['max']):,} instructions > the build's worst-case bound "
+            f"{r.bound['instructions']:,}")
+    return 1 if failed or over else 0
 
 
 def register(sub) -> None:

@@ -210,8 +210,9 @@ static int run_sqp(${prefix}_workspace *ws, int warm) {
         /* after the first QP: from a zero step and the last QP's multipliers (the next step is smaller) */
         if (q && ws->qp_warm) opts.warm_start = PG_QP_WARM_DUAL;
         st = solve_stage_qp(ws, &opts, &q, &info);
-        ws->budget_left -= info.iter;
-        ws->attempt_left -= info.iter;
+        /* a QP costs at least one unit, so that the budget bounds the QPs (their stage functions) too */
+        ws->budget_left -= info.iter > 0 ? info.iter : 1;
+        ws->attempt_left -= info.iter > 0 ? info.iter : 1;
         ws->info.iterations += 1;
         if (st != PG_QP_SOLVED) return qp_status_detail(st);
         ymax = read_qp(ws, q);

@@ -77,7 +77,8 @@ static int qp_iteration(${prefix}_workspace *ws, int startup) {
     opts.warm_start = ws->qp_warm ? PG_QP_WARM_DUAL : PG_QP_COLD;
     st = solve_stage_qp(ws, &opts, &q, &info);
     t2 = pgrt_now();
-    ws->budget_left -= info.iter;
+    /* a QP costs at least one unit, so that the budget bounds the QPs (their stage functions) too */
+    ws->budget_left -= info.iter > 0 ? info.iter : 1;
     ws->timing[1] += pgrt_seconds(t0, t1);
     ws->timing[3] += pgrt_seconds(t1, t2);
     ws->timing[4] += (pg_real)info.iter;

@@ -3,7 +3,7 @@
  * The same source runs on the target under QEMU and on the host against the host build: plant
  * (11a), environment (19a) and its measurement (19b) driven by a fixed noise table (${steps}
  * steps, seed ${seed}), the estimator (20) and the controller (10). One line per step:
- *   step k status instructions-counter-ticks u_0 ... u_(nu-1)
+ *   step k status instructions-counter-ticks budget-used solver-iterations u_0 ... u_(nu-1)
  * On the target the ticks are those of the CMSDK APB timer 0 around each ${prefix}_solve (QEMU
  * -icount: a fixed number of instructions per tick, calibrated here by a loop of known length),
  * and the stack's high-water mark of init and of every solve is measured by painting it before.
@@ -102,6 +102,7 @@ int main(void) {
     real xe[NE] = {${xe0}};
     real u[NU], y[NY], C[NY * NE], D[NY * NZETA], xn[NX], xen[NE];
     unsigned long t0, t1, used, most = 0, top = 0;
+    ${prefix}_info info;
     int k, i, status;
     timer_start();
     printf("calibrate %lu %lu\n", 2000000UL, calibrate(1000000UL));
@@ -115,7 +116,8 @@ int main(void) {
         t1 = ticks();
         used = stack_used(&top);
         if (used > most) most = used;
-        printf("step %d %d %lu", k, status, t1 - t0);
+        ${prefix}_get_info(&ws, &info);
+        printf("step %d %d %lu %d %d", k, status, t1 - t0, info.budget_used, info.iterations);
         for (i = 0; i < NU; ++i) printf(" %.17g", (double)u[i]);
         printf("\n");
         if (${prefix}_sensing(x, u, xe, C, D) != ${prefix}_OK) return 1;
