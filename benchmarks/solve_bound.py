@@ -27,7 +27,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 from pacgen.analysis import target_test  # noqa: E402
-from pacgen.backends import solve_bound as sb  # noqa: E402
+from pacgen.backends.structured import solve_bound as sb  # noqa: E402
 from pacgen.problem import spec  # noqa: E402
 
 
@@ -42,7 +42,7 @@ def typical_ops(meta: dict, stage_functions: dict, qps: int, iterations: int, st
 
 
 def measure(problem_name: str, backend: str, options: dict, real: str, steps: int, work: Path) -> dict:
-    from pacgen.backends.rti import design_terminal
+    from pacgen.design import terminal as design_terminal
     from pacgen.stages import Stages
 
     problem = spec.load(problem_name)

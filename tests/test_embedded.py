@@ -126,7 +126,7 @@ def test_bound_follows_the_budget(stage_runs):
 def test_target_test_fails_a_solve_over_its_bound(monkeypatch, capsys):
     """A bound below what the solves take (a constant of the count scaled down): exit 1, the figures named."""
     from pacgen import cli
-    from pacgen.backends import solve_bound
+    from pacgen.backends.structured import solve_bound
 
     monkeypatch.setitem(solve_bound.INSTRUCTIONS_PER_OP, "float", 1e-3)
     code = cli.main(["target-test", "paper_input", "--backend", "rti", "--qp", "riccati", "--float", "--steps", "2"])

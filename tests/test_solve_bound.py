@@ -9,7 +9,7 @@ import json
 import pytest
 
 from pacgen.analysis import target_test
-from pacgen.backends import solve_bound as sb
+from pacgen.backends.structured import solve_bound as sb
 
 
 def dims(N, nx=12, nu=4, ng=10, ng_N=40):
