@@ -1,7 +1,7 @@
 """The worst-case bound of the stage controllers (pacgen.backends.solve_bound) against target-test.
 
     python benchmarks/solve_bound.py [--problems paper_input quadrotor] [--steps 40] [--real float]
-                                     [--backends rti:riccati nlp:stage] [--json]
+                                     [--backends rti:riccati nlp:stage] [--budget B] [--json]
 
 For each problem and backend variant: ``pacgen target-test`` on the Cortex-M4 (QEMU -icount), the
 instructions of every solve next to the operations solve_bound counts for the work that solve did
@@ -83,6 +83,7 @@ def main(argv=None) -> int:
     ap.add_argument("--backends", nargs="+", default=["rti:riccati", "nlp:stage"])
     ap.add_argument("--steps", type=int, default=40)
     ap.add_argument("--real", default="float", choices=("float", "double"))
+    ap.add_argument("--budget", type=int, default=None, help="the solve budget of every build (default: the build's)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     rows = []
@@ -91,6 +92,8 @@ def main(argv=None) -> int:
             for item in a.backends:
                 backend, variant = item.split(":")
                 options = {"qp": variant} if backend == "rti" else {"solver": variant}
+                if a.budget is not None:
+                    options["budget"] = a.budget
                 print(f"{name} {item} ...", file=sys.stderr, flush=True)
                 rows.append(measure(name, backend, options, a.real, a.steps, Path(tmp) / f"{name}_{backend}"))
     if a.json:
@@ -102,7 +105,7 @@ def main(argv=None) -> int:
     for r in rows:
         i = r["instructions"]
         it = r["ipm_iterations"]
-        print(f"| {r['problem']} | {r['backend']} ({list(r['options'].values())[0]}, {r['real']}) | "
+        print(f"| {r['problem']} | {r['backend']} ({', '.join(f'{k} {v}' for k, v in r['options'].items())}, {r['real']}) | "
               f"{i['median']:,} / {i['startup']:,} / {i['max']:,} | {int(np.median(it[1:] or it))}, {it[0]} | "
               f"{r['instructions_per_op_median']:.2f}, {r['instructions_per_op_max']:.2f} | {r['bound']:,} | "
               f"{r['bound_over_median']:.0f} | {'yes' if r['within_bound'] else 'NO'} |")
