@@ -8,6 +8,11 @@
 #   PACGEN_FUZZ_SPEC   a TOML path or a built-in name (default paper_input)
 #   PACGEN_FUZZ_MODE   asan: ASan + UBSan, -O1 (memory errors; default); fast: -O2 + UBSan (throughput)
 #   PACGEN_FUZZ_QP     rti only: the QP solver (`pacgen build --qp`, default the build's default)
+#   PACGEN_FUZZ_SOLVER nlp only: the SQP (`pacgen build --solver`, default the build's default)
+#   PACGEN_FUZZ_BOUND  "QPS ITERATIONS": the worst-case bound every fuzzed solve is checked against
+#                      (QPs per solve, interior-point iterations per QP); default the header's
+#                      <prefix>_WCET_MAX_QPS and <prefix>_WCET_QP_MAX_ITER when it states them, else
+#                      none (every solve is then checked against its budget only)
 #   PACGEN_FUZZ_COVERAGE 0: no source coverage report (it rebuilds the controller with clang's coverage)
 #   PACGEN_FUZZ_JOBS   parallel fork-mode jobs (default 1)
 #   PACGEN_FUZZ_DIR    work folder (default: a new temporary one); the corpus grows in DIR/corpus,
@@ -41,6 +46,13 @@ if [ -n "${PACGEN_FUZZ_QP:-}" ]; then
     [ "$backend" = rti ] || { echo "fuzz.sh: PACGEN_FUZZ_QP applies to the rti backend only" >&2; exit 2; }
     qp=(--qp "$PACGEN_FUZZ_QP")
 fi
+if [ -n "${PACGEN_FUZZ_SOLVER:-}" ]; then
+    [ "$backend" = nlp ] || { echo "fuzz.sh: PACGEN_FUZZ_SOLVER applies to the nlp backend only" >&2; exit 2; }
+    qp=(--solver "$PACGEN_FUZZ_SOLVER")
+fi
+bound_given=${PACGEN_FUZZ_BOUND:-}
+[ -z "$bound_given" ] || [[ "$bound_given" =~ ^[1-9][0-9]*\ [1-9][0-9]*$ ]] \
+    || { echo "fuzz.sh: PACGEN_FUZZ_BOUND must be two positive integers \"QPS ITERATIONS\", got '$bound_given'" >&2; exit 2; }
 root=$(cd "$(dirname "$0")/.." && pwd)
 py=${PACGEN_PYTHON:-$root/.venv/bin/python}
 command -v clang >/dev/null || { echo "fuzz.sh: clang is not on PATH (Debian: apt-get install -y clang)" >&2; exit 2; }
@@ -53,6 +65,16 @@ echo "fuzz.sh: building the $backend controller of $spec in $work" >&2
 dir=$(ls -d "$work"/build/*_"$backend" | head -1)
 prefix=$(basename "$dir")
 budget_units=$(sed -nE "s/^#define ${prefix}_BUDGET ([0-9]+)$/\1/p" "$dir/$prefix.h")
+variant=$("$py" -c 'import json, sys; print(json.load(open(sys.argv[1])).get("variant", "?"))' "$dir/problem.json")
+# the worst-case solve bound the harness checks every solve against (BOUND_QPS, BOUND_QP_ITERATIONS):
+# given, or the header's statement of it (<prefix>_WCET_*), or none (the budget check alone)
+header_qps=$(sed -nE "s/^#define ${prefix}_WCET_MAX_QPS ([0-9]+)U?L?$/\1/p" "$dir/$prefix.h")
+header_iter=$(sed -nE "s/^#define ${prefix}_WCET_QP_MAX_ITER ([0-9]+)U?L?$/\1/p" "$dir/$prefix.h")
+if [ -n "$bound_given" ]; then bound=$bound_given bound_from="PACGEN_FUZZ_BOUND"
+elif [ -n "$header_qps" ] && [ -n "$header_iter" ]; then bound="$header_qps $header_iter" bound_from="the header's ${prefix}_WCET_*"
+else bound="" bound_from="none stated by the header: each solve checked against its budget"; fi
+{ [ -z "$bound" ] || echo "$bound" | awk '{print "#define BOUND_QPS " $1 "\n#define BOUND_QP_ITERATIONS " $2}'; } \
+    >"$work/bound.h"
 "$py" - "$dir/problem.json" >"$work/nominal.h" <<'EOF'
 """The nominal values of the harness (tests/c/fuzz_harness.c) from the controller's problem.json."""
 import json
@@ -97,6 +119,11 @@ compile_cached() {
     fi
     cp "$cache/$key.o" "$out"
 }
+# gen_sources: the generated solver sources of the controller, as its Makefile lists them (GEN: the CasADi
+# file, the stage functions of the structured controllers, OSQP's sources)
+gen_sources() {
+    sed -nE 's/^GEN = (.*)$/\1/p' "$dir/Makefile" | tr ' ' '\n' | sed -e '/^$/d' -e "s|^|$dir/|"
+}
 # build_fuzzer OUT FLAGS...: the harness and the controller compiled with FLAGS, linked with libFuzzer.
 # pacgen's own C with -Wall -Wextra -Werror; the generated CasADi and OSQP sources with warnings off
 # (vendor code, as in the generated Makefile) and edge coverage only: libFuzzer's comparison tracing
@@ -115,10 +142,10 @@ build_fuzzer() {
         k=$((k + 1))
         compile_cached "$obj/gen$k.o" "$src" -std=c99 -w "$@" -g0 -fno-sanitize-coverage=trace-cmp "${inc[@]}" &
         objs+=("$obj/gen$k.o")
-    done < <(ls "$dir/${prefix}_casadi.c"; [ -d "$dir/osqp" ] && find "$dir/osqp" -name '*.c' | sort)
+    done < <(gen_sources)
     wait
     clang -std=c99 -Wall -Wextra -Werror -fsanitize=fuzzer "$@" "${rti[@]}" -DPREFIX="$prefix" \
-        -DHEADER="\"$prefix.h\"" -include "$work/nominal.h" -I"$dir" -I"$root/tests/c" \
+        -DHEADER="\"$prefix.h\"" -include "$work/nominal.h" -include "$work/bound.h" -I"$dir" -I"$root/tests/c" \
         "$root/tests/c/fuzz_harness.c" "${objs[@]}" -lm -o "$out"
 }
 build_fuzzer "$work/fuzz" "${san[@]}"
@@ -139,6 +166,7 @@ if [ "$seconds" = replay ]; then
         exit 1
     fi
     echo "replayed: $n inputs of tests/c/fuzz_corpus, $(grep -E '^#[0-9]+' "$work/fuzz.log" | tail -1)"
+    echo "spec $spec, backend $backend ($variant), mode $mode; solve bound: ${bound:+$bound (QPs per solve, iterations per QP) from }$bound_from"
     echo "fuzz.sh: no finding"
     exit 0
 fi
@@ -172,7 +200,9 @@ ratio=$(echo "${slow_s:-0 0 0}" | awk -v m="${median:-0}" '{if (m > 0) printf "%
 # budget invariant is counted, and a loaded machine stretches wall time; reported apart
 slow_units=$(find "$work/artifacts" -type f -name 'slow-unit-*' | wc -l)
 findings=$(find "$work/artifacts" -type f ! -name 'slow-unit-*' | wc -l)
-echo "spec $spec, backend $backend${qp[*]:+ ${qp[*]}}, mode $mode, $seconds s"
+most_qps=$(sort -k5,5n "$work/slowest.txt" 2>/dev/null | tail -1 | cut -d' ' -f5 || true)
+echo "spec $spec, backend $backend ($variant), mode $mode, $seconds s"
+echo "solve bound: ${bound:+$bound (QPs per solve, iterations per QP) from }$bound_from; most QPs in one solve: ${most_qps:-none}"
 echo "executions: ${execs:-0}  exec/s: ${rate:-0}  coverage: ${cov:-0} edges, ${ft:-0} features  corpus: $(find "$work/corpus" -type f | wc -l) inputs"
 echo "oom/timeout/crash: ${failures:-0/0/0}  findings: $findings (in $work/artifacts)  inputs > 10 s wall: $slow_units"
 echo "most budget used by one solve (units wall-s cpu-s): ${slow:-none} (budget ${budget_units})"

@@ -63,3 +63,22 @@ def test_fuzz_script_rejects_bad_arguments():
         proc = subprocess.run([SCRIPT, *args], capture_output=True, text=True)
         assert proc.returncode == 2, (args, proc.stdout, proc.stderr)
         assert "usage" in proc.stderr or "must be" in proc.stderr
+
+
+def test_fuzz_checks_every_solve_against_the_solve_bound(tmp_path):
+    """A stated worst-case bound (here PACGEN_FUZZ_BOUND, as a header's <prefix>_WCET_* would give it)
+    below what the start-up solve needs is a finding: the harness checks the bound on every solve."""
+    if not fuzzer_available(tmp_path):
+        pytest.skip("clang with libFuzzer is not available")
+    env = dict(os.environ, PACGEN_FUZZ_DIR=str(tmp_path / "work"), PACGEN_FUZZ_MODE="asan",
+               PACGEN_PYTHON=sys.executable, PACGEN_FUZZ_COVERAGE="0", PACGEN_FUZZ_BOUND="1 1")
+    proc = subprocess.run([SCRIPT, "rti", "replay"], env=env, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 1, proc.stdout + proc.stderr[-3000:]
+    assert "INVARIANT" in proc.stderr and "solve bound" in proc.stderr, proc.stderr[-3000:]
+
+
+def test_fuzz_script_rejects_a_bad_bound():
+    for bound in ("1", "0 5", "a b", "3 4 5"):
+        proc = subprocess.run([SCRIPT, "rti", "replay"], env=dict(os.environ, PACGEN_FUZZ_BOUND=bound),
+                              capture_output=True, text=True)
+        assert proc.returncode == 2 and "PACGEN_FUZZ_BOUND" in proc.stderr, (bound, proc.stderr)

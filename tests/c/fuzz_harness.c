@@ -25,21 +25,28 @@
  *   - a status >= 0 only when every input was non-NULL, finite and Sigma_e symmetric, and then the
  *     cost is finite;
  *   - estimate leaves mu_e and Sigma_e unchanged on error;
- *   - the solve stayed within its budget (P_info.budget_used <= the budget set, counted, not timed).
+ *   - the solve stayed within its budget (P_info.budget_used <= the budget set, counted, not timed);
+ *   - when a worst-case solve bound is given (BOUND_QPS, BOUND_QP_ITERATIONS: benchmarks/fuzz.sh takes
+ *     them from the header's <prefix>_WCET_MAX_QPS and _WCET_QP_MAX_ITER, or PACGEN_FUZZ_BOUND), the
+ *     solve stayed within it: at most BOUND_QPS QPs (P_info.iterations; with the shipped QP counts of a
+ *     step, which rti_set_iterations can raise) and min(budget, BOUND_QPS * BOUND_QP_ITERATIONS)
+ *     interior-point iterations (budget_used). This is the hook of the bound check (check_bound).
  * Determinism: when bit 3 of the first byte is set (half of the inputs, so that the other half runs at
  * full speed), the same sequence then runs on a second workspace (at another address, warmed up
  * independently from another poison pattern) and must give bit-identical outputs, call by call
  * (statuses, u, info without its timing, estimates, sensing matrices).
  * A violation prints what failed and aborts (a libFuzzer finding).
  *
- * At exit each process appends "<units> <wall s> <cpu s> <median cpu s>" to the file named by
+ * At exit each process appends "<units> <wall s> <cpu s> <median cpu s> <qps>" to the file named by
  * PACGEN_FUZZ_STATS (benchmarks/fuzz.sh): the largest budget use, wall time and CPU time of its solves,
- * and the median CPU time of a solve of the nominal closed loop (measured at start-up, the figure that
- * the slowest solve is compared with; on a loaded machine wall time overstates the work).
+ * the median CPU time of a solve of the nominal closed loop (measured at start-up, the figure that
+ * the slowest solve is compared with; on a loaded machine wall time overstates the work) and the most
+ * QPs (P_info.iterations) of one solve.
  *
  * Compile-time inputs: -DPREFIX=... -DHEADER='"<prefix>.h"' and -include nominal.h, which defines
  * NOM_X, NOM_MU, NOM_SIGMA, NOM_Y, NOM_U, NOM_RX, NOM_RU, U_MIN, U_MAX, NOM_A, NOM_B, NOM_XE and
- * NOM_NZETA (written by fuzz.sh from problem.json).
+ * NOM_NZETA (written by fuzz.sh from problem.json); -include bound.h may define BOUND_QPS and
+ * BOUND_QP_ITERATIONS (the solve bound above).
  */
 #define _POSIX_C_SOURCE 199309L /* clock_gettime */
 #include <float.h>
@@ -156,11 +163,12 @@ typedef struct {
     loop_state cl;
     int budget;
     int calls;
+    int raised;          /* rti_set_iterations set QP counts other than the shipped ones */
     long used;           /* budget units used by the solves of the sequence so far */
     uint64_t trace[MAX_CALLS + 1];
 } run;
 
-static int slowest_units = 0;
+static int slowest_units = 0, most_qps = 0;
 static double slowest_s = 0.0, slowest_cpu_s = 0.0; /* wall time (P_info) and CPU time */
 static double median_cpu_s = 0.0;
 
@@ -175,7 +183,7 @@ static void report(void) {
     const char *path = getenv("PACGEN_FUZZ_STATS");
     FILE *f = path ? fopen(path, "a") : NULL;
     if (!f) return;
-    fprintf(f, "%d %.6f %.6f %.9f\n", slowest_units, slowest_s, slowest_cpu_s, median_cpu_s);
+    fprintf(f, "%d %.6f %.6f %.9f %d\n", slowest_units, slowest_s, slowest_cpu_s, median_cpu_s, most_qps);
     fclose(f);
 }
 
@@ -285,10 +293,27 @@ static void solve_arguments(stream *s, const loop_state *cl, solve_args *a) {
 
 /* ---- the calls ------------------------------------------------------------------------------------- */
 
-static void record_slowest(int units, double wall, double cpu) {
+static void record_slowest(int units, double wall, double cpu, int qps) {
     if (units > slowest_units) slowest_units = units;
+    if (qps > most_qps) most_qps = qps;
     if (wall > slowest_s) slowest_s = wall;
     if (cpu > slowest_cpu_s) slowest_cpu_s = cpu;
+}
+
+/* The worst-case bound of one solve, when one is given (see the top); without one the budget check
+ * of call_solve is the bound. */
+static void check_bound(const run *r, const P(_info) *info) {
+#ifdef BOUND_QPS
+    long iterations = (long)BOUND_QPS * (long)BOUND_QP_ITERATIONS;
+    if (r->budget < iterations) iterations = r->budget;
+    REQUIRE(r->raised || info->iterations <= BOUND_QPS, "solve bound: %d QPs > %d (status %d)", info->iterations,
+            BOUND_QPS, info->status);
+    REQUIRE(info->budget_used <= iterations, "solve bound: %d iterations > %ld (status %d)", info->budget_used,
+            iterations, info->status);
+#else
+    (void)r;
+    (void)info;
+#endif
 }
 
 static void call_solve(run *r, const solve_args *a) {
@@ -333,7 +358,8 @@ static void call_solve(run *r, const solve_args *a) {
     mix_int(r, ginfo.v.iterations);
     mix_int(r, ginfo.v.budget_used);
     mix(r, &ginfo.v.cost, sizeof ginfo.v.cost);
-    record_slowest(ginfo.v.budget_used, ginfo.v.solve_time_s, cpu);
+    check_bound(r, &ginfo.v);
+    record_slowest(ginfo.v.budget_used, ginfo.v.solve_time_s, cpu, ginfo.v.iterations);
     r->used += ginfo.v.budget_used;
     memcpy(r->cl.u, gu.v, sizeof r->cl.u);
 }
@@ -483,6 +509,7 @@ static void call_rti(run *r, stream *s) {
         int ok = it >= 1 && su >= 1 && it <= P(_RTI_MAX_ITERATIONS) && su <= P(_RTI_MAX_ITERATIONS);
         REQUIRE((st == P(_OK)) == ok, "rti_set_iterations(%d, %d) gave %d", it, su, st);
         REQUIRE(st == P(_OK) || st == P(_INVALID_ARGUMENT), "rti_set_iterations gave %d", st);
+        if (st == P(_OK)) r->raised = it != P(_RTI_ITERATIONS) || su != P(_RTI_STARTUP_ITERATIONS);
     } else {
         REQUIRE(st == P(_NULL_POINTER), "rti_set_iterations NULL ws gave %d", st);
     }
@@ -543,7 +570,7 @@ static void run_sequence(run *r, int replica, const uint8_t *data, size_t size) 
     while (s.pos < s.size && r->calls < MAX_CALLS && r->used < SEQUENCE_BUDGET) {
         uint8_t op = next_byte(&s);
         switch (op % 12) {
-        case 0: REQUIRE(P(_init)(r->ws) == P(_OK), "init"); r->budget = P(_BUDGET); break;
+        case 0: REQUIRE(P(_init)(r->ws) == P(_OK), "init"); r->budget = P(_BUDGET); r->raised = 0; break;
         case 1: call_set_reference(r, &s); break;
         case 2: case 3: case 4: {
             solve_args a;
@@ -611,7 +638,7 @@ int LLVMFuzzerInitialize(int *argc, char ***argv) {
     }
     qsort(times, (size_t)n, sizeof times[0], compare_double);
     median_cpu_s = times[n / 2];
-    slowest_units = 0;
+    slowest_units = most_qps = 0;
     slowest_s = slowest_cpu_s = 0.0;
     atexit(report);
     return 0;
