@@ -24,6 +24,7 @@ from pacgen.backends import nlp
 from pacgen.design import terminal as design_terminal
 from pacgen.ocp import OCP
 from pacgen.problem import spec
+from pacgen.stages import Stages
 
 GENERATED = pgbuild.REPO / "generated" / "paper_input_nlp"
 API = ("workspace_size", "init", "set_reference", "set_budget", "solve", "estimate", "sensing", "get_info",
@@ -66,7 +67,7 @@ def test_build_cli_summary_deterministic_and_matches_generated(built_input, tmp_
     header = (d / "paper_input_nlp.h").read_text()
     assert "sizeof(paper_input_nlp_workspace)" in header and "paper_input_nlp_workspace_size()" in header
     assert not re.search(r"\d\s*(KiB|kB|bytes|B\b)", header.split("#ifndef")[0]), "no size figure in the header"
-    assert re.search(r"quick validation of paper_input_nlp .*max \|du\| = \S+.*PASS", out), out
+    assert re.search(r"quick validation of paper_input_nlp.*max \|du\| = \S+.*PASS", out), out
     try:
         from pacgen.design import certificate  # noqa: F401
     except ImportError:
@@ -144,13 +145,32 @@ def test_generated_text_has_no_timestamps_and_exact_floats(built_input):
                          {"INFINITY": np.inf, "-INFINITY": -np.inf}[v.strip()] for v in m.group(1).split(",")])
 
     term = design_terminal(p)
-    ocp = OCP(p, term)
-    # %.17g round-trips: the C data equal the Python values bit for bit
+    st = Stages(p, term)
+    # %.17g round-trips: the C data equal the Python values bit for bit (the default build: the stage
+    # SQP, whose data are the stage bounds of pacgen.stages)
     assert np.array_equal(array("K_f"), term.K_f.ravel())
     assert np.array_equal(array("F_f"), term.F_f.ravel())
+    assert np.array_equal(array("lbs"), st.lbs) and np.array_equal(array("ubs"), st.ubs)
+    assert np.array_equal(array("lbu"), st.lbu) and np.array_equal(array("ubu"), st.ubu)
+    assert np.array_equal(array("ubc_n"), st.ubc_N)
+    assert np.array_equal(array("A_sys"), p.A.ravel()) and np.array_equal(array("u_max"), p.u_max)
+
+
+def test_sqpmethod_glue_holds_the_whole_nlp_bounds(tmp_path):
+    """--solver sqpmethod: the glue holds the whole NLP's bounds (8) bit for bit (%.17g)."""
+    p = pgbuild.problem("paper_input")
+    built = backends.build(p, "nlp", tmp_path, compile=False, options={"solver": "sqpmethod"})
+    glue = (built.directory / "paper_input_nlp.c").read_text()
+
+    def array(name):
+        m = re.search(rf"static const pg_real {name}\[[^\]]*\] = \{{([^}}]*)\}};", glue)
+        assert m, name
+        return np.array([{"INFINITY": np.inf, "-INFINITY": -np.inf}.get(v.strip()) if "INFINITY" in v else float(v)
+                         for v in m.group(1).split(",")])
+
+    ocp = OCP(p, design_terminal(p))
     assert np.array_equal(array("lbw"), ocp.lbw) and np.array_equal(array("ubw"), ocp.ubw)
     assert np.array_equal(array("lbg"), ocp.lbg) and np.array_equal(array("ubg"), ocp.ubg)
-    assert np.array_equal(array("A_sys"), p.A.ravel()) and np.array_equal(array("u_max"), p.u_max)
 
 
 def test_problem_json(built_input):
@@ -299,7 +319,8 @@ def test_makefile_flags_and_make_main(built_input, tmp_path):
     assert re.search(r"^ARCH_CFLAGS \?= -O2 -fPIC$", mk, re.M), "the host's flags, replaced by a cross target's"
     gen = re.search(r"^GEN_CFLAGS = (.*)$", mk, re.M).group(1).split()
     assert "-Werror" not in gen and set(codegen.GEN_SILENCE) <= set(gen) and "$(ARCH_CFLAGS)" in gen
-    assert re.search(rf"^OWN = {P}\.c {P}_sim\.c$", mk, re.M) and re.search(rf"^GEN = {P}_casadi\.c$", mk, re.M)
+    assert re.search(rf"^OWN = {P}\.c {P}_sim\.c$", mk, re.M)
+    assert re.search(rf"^GEN = {P}_casadi\.c {P}_st_stages\.c$", mk, re.M)
     assert "silences" in mk and "-Wextra" in mk.split("\n")[3], "the per-file silencing must be documented"
     d = built_input.directory
     proc = pgbuild.run(["gcc", *pgbuild.CFLAGS, "-pedantic", "-O2", "-c", d / f"{P}.c", "-o", tmp_path / "glue.o"])

@@ -266,7 +266,7 @@ enum { NXS = 5, NZS = 5 + paper_input_nlp_NU, NCS = 2, NC_N = 23, N_FIRST = 0,
        NROWS = N * NCS + NC_N, /* rows over the horizon: stage k < N at k NCS, stage N last */
        NHP = NZS * (NZS + 1) / 2 /* a stage Hessian's packed lower triangle (pg_qp_opts.h_packed) */ };
 
-/* The QP core's structs fit the sizes its memory block was computed with (pacgen/backends/stage_qp.py);
+/* The QP core's structs fit the sizes its memory block was computed with (pacgen/backends/structured/stage_qp.py);
  * a negative array size stops the build otherwise. */
 typedef char qp_structs_fit[(sizeof(pgqp_stage) <= 136 && sizeof(struct pg_qp_ws) <= 64) ? 1 : -1];
 typedef char stage_work_fits[(paper_input_nlp_st_STAGES_SZ_ARG <= sizeof(((paper_input_nlp_workspace *)0)->arg) / sizeof(void *) &&
@@ -790,8 +790,9 @@ static int run_sqp(paper_input_nlp_workspace *ws, int warm) {
         /* after the first QP: from a zero step and the last QP's multipliers (the next step is smaller) */
         if (q && ws->qp_warm) opts.warm_start = PG_QP_WARM_DUAL;
         st = solve_stage_qp(ws, &opts, &q, &info);
-        ws->budget_left -= info.iter;
-        ws->attempt_left -= info.iter;
+        /* a QP costs at least one unit, so that the budget bounds the QPs (their stage functions) too */
+        ws->budget_left -= info.iter > 0 ? info.iter : 1;
+        ws->attempt_left -= info.iter > 0 ? info.iter : 1;
         ws->info.iterations += 1;
         if (st != PG_QP_SOLVED) return qp_status_detail(st);
         ymax = read_qp(ws, q);
@@ -939,6 +940,13 @@ API int paper_input_nlp_sensing(const pg_real x[paper_input_nlp_NX], const pg_re
 
 API void paper_input_nlp_get_info(const paper_input_nlp_workspace *ws, paper_input_nlp_info *info) {
     if (ws && info) *info = ws->info;
+}
+
+API int paper_input_nlp_get_plan(const paper_input_nlp_workspace *ws, pg_real u_plan[paper_input_nlp_N * paper_input_nlp_NU]) {
+    if (!ws || !u_plan) return paper_input_nlp_NULL_POINTER;
+    if (!ws->has_plan || ws->steps_since != 0) return paper_input_nlp_INVALID_ARGUMENT;
+    pgrt_copy(ws->useq, u_plan, N * NU);
+    return paper_input_nlp_OK;
 }
 
 API const char *paper_input_nlp_status_message(int status) {

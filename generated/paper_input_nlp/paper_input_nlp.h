@@ -11,6 +11,16 @@
  * No function allocates heap memory. All arrays are paper_input_nlp_real (double), matrices row-major.
  * Thread safety: one workspace per thread is enough: every mutable byte, the QP core's memory included, is in the workspace and the library's data is const, so workspaces of one library may be used in several threads at once.
  * Units are those of the problem specification (the library does not rescale).
+ * Sampling time: not given in the spec (dt).
+ * States x:
+ *   x[0]  x[0]
+ *   x[1]  x[1]
+ * Inputs u:
+ *   u[0]  u[0]
+ *   u[1]  u[1]
+ * Environment xe (mu_e, Sigma_e):
+ *   xe[0]  xe[0]
+ *   xe[1]  xe[1]
  */
 #ifndef paper_input_nlp_H
 #define paper_input_nlp_H
@@ -33,6 +43,17 @@ typedef double paper_input_nlp_real;
 #define paper_input_nlp_QP_MEMORY_BYTES 17272   /* the QP core's memory inside the workspace (pg_qp_memsize) */
 /* SQP on the stage functions and the stage QP core (docs/nlp.md): at most 100 SQP iterations per attempt,
  * 50 interior-point iterations per QP; paper_input_nlp_info.iterations counts SQP iterations. */
+/* Worst-case bound of one paper_input_nlp_solve on a Cortex-M4F (double, -Os), in instructions
+ * (docs/qp_core.md, "Worst-case bound"): FIXED + min(budget, MAX_QPS) * PER_QP + min(budget,
+ * MAX_QPS * QP_MAX_ITER) * PER_ITERATION, counted from the stage dimensions, for the budget set by
+ * paper_input_nlp_set_budget; at paper_input_nlp_BUDGET it is paper_input_nlp_WCET_INSTRUCTIONS. MAX_QPS is for the default
+ * QP counts of a step (rti_set_iterations can raise it). */
+#define paper_input_nlp_WCET_FIXED 2992150UL
+#define paper_input_nlp_WCET_PER_QP 9720130UL
+#define paper_input_nlp_WCET_PER_ITERATION 8530550UL
+#define paper_input_nlp_WCET_MAX_QPS 606
+#define paper_input_nlp_WCET_QP_MAX_ITER 50
+#define paper_input_nlp_WCET_INSTRUCTIONS 11438248430UL
 
 /* Status codes returned by paper_input_nlp_solve / paper_input_nlp_estimate (text: paper_input_nlp_status_message).
  * 0 success; > 0 usable result with a warning; < 0 error. On every error paper_input_nlp_solve still writes
@@ -130,7 +151,7 @@ int paper_input_nlp_set_reference(paper_input_nlp_workspace *ws, const paper_inp
  * solve tries (the QPs of every SQP iteration, start and relaxation; one Riccati factorization each); this bounds the solve time. When it runs out, the solve returns the
  * best admissible plan so far (paper_input_nlp_ITERATION_LIMIT) or the fallback (paper_input_nlp_SOLVER_FAILED, detail
  * ITERATION_LIMIT when the first attempt ran out). */
-#define paper_input_nlp_BUDGET 10000
+#define paper_input_nlp_BUDGET 650
 #define paper_input_nlp_BUDGET_MAX 10000000
 
 /* Set the solve budget of ws (1..paper_input_nlp_BUDGET_MAX; paper_input_nlp_init sets paper_input_nlp_BUDGET). Returns paper_input_nlp_OK,
@@ -160,6 +181,12 @@ int paper_input_nlp_sensing(const paper_input_nlp_real x[paper_input_nlp_NX], co
 
 /* Copy the diagnostics of the last paper_input_nlp_solve to info. */
 void paper_input_nlp_get_info(const paper_input_nlp_workspace *ws, paper_input_nlp_info *info);
+
+/* The plan of the last paper_input_nlp_solve, u_0..u_(N-1) (paper_input_nlp_N x paper_input_nlp_NU, row-major; u_0 unclipped), for
+ * checking it on the OCP (8) (`pacgen validate`). Returns paper_input_nlp_OK, paper_input_nlp_NULL_POINTER or
+ * paper_input_nlp_INVALID_ARGUMENT when the last solve made no plan (a fallback, or no solve since init or
+ * set_reference); u_plan is then unchanged. */
+int paper_input_nlp_get_plan(const paper_input_nlp_workspace *ws, paper_input_nlp_real u_plan[paper_input_nlp_N * paper_input_nlp_NU]);
 
 /* A static, human-readable description of a status code (never NULL). */
 const char *paper_input_nlp_status_message(int status);
