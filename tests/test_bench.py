@@ -147,7 +147,7 @@ def test_horizon_sweep_table_and_plot(tmp_path, capsys):
     assert code == 0
     text = capsys.readouterr().out
     assert png.stat().st_size > 0
-    assert "reference     4" in text and "reference     8" in text
+    assert re.search(r"^reference +4 ", text, re.M) and re.search(r"^reference +8 ", text, re.M)
     assert "growth in N" in text and "reference  time N^" in text
 
 
