@@ -10,10 +10,13 @@ The public API is the names of ``__all__``; each checks its keyword arguments.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from pacgen.errors import DesignError, PacgenError, SolverError, SpecError
-from pacgen.problem.spec import Problem, from_dict
-from pacgen.problem.spec import load as _load_spec
 from pacgen.version import __version__
+
+if TYPE_CHECKING:
+    from pacgen.problem.spec import Problem, from_dict
 
 __all__ = ["Problem", "load_problem", "from_dict", "certify", "reference_controller", "build",
            "load_controller", "validate", "SpecError", "DesignError", "SolverError", "PacgenError",
@@ -38,7 +41,9 @@ def load_problem(source) -> Problem:
     SpecError
         The spec is malformed; the message names the field.
     """
-    return _load_spec(source)
+    from pacgen.problem.spec import load
+
+    return load(source)
 
 
 def certify(problem: Problem):
@@ -178,3 +183,13 @@ def validate(problem: Problem, controller, *, steps: int | None = None, seeds: i
     if seeds < 1:
         raise SpecError("seeds", "must be a positive integer")
     return validate_backend(problem, controller, reference_runs(problem, steps, seeds))
+
+
+def __getattr__(name: str):
+    """``Problem`` and ``from_dict`` import the spec module (and numpy) on first use, so that
+    ``import pacgen`` (the command line's ``--help`` and ``--version`` among others) stays light."""
+    if name in ("Problem", "from_dict"):
+        from pacgen.problem import spec
+
+        return getattr(spec, name)
+    raise AttributeError(f"module 'pacgen' has no attribute {name!r}")

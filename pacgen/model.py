@@ -13,7 +13,6 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 import scipy.linalg
-from scipy.stats import norm
 
 from pacgen.errors import SolverError, SpecError
 from pacgen.problem import expr
@@ -161,6 +160,8 @@ class Model:
         """Phi^-1(1 - eps_i) of (9); 0 with ``tightening = "none"`` (no back-off, (8g) on the mean)."""
         if self.problem.options["tightening"] == "none":
             return np.zeros(self.problem.nc)
+        from scipy.stats import norm   # here: scipy.stats is heavy, and a build from the cache never asks
+
         return norm.ppf(1.0 - self.problem.epsilon)
 
     def gamma_expr(self, mu, s):

@@ -55,8 +55,9 @@ def registry_options() -> list:
 def test_every_command_that_picks_a_controller_is_a_controller_command():
     """A command with --backend (it builds or runs a controller) takes the build options too."""
     parsers = subparsers()
-    assert set(cli.CONTROLLER_COMMANDS) <= set(cli.COMMANDS)
-    for name in cli.COMMANDS:
+    assert set(cli.CONTROLLER_COMMANDS) <= set(cli.MODULES) and set(parsers) == {
+        name.replace("-", "_") for name in cli.COMMANDS}
+    for name in parsers:
         flags = {f for a in parsers[name]._actions for f in a.option_strings}
         if "--backend" in flags:
             assert name in cli.CONTROLLER_COMMANDS, name

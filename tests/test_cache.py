@@ -166,3 +166,29 @@ def test_conformance_with_the_cache_gives_the_same_results(tmp_path):
     assert outcome(runs[0]) == outcome(runs[1]) == outcome(plain)
     assert len(cache.entries(tmp_path / "c")) == 1
     assert json.dumps(outcome(plain))   # plain data
+
+
+def test_a_cached_build_prints_the_certificate_the_build_recorded(tmp_path, monkeypatch, capsys):
+    """The design's certificate is kept with the build (problem.json): ``pacgen build`` from the
+    cache prints it without designing again."""
+    import importlib
+
+    certificate = importlib.import_module("pacgen.design.certificate")   # the module, not the function
+
+    args = ["build", "paper_input", "--no-validate", "--cache", str(tmp_path / "cache"), "--out"]
+    assert cli.main(args + [str(tmp_path / "a")]) == 0
+    first = capsys.readouterr().out
+    recorded = json.loads((tmp_path / "a" / "paper_input_nlp" / "problem.json").read_text())["certificate"]
+    assert recorded["conditions"] >= 10 and recorded["failing"] == []
+
+    def no_design(problem):
+        raise AssertionError("a build from the cache must not design again")
+
+    monkeypatch.setattr(certificate, "summary", no_design)
+    monkeypatch.setattr(certificate, "certificate", no_design)
+    assert cli.main(args + [str(tmp_path / "b")]) == 0
+    second = capsys.readouterr().out
+    assert "from the build cache" in second
+    line = [s for s in first.splitlines() if s.startswith("design certificate:")]
+    assert line and line == [s for s in second.splitlines() if s.startswith("design certificate:")]
+    assert f"{recorded['conditions']}/{recorded['conditions']} conditions pass" in line[0]

@@ -154,6 +154,32 @@ def test_version():
     assert proc.returncode == 0 and proc.stdout.strip() == f"pacgen {__version__}", proc
 
 
+HEAVY = ("numpy", "scipy", "casadi", "matplotlib", "cffi")
+
+
+@pytest.mark.parametrize("args", [["--version"], ["--help"], [], ["frobnicate"]])
+def test_the_command_list_and_version_import_no_numerical_library(args):
+    """``pacgen``, ``--help`` and ``--version`` come from pacgen.cli.commands alone: no command's
+    module, so none of numpy, scipy, CasADi (what makes them answer at once)."""
+    code = ("import sys\nfrom pacgen import cli\ntry:\n    cli.main(%r)\nexcept SystemExit:\n    pass\n"
+            "print('LOADED', sorted({m.split('.')[0] for m in sys.modules} & set(%r)))" % (args, HEAVY))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stdout.splitlines()[-1] == "LOADED []", proc.stdout
+
+
+def test_every_command_of_the_list_is_registered_by_its_module_with_its_help():
+    from pacgen.cli import commands
+
+    full = next(a for a in cli.build_parser()._actions if a.dest == "command")
+    assert list(full.choices) == list(commands.COMMANDS)
+    helps = {a.dest: a.help for a in full._choices_actions}
+    assert helps == {name: text for name, (_, text) in commands.COMMANDS.items()}
+    for name in commands.COMMANDS:      # one command's parser alone: the same options as in the full one
+        one = next(a for a in cli.build_parser(name)._actions if a.dest == "command").choices[name]
+        assert [a.option_strings for a in one._actions] == [a.option_strings for a in full.choices[name]._actions]
+
+
 def test_pacgen_alone_lists_every_command_on_one_line():
     proc = pacgen()
     assert proc.returncode == 2 and "Traceback" not in proc.stderr

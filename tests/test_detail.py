@@ -125,9 +125,10 @@ def test_nlp_details(nlp, problem):
 
 
 @pytest.mark.parametrize("option,detail", [({"max_iter": 1}, st.DETAIL_ITERATION_LIMIT),
-                                           ({"min_step_size": 1e3}, st.DETAIL_STEP_TOO_SMALL)])
+                                           ({"solver": "sqpmethod", "min_step_size": 1e3}, st.DETAIL_STEP_TOO_SMALL)])
 def test_nlp_stopped_early(option, detail, problem, tmp_path):
-    """One SQP iteration (max_iter = 1), or a step-size floor above every step: from the cold start
+    """One SQP iteration (max_iter = 1), or a step-size floor above every step (an option of the
+    whole-problem sqpmethod): from the cold start
     the SQP stops before convergence; usable (status 1) or not (-15), the detail says why."""
     built = backends.build(problem, "nlp", tmp_path, compile=True, options=option)
     res = solve(pacgen.load_controller(built.directory), problem.x0, problem)
@@ -139,7 +140,7 @@ def test_nlp_eigen_clip_failure_is_reported(tmp_path):
     """CasADi's eigen-clip convexification on the regression spec (docs/nlp.md): the failed
     eigenvalue iteration is reported as CONVEXIFY_FAILED, not as a silent fallback."""
     p = spec.load(str(LANE_KEEPING))
-    built = backends.build(p, "nlp", tmp_path, options={"convexify": "eigen-clip"})
+    built = backends.build(p, "nlp", tmp_path, options={"solver": "sqpmethod", "convexify": "eigen-clip"})
     res = pacgen.load_controller(built.directory).solve(p.x0, p.mu0, p.Sigma0)
     assert res.status == st.SOLVER_FAILED + st.TERMINAL_OFFSET
     assert res.detail == st.DETAIL_CONVEXIFY_FAILED
@@ -161,17 +162,17 @@ def test_rti_details(rti, problem):
 
 
 def test_rti_budget_and_slacks(problem, tmp_path):
-    """A one-iteration ADMM budget (the QPs stop at their cap: ITERATION_LIMIT, usable or not), and
+    """The OSQP rti: a one-iteration ADMM budget (the QPs stop at their cap: ITERATION_LIMIT, usable or not), and
     softened rows (slack_penalty > 0) at an estimate so uncertain that (9) cannot hold at j = 1
     without its slack (SLACK_USED, status 1)."""
     capped = pacgen.load_controller(backends.build(problem, "rti", tmp_path / "capped", options={
-        "max_iter": 1, "rti_max_iter": 1, "rti_step_budget": 1, "rti_first_attempt_budget": 1}).directory)
+        "qp": "osqp", "max_iter": 1, "rti_max_iter": 1, "rti_step_budget": 1, "rti_first_attempt_budget": 1}).directory)
     res = solve(capped, problem.x0, problem)
     assert res.status in (st.ITERATION_LIMIT, st.SOLVER_FAILED + st.TERMINAL_OFFSET), res
     assert res.detail == st.DETAIL_ITERATION_LIMIT, res
     # the start-up at Sigma_e = 100 I needs more ADMM iterations than a budget of 1000 (it stops after 5
     # of its 30 QPs): a larger one for this build
     soft = pacgen.load_controller(backends.build(problem, "rti", tmp_path / "soft",
-                                                 options={"slack_penalty": 100.0, "budget": 20000}).directory)
+                                                 options={"qp": "osqp", "slack_penalty": 100.0, "budget": 20000}).directory)
     res = solve(soft, [2.9, 0.0], problem, Sigma=100.0 * np.eye(2))
     assert res.status == st.ITERATION_LIMIT and res.detail == st.DETAIL_SLACK_USED, res

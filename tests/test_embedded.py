@@ -25,7 +25,7 @@ pytestmark = pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None or shu
 STEPS = 6
 JSON_KEYS = {"target", "backend", "real", "steps", "max_abs_du_vs_host_double", "statuses", "instructions",
              "flash_bytes", "ram_bytes", "budget_used", "bound"}
-# The controllers on the stage QP core, which state a worst-case bound (pacgen.backends.solve_bound).
+# The controllers on the stage QP core, which state a worst-case bound (pacgen.backends.structured.solve_bound).
 STAGE_BUILDS = {"rti": {"qp": "riccati"}, "nlp": {"solver": "stage"}}
 
 

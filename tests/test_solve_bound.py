@@ -1,4 +1,4 @@
-"""pacgen.backends.solve_bound: the worst-case instructions of one solve, counted from the stage dimensions.
+"""pacgen.backends.structured.solve_bound: the worst-case instructions of one solve, counted from the stage dimensions.
 
 The check of a run against the bound is in tests/test_embedded.py (QEMU); here the counts' properties.
 """

@@ -45,7 +45,7 @@ from pacgen import backends as backends_registry  # ``run``'s argument shadows t
 from pacgen.analysis import deadline
 from pacgen.analysis.simulate import Noise, simulate
 from pacgen.backends import targets
-from pacgen.backends.common import default_prefix
+from pacgen.backends.result import default_prefix
 from pacgen.errors import SolverError, SpecError
 from pacgen.problem.spec import Problem
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from pacgen import backends
 from pacgen.analysis import deadline, html
-from pacgen.backends.common import default_prefix
+from pacgen.backends.result import default_prefix
 from pacgen.controllers import status as st
 from pacgen.errors import DesignError, SpecError
 from pacgen.problem.spec import Problem

@@ -21,7 +21,7 @@ import numpy as np
 
 from pacgen import backends
 from pacgen.analysis import montecarlo
-from pacgen.backends.common import default_prefix
+from pacgen.backends.result import default_prefix
 from pacgen.errors import PacgenError, SpecError
 from pacgen.problem import spec
 

@@ -276,12 +276,7 @@ def build(problem, backend: str, out, prefix: str | None = None, compile: bool =
     """
     from pacgen.backends import precision as prec
     from pacgen.backends import targets
-    from pacgen.backends.common import (
-        BuildResult,
-        check_prefix,
-        compile_dir,
-        default_prefix,
-    )
+    from pacgen.backends.result import BuildResult, check_prefix, default_prefix
 
     spec = get(backend)
     tgt = targets.get(target)
@@ -308,6 +303,8 @@ def build(problem, backend: str, out, prefix: str | None = None, compile: bool =
         if hit is not None:
             return BuildResult(out_dir, prefix, hit["files"], hit["compile_time_s"], hit["library_bytes"],
                                hit["workspace_bytes"], tgt.name, hit["footprint"], cached=True)
+    from pacgen.backends.common import compile_dir
+
     files = spec.generator()(problem, out_dir, prefix, terminal, **kwargs)
     seconds = compile_dir(out_dir, prefix, compile_timeout, targets.make_args(tgt, prefix)) if compile else 0.0
     lib = out_dir / f"lib{prefix}.a"

@@ -24,10 +24,11 @@ from pacgen.backends import precision
 from pacgen.controllers import fallback
 from pacgen.controllers import status as st
 from pacgen.design import Terminal
-from pacgen.errors import SolverError, SpecError
+from pacgen.design.certificate import summary as certificate_summary
+from pacgen.errors import SolverError
 from pacgen.ocp import OCP
 from pacgen.problem.scenario import Noise, sqrt_psd
-from pacgen.problem.spec import NAME_RE, Problem
+from pacgen.problem.spec import Problem
 from pacgen.version import __version__
 
 RUNTIME_DIR = Path(__file__).resolve().parent / "c_runtime"
@@ -132,33 +133,13 @@ def glue_values(problem: Problem, terminal: Terminal, ocp: OCP, prefix: str, fun
                 sensing_sz_iw=max(1, sens.sz_iw()), sensing_sz_w=max(1, sens.sz_w()))
 
 
-@dataclasses.dataclass
-class BuildResult:
-    directory: Path
-    prefix: str
-    files: list
-    compile_time_s: float
-    library_bytes: int
-    workspace_bytes: int
-    target: str = "host"
-    footprint: dict | None = None   # cross targets: pacgen.backends.targets.Footprint as a dict
-    cached: bool = False            # copied from the build cache (compile_time_s: the original build's)
-
-
-def default_prefix(problem: Problem, backend: str) -> str:
-    return f"{problem.name}_{backend}"
-
-
-def check_prefix(prefix: str) -> str:
-    if not NAME_RE.match(prefix):
-        raise SpecError("--name", f"{prefix!r} is not a C identifier prefix: use [a-z][a-z0-9_]*")
-    return prefix
-
-
 def problem_json(problem: Problem, terminal: Terminal, backend: str, variant: str, extra: dict) -> str:
-    """The build's ``problem.json``: the problem, the design, the backend and its variant (the solver
-    stack, ``Backend.variant``) and the backend's own facts (``extra``)."""
+    """The build's ``problem.json``: the problem, the design, the outcome of the design's certificate
+    (Corollary 3: which conditions fail; ``pacgen build`` prints it from here, also from the build
+    cache), the backend and its variant (the solver stack, ``Backend.variant``) and the backend's
+    own facts (``extra``)."""
     data = {"pacgen_version": __version__, "backend": backend, "variant": variant, "problem": problem.to_dict(),
+            "certificate": certificate_summary(problem),
             "design": {k: (v.tolist() if isinstance(v, np.ndarray) else v)
                        for k, v in dataclasses.asdict(terminal).items()}, **extra}
     return json.dumps(data, indent=1, sort_keys=True, default=float) + "\n"

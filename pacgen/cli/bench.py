@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 from pacgen.analysis.bench import LOOPS
+from pacgen.cli.commands import help_of
 from pacgen.cli.common import add_backend, add_backend_options, add_output, add_spec, log, selected_options
 from pacgen.errors import SpecError
 from pacgen.problem import spec
@@ -51,7 +52,7 @@ def cmd_bench(args):
 
 
 def register(sub) -> None:
-    p = sub.add_parser("bench", help="time the controllers on the spec's closed loop (one process, interleaved)")
+    p = sub.add_parser("bench", help=help_of("bench"))
     add_spec(p)
     add_backend(p, "all", with_reference=True, multiple=True)
     add_backend_options(p, several=True)

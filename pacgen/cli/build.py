@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
 from pacgen import backends
 from pacgen.backends import targets
+from pacgen.cli.commands import help_of
 from pacgen.cli.common import (
     add_backend,
     add_backend_options,
@@ -23,9 +25,6 @@ DEFAULT_OUT = "build"   # untracked: the committed generated/ changes only on pu
 
 
 def cmd_build(args) -> int:
-    from pacgen.analysis.validate import reference_runs, validate_backend
-    from pacgen.controllers.cffi_loader import load_controller
-
     problem = spec.load(args.spec)
     names = backends.select(args.backend)
     if args.name and len(names) > 1:
@@ -46,11 +45,14 @@ def cmd_build(args) -> int:
               f"{r.library_bytes / 1024:.0f} KiB, workspace {r.workspace_bytes} B, {how})")
         if r.footprint:
             print(footprint_line(r.prefix, target.name, r.footprint))
-    _print_certificate(problem)
+    _print_certificate(problem, results)
     if target.name != targets.HOST:
         print(f"the {target.name} libraries run on the target only: `pacgen target-test` runs them under QEMU "
               "against the host build")
     elif not args.no_validate:
+        from pacgen.analysis.validate import reference_runs, validate_backend
+        from pacgen.controllers.cffi_loader import load_controller
+
         runs = reference_runs(problem, min(problem.steps, 15), 1)
         failed = []
         for backend, r in zip(names, results):
@@ -79,24 +81,30 @@ def footprint_line(prefix: str, target: str, fp: dict) -> str:
             f"({fp['largest_frame_function']}), soft-double call sites {fp['soft_double_calls']:,}")
 
 
-def _print_certificate(problem) -> None:
-    """One line of the Corollary 3 certificate (`pacgen design` prints it in full)."""
-    from pacgen.design import certificate
-    from pacgen.errors import DesignError
+def _print_certificate(problem, results) -> None:
+    """One line of the Corollary 3 certificate (`pacgen design` prints it in full), as the build
+    recorded it in problem.json (also a build from the cache: the design is cached with it)."""
+    for r in results:
+        try:
+            outcome = json.loads((r.directory / "problem.json").read_text()).get("certificate")
+        except (OSError, ValueError):
+            outcome = None
+        if outcome is not None:
+            break
+    else:
+        from pacgen.design.certificate import summary
 
-    try:
-        _, conditions, _ = certificate(problem)
-    except DesignError as exc:
-        print(f"design certificate: no stabilizing design ({exc})")
+        outcome = summary(problem)
+    if "error" in outcome:
+        print(f"design certificate: no stabilizing design ({outcome['error']})")
         return
-    failed = [c for c in conditions if not c.passed]
-    print(f"design certificate: {len(conditions) - len(failed)}/{len(conditions)} conditions pass"
-          + ("" if not failed else " (failing: " + "; ".join(c.name for c in failed) + ")")
-          + "; details: pacgen design")
+    n, failing = outcome["conditions"], outcome["failing"]
+    print(f"design certificate: {n - len(failing)}/{n} conditions pass"
+          + ("" if not failing else " (failing: " + "; ".join(failing) + ")") + "; details: pacgen design")
 
 
 def register(sub) -> None:
-    p = sub.add_parser("build", help="generate and compile the C controller(s)")
+    p = sub.add_parser("build", help=help_of("build"))
     add_spec(p)
     add_backend(p, "nlp")
     add_output(p, "--out", "dir", default=DEFAULT_OUT, metavar="DIR",

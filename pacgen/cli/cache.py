@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pacgen.cli.commands import help_of
+
 
 def cmd_cache(args) -> int:
     from pacgen.backends import cache
@@ -24,7 +26,7 @@ def cmd_cache(args) -> int:
 def register(sub) -> None:
     from pacgen.backends import cache
 
-    p = sub.add_parser("cache", help="the build cache: what it holds (info) or empty it (clear)")
+    p = sub.add_parser("cache", help=help_of("cache"))
     p.add_argument("action", choices=["info", "clear"], help="info: folder, builds and size; clear: remove every build")
     p.add_argument("--cache", metavar="DIR",
                    help=f"the cache folder (default ${cache.ENV}, else {cache.default_dir_text()})")

@@ -7,7 +7,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from pacgen import backends, family
+from pacgen import backends
 from pacgen.analysis.progress import ProgressBar
 from pacgen.errors import SpecError
 
@@ -28,6 +28,8 @@ def add_backend(parser, default: str, with_reference: bool = False, multiple: bo
 
 def add_scale(parser) -> None:
     """``--scale``: a size class of the random family (``pacgen.family.SCALES``)."""
+    from pacgen import family  # only the commands that draw problems load the family (scipy)
+
     parser.add_argument("--scale", choices=list(family.SCALES), default="full",
                         help="size class of the family (docs/problems.md; default full)")
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 from pacgen import backends
+from pacgen.cli.commands import help_of
 from pacgen.cli.common import (
     add_backend,
     add_backend_options,
@@ -35,7 +36,7 @@ def cmd_conformance(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("conformance", help="every backend against IPOPT on a random family of problems")
+    p = sub.add_parser("conformance", help=help_of("conformance"))
     p.add_argument("--problems", type=int, default=20, help="kept problems of the family (default 20)")
     p.add_argument("--seed", type=int, default=0, help="first seed of the family (default 0)")
     p.add_argument("--steps", type=int, default=40, help="closed-loop steps per problem (default 40)")

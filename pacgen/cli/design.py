@@ -11,13 +11,14 @@ import time
 
 import numpy as np
 
+from pacgen.cli.commands import help_of
 from pacgen.cli.common import add_spec
 from pacgen.errors import DesignError
 from pacgen.problem import spec
 
 
 def register(subparsers):
-    p = subparsers.add_parser("design", help="terminal controller, O_inf, Corollary 3 weights and their certificate")
+    p = subparsers.add_parser("design", help=help_of("design"))
     add_spec(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_design)

@@ -6,6 +6,7 @@ import shutil
 import textwrap
 from pathlib import Path
 
+from pacgen.cli.commands import help_of
 from pacgen.problem import spec
 
 NAME_WIDTH = 14
@@ -41,10 +42,10 @@ def cmd_init(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("examples", help="list the built-in example problems with their descriptions")
+    p = sub.add_parser("examples", help=help_of("examples"))
     p.set_defaults(func=cmd_examples)
 
-    p = sub.add_parser("init", help="write a commented template spec")
+    p = sub.add_parser("init", help=help_of("init"))
     p.add_argument("file")
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
     p.set_defaults(func=cmd_init)

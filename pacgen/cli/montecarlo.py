@@ -8,6 +8,7 @@ import math
 from pacgen import backends
 from pacgen.analysis import deadline, engines, mc_report
 from pacgen.analysis import statistics as mc_stats
+from pacgen.cli.commands import help_of
 from pacgen.cli.common import add_backend, add_backend_options, add_output, add_spec, log, selected_options
 from pacgen.errors import SpecError
 from pacgen.problem import spec
@@ -91,7 +92,7 @@ def check_arguments(args) -> None:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("montecarlo", help="Monte Carlo check of the chance constraints with exact intervals")
+    p = sub.add_parser("montecarlo", help=help_of("montecarlo"))
     add_spec(p)
     add_backend(p, "nlp", with_reference=True)
     p.add_argument("--runs", type=int, default=1000, help="independent closed-loop runs (default 1000)")

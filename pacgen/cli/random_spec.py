@@ -9,14 +9,14 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from pacgen.cli.commands import help_of
 from pacgen.cli.common import add_output, add_scale
 from pacgen.errors import SpecError
 from pacgen.problem.spec import MAX_DIMENSION
 
 
 def register(subparsers):
-    p = subparsers.add_parser("random-spec", help="draw a commented spec from the random problem family "
-                              "(docs/problems.md)")
+    p = subparsers.add_parser("random-spec", help=help_of("random-spec"))
     p.add_argument("--seed", type=int, required=True, help="non-negative seed; the same seed gives the same text")
     add_scale(p)
     add_output(p, "--out", metavar="FILE.toml", help="write the spec here instead of printing it")

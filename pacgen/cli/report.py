@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 from pacgen import backends
+from pacgen.cli.commands import help_of
 from pacgen.cli.common import add_backend_options, add_output, add_spec, log, selected_options
 from pacgen.errors import SpecError
 from pacgen.problem import spec
@@ -36,7 +37,7 @@ def register(sub) -> None:
     from pacgen.analysis.report import QUICK_RUNS, RUNS
     from pacgen.analysis.statistics import MAX_FALLBACK
 
-    p = sub.add_parser("report", help="one HTML page: problem, design, closed loop, validation, timing, Monte Carlo")
+    p = sub.add_parser("report", help=help_of("report"))
     add_spec(p)
     add_output(p, "--out", "dir", default="report", metavar="DIR", help="folder for report.html (default report)")
     p.add_argument("--runs", type=int, help=f"Monte Carlo runs (default {RUNS}; {QUICK_RUNS} with --quick)")

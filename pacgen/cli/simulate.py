@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 
+from pacgen.cli.commands import help_of
 from pacgen.cli.common import add_output, add_spec, progress
 from pacgen.problem import spec
 
@@ -99,7 +100,7 @@ def region_axes(problem, chosen) -> tuple | None:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("simulate", help="run the closed loop with the IPOPT reference controller")
+    p = sub.add_parser("simulate", help=help_of("simulate"))
     add_spec(p)
     p.add_argument("--steps", type=int)
     p.add_argument("--seed", type=int)

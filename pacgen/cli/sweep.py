@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 from pacgen import backends
+from pacgen.cli.commands import help_of
 from pacgen.cli.common import add_backend, add_backend_options, add_output, add_spec, log, selected_options
 
 
@@ -31,7 +32,7 @@ def cmd_sweep(args):
 
 
 def register(sub) -> None:
-    p = sub.add_parser("sweep", help="a grid of specs: Monte Carlo check and/or timing per grid point")
+    p = sub.add_parser("sweep", help=help_of("sweep"))
     add_spec(p)
     p.add_argument("--set", action="append", required=True, metavar="KEY=V1,V2,...",
                    help="a dotted spec key and its values, e.g. cost.S=1,5,20, horizon=5,10, "

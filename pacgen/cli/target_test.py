@@ -6,6 +6,7 @@ import json
 
 from pacgen import backends
 from pacgen.backends import targets
+from pacgen.cli.commands import help_of
 from pacgen.cli.common import add_backend, add_backend_options, add_output, add_spec, log, selected_options
 from pacgen.controllers import status as st
 from pacgen.errors import SpecError
@@ -69,7 +70,7 @@ def cmd_target_test(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("target-test", help="run the closed loop on a microcontroller under QEMU against the host build")
+    p = sub.add_parser("target-test", help=help_of("target-test"))
     add_spec(p)
     add_backend(p, "all")
     with_board = [t.name for t in targets.REGISTRY.values() if t.board]

@@ -8,6 +8,7 @@ import tempfile
 from pathlib import Path
 
 from pacgen import backends
+from pacgen.cli.commands import help_of
 from pacgen.cli.common import add_backend, add_backend_options, add_cache, add_spec, cache_dir, selected_options
 from pacgen.controllers import status as st
 from pacgen.errors import SpecError
@@ -64,7 +65,7 @@ def resolve_text(judged: dict) -> str:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("validate", help="check the C controllers against the IPOPT reference")
+    p = sub.add_parser("validate", help=help_of("validate"))
     add_spec(p)
     add_backend(p, "nlp")
     p.add_argument("--steps", type=int, help="closed-loop steps per seed (default simulation.steps)")

@@ -251,3 +251,15 @@ def reference_risk_lines(risk: list) -> list:
                          "steady state depends on how the controller holds back (the terminal set (8h) is "
                          "dropped or the solver falls back).")
     return lines
+
+
+def summary(problem: Problem) -> dict:
+    """The certificate's outcome as a build records it (problem.json): how many conditions, the
+    names of the failing ones, or the error when no stabilizing design exists. Margins are left out:
+    their last digits depend on the machine's BLAS, and the build's files must not."""
+    try:
+        _, conditions, _ = certificate(problem)
+    except DesignError as exc:
+        return {"error": str(exc)}
+    return {"conditions": len(conditions), "failing": [c.name for c in conditions if not c.passed]}
+
