@@ -1,4 +1,4 @@
-"""The worst-case bound of the stage controllers (pacgen.backends.solve_bound) against target-test.
+"""The worst-case bound of the stage controllers (pacgen.backends.structured.solve_bound) against target-test.
 
     python benchmarks/solve_bound.py [--problems paper_input quadrotor] [--steps 40] [--real float]
                                      [--backends rti:riccati nlp:stage] [--budget B] [--json]

@@ -160,7 +160,7 @@ class Model:
         """Phi^-1(1 - eps_i) of (9); 0 with ``tightening = "none"`` (no back-off, (8g) on the mean)."""
         if self.problem.options["tightening"] == "none":
             return np.zeros(self.problem.nc)
-        from scipy.stats import norm   # here: scipy.stats is heavy, and a build from the cache never asks
+        from scipy.stats import norm  # here: scipy.stats is heavy, and a build from the cache never asks
 
         return norm.ppf(1.0 - self.problem.epsilon)
 
