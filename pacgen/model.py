@@ -290,6 +290,8 @@ def reference_violation(problem: Problem) -> np.ndarray:
     sigma = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", p.h_e, p.Sigma0, p.h_e), 0.0))
     with np.errstate(divide="ignore", invalid="ignore"):
         z = np.where(sigma > 0, slack / np.where(sigma > 0, sigma, 1.0), np.where(slack >= 0, np.inf, -np.inf))
+    from scipy.stats import norm
+
     return norm.sf(z)
 
 

@@ -23,7 +23,7 @@ CORTEX_M4 = targets.get("cortex-m4")
 pytestmark = pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None or shutil.which("qemu-system-arm") is None,
                                 reason="the Cortex-M4 toolchain or QEMU is not installed (.ci/run installs them)")
 STEPS = 6
-JSON_KEYS = {"target", "backend", "real", "steps", "max_abs_du_vs_host_double", "statuses", "instructions",
+JSON_KEYS = {"target", "backend", "variant", "label", "real", "steps", "max_abs_du_vs_host_double", "statuses", "instructions",
              "flash_bytes", "ram_bytes", "budget_used", "bound"}
 # The controllers on the stage QP core, which state a worst-case bound (pacgen.backends.structured.solve_bound).
 STAGE_BUILDS = {"rti": {"qp": "riccati"}, "nlp": {"solver": "stage"}}

@@ -173,7 +173,7 @@ def test_reference_fallback_is_projected_after_a_failed_solve(setup):
 
 
 def test_rti_fallbacks_in_closed_loop_keep_the_first_step_admissible(tmp_path):
-    """Every failed solve of the rti controller in 40 Monte Carlo runs (causal tightening, where the
+    """Every failed solve of the OSQP rti controller in 40 Monte Carlo runs (causal tightening, where the
     first-stage rows are exactly linear in u): wherever some input keeps x_1 admissible (an LP
     says so), the applied input does, i.e. h_s x_{k+1} + gamma(M_k) <= h_b and (12) hold. (The nlp
     backend did not fail in these runs; its fallback inputs equal the reference's in
@@ -186,7 +186,7 @@ def test_rti_fallbacks_in_closed_loop_keep_the_first_step_admissible(tmp_path):
 
     p = spec.load("paper_input")
     p = p.replace(options={**p.options, "tightening": "causal"})
-    ctrl = load_controller(backends.build(p, "rti", tmp_path).directory)
+    ctrl = load_controller(backends.build(p, "rti", tmp_path, options={"qp": "osqp"}).directory)
     loop = mc.CLoop(p, ctrl)
     ref = ReferenceController(p)
     checked = infeasible = 0
@@ -217,21 +217,46 @@ def test_nlp_last_attempt_starts_from_the_projected_input(tmp_path):
     solution; with a budget of 200 the step falls back within it."""
     from pacgen import backends
     from pacgen.analysis.simulate import Noise, simulate
-    from pacgen.backends.nlp import SQP_OPTIONS
+    from pacgen.backends.nlp import BUDGETS
     from pacgen.controllers.cffi_loader import load_controller
 
     p = spec.load("paper_state")
     ref = simulate(p, ReferenceController(p), noise=Noise.draw(p, p.steps, p.seed + 1), steps=2)
     assert list(ref.status) == [st.OK, st.TERMINAL_RELAXED]
-    c = load_controller(backends.build(p, "nlp", tmp_path).directory)
+    c = load_controller(backends.build(p, "nlp", tmp_path, options={"solver": "sqpmethod"}).directory)
     assert c.set_budget(200) == st.OK
     assert c.solve(ref.x[0], ref.mu[0], ref.Sigma[0]).status == st.OK
     r = c.solve(ref.x[1], ref.mu[1], ref.Sigma[1])
     assert r.status == st.SOLVER_FAILED and r.budget_used <= 200, r
     assert np.all(r.u >= p.u_min) and np.all(r.u <= p.u_max)
-    assert c.set_budget(SQP_OPTIONS["budget"]) == st.OK
+    assert c.set_budget(BUDGETS["sqpmethod"]) == st.OK
     c.reset()
     assert c.solve(ref.x[0], ref.mu[0], ref.Sigma[0]).status == st.OK
     r = c.solve(ref.x[1], ref.mu[1], ref.Sigma[1])
-    assert r.status == st.TERMINAL_RELAXED and r.budget_used <= SQP_OPTIONS["budget"]
+    assert r.status == st.TERMINAL_RELAXED and r.budget_used <= BUDGETS["sqpmethod"]
     np.testing.assert_allclose(r.u, ref.u[1], atol=1e-5)
+
+
+def test_stage_sqp_reaches_the_relaxed_solution_within_its_default_budget(tmp_path):
+    """The same step with the default stage SQP: within its default budget it reaches IPOPT's
+    (8h)-relaxed solution; with a budget of one QP iteration it falls back inside U."""
+    from pacgen import backends
+    from pacgen.analysis.simulate import Noise, simulate
+    from pacgen.backends.nlp import BUDGETS
+    from pacgen.controllers.cffi_loader import load_controller
+
+    p = spec.load("paper_state")
+    ref = simulate(p, ReferenceController(p), noise=Noise.draw(p, p.steps, p.seed + 1), steps=2)
+    c = load_controller(backends.build(p, "nlp", tmp_path).directory)
+    assert c.variant == "stage"
+    assert c.solve(ref.x[0], ref.mu[0], ref.Sigma[0]).status == st.OK
+    r = c.solve(ref.x[1], ref.mu[1], ref.Sigma[1])
+    assert r.status == st.TERMINAL_RELAXED and r.budget_used <= BUDGETS["stage"], r
+    np.testing.assert_allclose(r.u, ref.u[1], atol=1e-5)
+    c.reset()
+    assert c.set_budget(1) == st.OK
+    assert c.solve(ref.x[0], ref.mu[0], ref.Sigma[0]).status in (st.ITERATION_LIMIT, st.SOLVER_FAILED,
+                                                                 st.SOLVER_FAILED + st.TERMINAL_OFFSET)
+    r = c.solve(ref.x[1], ref.mu[1], ref.Sigma[1])
+    assert r.status < 0 or r.status == st.ITERATION_LIMIT
+    assert r.budget_used <= 1 and np.all(r.u >= p.u_min) and np.all(r.u <= p.u_max)

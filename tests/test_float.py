@@ -31,7 +31,7 @@ def test_float_controller_agrees_with_ipopt(float_build):
     report = validate.validate_backend(problem, controller, validate.reference_runs(problem, 40, 1))
     assert report.extra["tolerance_du"] == validate.FLOAT_DU_TOLERANCE
     assert report.passed
-    assert report.max_abs_du < 1e-4          # measured 3e-6: float keeps about 7 digits
+    assert report.max_abs_du < 5e-4          # float keeps about 7 digits, the stage QP's float tolerances fewer
     assert report.max_abs_dx_closed_loop < 1e-4
 
 
@@ -40,8 +40,8 @@ def test_float_workspace_is_smaller(float_build, built_input):
     assert built.workspace_bytes < built_input.workspace_bytes   # built_input: the default, double
 
 
-def test_rti_float_agrees_with_ipopt(paper_input, tmp_path):
-    built = backends.build(paper_input, "rti", tmp_path, precision="float")
+def test_osqp_rti_float_agrees_with_ipopt(paper_input, tmp_path):
+    built = backends.build(paper_input, "rti", tmp_path, precision="float", options={"qp": "osqp"})
     assert "#define OSQP_USE_FLOAT" in (built.directory / "osqp" / "osqp_configure.h").read_text()
     controller = pacgen.load_controller(built.directory)
     assert controller.dtype.__name__ == "float32"
