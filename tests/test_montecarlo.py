@@ -463,7 +463,7 @@ def test_cli_montecarlo_compare(capsys, built_input, monkeypatch, tmp_path):
     assert out["agreement"]["agree"] and out["agreement"]["disjoint"] == 0     # the very same runs
     assert out["agreement"]["runs"] == 12 and out["agreement"]["cells"] == 3 * 2
     cli.main(args + ["--compare", str(first)])
-    assert "agreement with nlp (12 runs): agree" in capsys.readouterr().out
+    assert "agreement with nlp (stage) (12 runs): agree" in capsys.readouterr().out
     # a bad file is named, before any run starts, without a traceback
     bad = tmp_path / "bad.json"
     bad.write_text('{"runs": 12}')

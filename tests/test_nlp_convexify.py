@@ -25,6 +25,7 @@ from pacgen.design import terminal
 from pacgen.errors import SpecError
 from pacgen.ocp import OCP
 from pacgen.problem import spec
+from pacgen.stages import CONVEXIFY_MARGIN
 
 LANE_KEEPING = Path(__file__).resolve().parent / "specs" / "lane_keeping.toml"
 
@@ -74,14 +75,14 @@ def test_blockwise_hessian_is_positive_definite_and_exact_where_it_can_be(name, 
         H = np.array(ca.densify(blockwise(w, prm, 1.0, scale * rng.standard_normal(ng))))
         assert np.allclose(H, H.T)
         lo = np.min(np.linalg.eigvalsh(H))
-        assert lo >= codegen.CONVEXIFY_MARGIN * (1 - 1e-3) - 1e-12 * np.max(np.abs(H)), lo
+        assert lo >= CONVEXIFY_MARGIN * (1 - 1e-3) - 1e-12 * np.max(np.abs(H)), lo
     # at IPOPT's solution of the first step, with its multipliers
     ipopt = ca.nlpsol("ipopt", "ipopt", ocp.nlp, {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"})
     sol = ipopt(x0=w, p=prm, lbx=ocp.lbw, ubx=ocp.ubw, lbg=ocp.lbg, ubg=ocp.ubg)
     assert ipopt.stats()["success"]
     He = np.array(ca.densify(exact(sol["x"], prm, 1.0, sol["lam_g"])))
     Hb = np.array(ca.densify(blockwise(sol["x"], prm, 1.0, sol["lam_g"])))
-    if np.min(np.linalg.eigvalsh(He)) > codegen.CONVEXIFY_MARGIN:
+    if np.min(np.linalg.eigvalsh(He)) > CONVEXIFY_MARGIN:
         np.testing.assert_array_equal(Hb, He)
     else:   # some block is not positive definite there: only its diagonal moves
         off = ~np.eye(ocp.nw, dtype=bool)
@@ -123,9 +124,9 @@ def test_blockwise_gn_is_positive_definite_and_exact_where_exact_is():
         H = np.array(ca.densify(hyb(w, prm, 1.0, lam)))
         He = np.array(ca.densify(exact(w, prm, 1.0, lam)))
         assert np.allclose(H, H.T)
-        assert np.min(np.linalg.eigvalsh(H)) >= codegen.CONVEXIFY_MARGIN * (1 - 1e-3) - 1e-12 * np.max(np.abs(H))
+        assert np.min(np.linalg.eigvalsh(H)) >= CONVEXIFY_MARGIN * (1 - 1e-3) - 1e-12 * np.max(np.abs(H))
         same = np.isclose(H, He, rtol=0, atol=1e-12)
-        if np.min(np.linalg.eigvalsh(He)) > codegen.CONVEXIFY_MARGIN:
+        if np.min(np.linalg.eigvalsh(He)) > CONVEXIFY_MARGIN:
             assert same.all()
 
 

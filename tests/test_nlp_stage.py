@@ -84,7 +84,7 @@ def test_first_input_agrees_with_ipopt(tmp_path_factory, name):
     a, b = c.solve(p.x0, p.mu0, p.Sigma0), ReferenceController(p).solve(p.x0, p.mu0, p.Sigma0)
     assert a.status == b.status == st.OK, (a, b)
     assert np.max(np.abs(a.u - b.u)) <= DU, (a.u, b.u)
-    assert 1 <= a.budget_used <= nlp.SQP_OPTIONS["budget"]
+    assert 1 <= a.budget_used <= nlp.BUDGETS["stage"]
 
 
 @pytest.mark.parametrize("name", ["paper_input", "paper_kalman", "paper_state", "family_6"])
@@ -99,7 +99,7 @@ def test_validate_nlp_rule(tmp_path_factory, name):
     c.reset()
     for k in range(5):
         r = c.solve(p.x0 * (1 - 0.1 * k), p.mu0, p.Sigma0)
-        assert r.status in USABLE and 1 <= r.budget_used <= nlp.SQP_OPTIONS["budget"]
+        assert r.status in USABLE and 1 <= r.budget_used <= nlp.BUDGETS["stage"]
 
 
 def test_the_budget_bounds_the_solve(tmp_path_factory, paper_input):
@@ -118,7 +118,7 @@ def test_the_budget_bounds_the_solve(tmp_path_factory, paper_input):
         assert np.all(r.u >= p.u_min - 1e-12) and np.all(r.u <= p.u_max + 1e-12)
     assert c.set_budget(0) == st.INVALID_ARGUMENT
     c.reset()
-    assert c.set_budget(nlp.SQP_OPTIONS["budget"]) == st.OK
+    assert c.set_budget(nlp.BUDGETS["stage"]) == st.OK
     r = c.solve(p.x0, p.mu0, p.Sigma0)
     assert r.status == st.OK and np.max(np.abs(r.u - ref.u)) <= DU
 

@@ -1,4 +1,5 @@
-"""The rti backend: `pacgen build/validate --backend rti`, pacgen.load, and the C API checks
+"""The rti backend on OSQP (`--qp osqp`, the whole-problem QP of the real-time iteration; the
+default, the Riccati QP core, has tests/test_rti_riccati.py): `pacgen build/validate --backend rti`, pacgen.load, and the C API checks
 of the nlp backend run for this backend too (no heap allocation in P_solve, bad inputs under
 AddressSanitizer, two controllers in one program) with the programs of tests/c and -DPG_RTI (their
 checks of the rti-only API P_rti_set_iterations, P_rti_timing).
@@ -40,20 +41,28 @@ class Built(NamedTuple):
     prefix: str
 
 
-def rti_build(tmp_path_factory, name: str) -> Built:
-    """`pacgen build NAME --backend rti` (CLI, no quick validation), once per session."""
-    if name not in _builds:
-        out = tmp_path_factory.mktemp(f"rti_{name}")
-        assert cli.main(["build", name, "--backend", "rti", "--out", str(out), "--no-validate"]) == 0
-        _builds[name] = Built(out / f"{name}_rti", f"{name}_rti")
-    return _builds[name]
+def rti_build(tmp_path_factory, name: str, qp: str | None = None) -> Built:
+    """`pacgen build NAME --backend rti [--qp QP]` (CLI, no quick validation), once per session and QP
+    solver (None: the default one)."""
+    key = (name, qp)
+    if key not in _builds:
+        out = tmp_path_factory.mktemp(f"rti_{name}_{qp or 'default'}")
+        flags = [] if qp is None else ["--qp", qp]
+        assert cli.main(["build", name, "--backend", "rti", *flags, "--out", str(out), "--no-validate"]) == 0
+        _builds[key] = Built(out / f"{name}_rti", f"{name}_rti")
+    return _builds[key]
+
+
+def osqp_build(tmp_path_factory, name: str) -> Built:
+    """The OSQP rti build of ``name`` (this module's subject)."""
+    return rti_build(tmp_path_factory, name, "osqp")
 
 
 # ----------------------------------------------------------------------------- build and validate
 
 @pytest.mark.parametrize("name", EXAMPLES)
 def test_build_and_validate(tmp_path_factory, tmp_path, monkeypatch, capsys, name):
-    d, prefix = rti_build(tmp_path_factory, name)
+    d, prefix = osqp_build(tmp_path_factory, name)
     for f in (f"{prefix}.h", f"{prefix}.c", f"{prefix}_casadi.c", "Makefile", "CMakeLists.txt", "main.c",
               "problem.json", "pacgen_rt.h", f"lib{prefix}.a", f"lib{prefix}.so",
               f"osqp/{prefix}_osqp_workspace.c", "osqp/src/osqp_api.c"):
@@ -64,7 +73,7 @@ def test_build_and_validate(tmp_path_factory, tmp_path, monkeypatch, capsys, nam
     assert f"#define {prefix}_RTI_ITERATIONS 1" in header and "OSQP" in header
     capsys.readouterr()
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))   # validate's own build: inside tmp_path
-    code = cli.main(["validate", name, "--backend", "rti", "--json"])
+    code = cli.main(["validate", name, "--backend", "rti", "--qp", "osqp", "--json"])
     rep = json.loads(capsys.readouterr().out)["backends"][0]
     assert code == 0 and rep["passed"], rep
     assert rep["chance_constraints_satisfied"] and rep["violations"] <= rep["violations_reference"]
@@ -76,7 +85,7 @@ def test_build_and_validate(tmp_path_factory, tmp_path, monkeypatch, capsys, nam
 def test_validate_twenty_iterations_matches_ipopt(tmp_path, monkeypatch, capsys):
     """--rti-iterations 20: the per-step input agrees with IPOPT to 1e-3 (checked by validate)."""
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
-    code = cli.main(["validate", "paper_input", "--backend", "rti", "--rti-iterations", "20", "--json",
+    code = cli.main(["validate", "paper_input", "--backend", "rti", "--qp", "osqp", "--rti-iterations", "20", "--json",
                      "--steps", "15"])
     rep = json.loads(capsys.readouterr().out)["backends"][0]
     assert code == 0 and rep["passed"] and rep["du_checked"] and rep["iterations"] == 20, rep
@@ -85,8 +94,8 @@ def test_validate_twenty_iterations_matches_ipopt(tmp_path, monkeypatch, capsys)
 
 def test_generated_sources_deterministic(tmp_path, paper_input):
     p = paper_input
-    a = backends.build(p, "rti", tmp_path / "a", compile=False, options={"iterations": 3})
-    b = backends.build(p, "rti", tmp_path / "b", compile=False, options={"iterations": 3})
+    a = backends.build(p, "rti", tmp_path / "a", compile=False, options={"qp": "osqp", "iterations": 3})
+    b = backends.build(p, "rti", tmp_path / "b", compile=False, options={"qp": "osqp", "iterations": 3})
     assert a.files == b.files
     for f in a.files:
         assert (a.directory / f).read_bytes() == (b.directory / f).read_bytes(), f
@@ -135,7 +144,7 @@ def test_qp_never_sees_infinity(paper_input):
 
 def test_load_runs_closed_loop(tmp_path_factory, paper_input):
     p = paper_input
-    c = runtime.load_controller(rti_build(tmp_path_factory, "paper_input").directory)
+    c = runtime.load_controller(osqp_build(tmp_path_factory, "paper_input").directory)
     assert c.backend == "rti"
     tr = simulate(p, c, steps=p.steps)
     assert np.all(tr.status >= 0)
@@ -163,7 +172,7 @@ def test_startup_first_input_agrees_with_ipopt(tmp_path_factory, name, request):
     """The start-up (terminal-controller rollout, then QPs until the convergence test) gives IPOPT's
     first input within validate's 1e-3, within its bound of QPs."""
     p = request.getfixturevalue(name)
-    c = runtime.load_controller(rti_build(tmp_path_factory, name).directory)
+    c = runtime.load_controller(osqp_build(tmp_path_factory, name).directory)
     a, b, du = _first_solve_against_ipopt(c, p)
     assert a.status == b.status == st.OK and du <= 1e-3, (a, b)
     assert 1 <= a.iterations <= codegen_rti.DEFAULTS["startup_iterations"]
@@ -180,7 +189,7 @@ def test_startup_on_family_draws_within_its_bound(tmp_path, seed):
     bound = 12
     counts = {}
     for tol in (0.0, 1e-6):
-        built = backends.build(p, "rti", tmp_path / f"t{tol:g}", options={"startup_iterations": bound,
+        built = backends.build(p, "rti", tmp_path / f"t{tol:g}", options={"qp": "osqp", "startup_iterations": bound,
                                                                           "startup_tol": tol})
         a, b, du = _first_solve_against_ipopt(runtime.load_controller(built.directory), p)
         assert a.status == b.status == st.OK and du <= 1e-3, (tol, a, b)
@@ -194,7 +203,7 @@ def test_c_closed_loop_no_heap_allocation(tmp_path_factory, tmp_path, paper_inpu
     """tests/c/alloc_count.c with -DPG_RTI: no heap allocation in P_init and in 40 closed-loop steps
     (fallback cases and P_rti_set_iterations included), no step falls back, x1 reaches r^x and
     P_rti_timing reports the OSQP time of every step."""
-    built = rti_build(tmp_path_factory, "paper_input")
+    built = osqp_build(tmp_path_factory, "paper_input")
     steps = pgbuild.alloc_count(tmp_path, built, paper_input, steps=40, flags=["-DPG_RTI"])
     assert all(int(s[2]) >= 0 for s in steps), steps
     assert abs(float(steps[-1][3]) - paper_input.r_x[0]) < 1e-2     # x1 reaches r^x = 2
@@ -225,7 +234,7 @@ def rti_robust_cases(p) -> list:
 def test_bad_inputs_under_sanitizer(tmp_path_factory, tmp_path, paper_input):
     """tests/c/robust.c with -DPG_RTI under AddressSanitizer + UBSan: guards, u inside U, documented
     statuses, P_estimate, P_sensing, P_set_reference and the rti-only API; the statuses of the cases."""
-    built = rti_build(tmp_path_factory, "paper_input")
+    built = osqp_build(tmp_path_factory, "paper_input")
     rows = pgbuild.robust_sanitized(tmp_path, built, paper_input, rti_robust_cases(paper_input), flags=["-DPG_RTI"])
     # a NULL Sigma_e without a plan: the terminal controller from the given x, as the reference does
     from pacgen.controllers.reference import ReferenceController
@@ -240,7 +249,7 @@ def test_two_backends_and_two_rti_controllers_in_one_program(tmp_path_factory, t
     """tests/c/two_controllers.c with paper_input's nlp controller and the rti controllers of paper_input
     and paper_kalman: each gives what it gives alone, P_init resets it, and the rti start-up converges
     to the nlp solution."""
-    builds = built_input, rti_build(tmp_path_factory, "paper_input"), rti_build(tmp_path_factory, "paper_kalman")
+    builds = built_input, osqp_build(tmp_path_factory, "paper_input"), osqp_build(tmp_path_factory, "paper_kalman")
     problems = paper_input, paper_input, paper_kalman
     rows = pgbuild.controllers_together(tmp_path, builds, problems, [np.zeros(2)] * 3, calls=3)
     assert [int(rows[tag][0][2]) for tag in "ABC"] == [st.OK] * 3, rows
@@ -252,7 +261,7 @@ def test_two_workspaces_in_two_threads(tmp_path_factory, tmp_path, paper_input):
     """tests/c/threads.c under ThreadSanitizer: two workspaces of one rti library in two threads give
     bit-identical inputs, statuses and costs to the same two runs one after the other (OSQP's solver
     state is in the workspace), and no data race is reported."""
-    pgbuild.threads_bit_identical(tmp_path, rti_build(tmp_path_factory, "paper_input"), paper_input)
+    pgbuild.threads_bit_identical(tmp_path, osqp_build(tmp_path_factory, "paper_input"), paper_input)
 
 
 @pytest.mark.parametrize("key, value", [("rti_step_budget", 300), ("rti_first_attempt_budget", 50),
@@ -261,8 +270,8 @@ def test_two_workspaces_in_two_threads(tmp_path_factory, tmp_path, paper_input):
 def test_every_budget_option_changes_the_generated_sources(tmp_path, paper_input, key, value):
     """An option that did not reach the generated C would be a silent no-op."""
     p = paper_input
-    base = backends.build(p, "rti", tmp_path / "base", compile=False)
-    changed = backends.build(p, "rti", tmp_path / "changed", compile=False, options={key: value})
+    base = backends.build(p, "rti", tmp_path / "base", compile=False, options={"qp": "osqp"})
+    changed = backends.build(p, "rti", tmp_path / "changed", compile=False, options={"qp": "osqp", key: value})
     differ = [f for f in base.files if (base.directory / f).read_bytes() != (changed.directory / f).read_bytes()]
     assert "paper_input_rti.c" in differ or "osqp/paper_input_rti_osqp_workspace.c" in differ, (key, differ)
     info = json.loads((changed.directory / "problem.json").read_text())["rti"]
@@ -271,11 +280,11 @@ def test_every_budget_option_changes_the_generated_sources(tmp_path, paper_input
 
 def test_budgets_are_checked(tmp_path, paper_input):
     p = paper_input
-    glue = (backends.build(p, "rti", tmp_path / "d", compile=False).directory / "paper_input_rti.c").read_text()
+    glue = (backends.build(p, "rti", tmp_path / "d", compile=False, options={"qp": "osqp"}).directory / "paper_input_rti.c").read_text()
     assert f"#define STEP_ADMM_BUDGET {codegen_rti.DEFAULTS['rti_step_budget']}\n" in glue
     assert f"#define FIRST_ATTEMPT_BUDGET {codegen_rti.DEFAULTS['rti_first_attempt_budget']}\n" in glue
     with pytest.raises(SpecError, match="rti_first_attempt_budget <= rti_step_budget"):
         backends.build(p, "rti", tmp_path / "e", compile=False,
-                       options={"rti_step_budget": 50, "rti_first_attempt_budget": 60})
+                       options={"qp": "osqp", "rti_step_budget": 50, "rti_first_attempt_budget": 60})
     with pytest.raises(SpecError, match="unknown rti option"):
         codegen_rti.RtiOptions.make(rti_budget=10)
