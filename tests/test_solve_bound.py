@@ -68,7 +68,8 @@ def test_report_flags_a_solve_over_the_bound():
     bound = {"instructions": 1000, "fixed": 100, "per_qp": 10, "per_iteration": 20, "qps": 5, "iterations": 40,
              "budget": 40}
     r = target_test.TargetReport("cortex-m4", "rti", "float", 3, 1e-4, [0, 0, 0], [0, 0, 0],
-                                 {"startup": 900, "median": 100, "max": 120}, 1, 1, 1, 0, 1e-3, bound, [3, 1, 1])
+                                 {"startup": 900, "median": 100, "max": 120}, 1, 1, 1, 0, 1e-3, bound=bound,
+                                 budget_used=[3, 1, 1])
     assert r.within_bound and r.as_json()["bound"]["within"] and r.as_json()["bound"]["over_median"] == 10
     over = dataclasses.replace(r, instructions={"startup": 1001, "median": 100, "max": 120})
     assert not over.within_bound and not over.as_json()["bound"]["within"]

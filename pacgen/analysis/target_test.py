@@ -12,7 +12,7 @@ instruction follow from a calibration loop of known length in the same run, so t
 not depend on the board clock QEMU models. Step 0 is the start-up (the first solve after init);
 ``median`` and ``max`` are over the steady steps 1..K-1.
 
-Worst-case bound: a build that states one (problem.json's ``solve_bound``, pacgen.backends.solve_bound;
+Worst-case bound: a build that states one (problem.json's ``solve_bound``, pacgen.backends.structured.solve_bound;
 the controllers on the stage QP core) is checked against it: no solve, the start-up included, may
 take more instructions (``within_bound``; ``pacgen target-test`` exits 1 otherwise). Builds without
 one (the whole-problem sqpmethod and OSQP variants) report ``bound: null``.
