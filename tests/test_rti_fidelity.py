@@ -1,5 +1,5 @@
-"""The rti closed loop follows the IPOPT reference where one QP per step does not: the further QPs of
-a step (`rti_max_qps`, `--rti-max-qps`, docs/rti.md "Fidelity").
+"""The OSQP rti closed loop (`--qp osqp`) follows the IPOPT reference where one QP per step does not:
+the further QPs of a step (`rti_max_qps`, `--rti-max-qps`, docs/rti.md "Fidelity").
 
 On family draws where the terminal set (8h) becomes active or is dropped, the plan of one QP is far
 from the fixed point of the iteration (the relative step of that QP is large) and the closed loop
@@ -47,11 +47,12 @@ def _run(problem, runs, directory, options):
 
 @pytest.fixture(scope="module", params=DRAWS)
 def outcome(request, tmp_path_factory):
-    """Per draw: (report, replayed results) of the default build and of rti_max_qps = 1."""
+    """Per draw: (report, replayed results) of the OSQP build and of it with rti_max_qps = 1."""
     problem = family.load(request.param)
     runs = validate.reference_runs(problem, STEPS, 1)
     d = tmp_path_factory.mktemp(f"fidelity_{request.param}")
-    return {"on": _run(problem, runs, d / "on", None), "off": _run(problem, runs, d / "off", {"rti_max_qps": 1})}
+    return {"on": _run(problem, runs, d / "on", {"qp": "osqp"}),
+            "off": _run(problem, runs, d / "off", {"qp": "osqp", "rti_max_qps": 1})}
 
 
 def test_further_qps_follow_the_reference(outcome):
@@ -66,7 +67,7 @@ def test_further_qps_follow_the_reference(outcome):
 
 
 def test_further_qps_stay_inside_the_step_budget(outcome):
-    opts = codegen_rti.RtiOptions.make()
+    opts = codegen_rti.RtiOptions.make(qp="osqp")
     iterations, max_qps = int(opts["iterations"]), int(opts["rti_max_qps"])
     for _, steps in outcome.values():
         assert {r.status for r in steps} <= ALLOWED
