@@ -9,7 +9,7 @@ variant has one log, ``benchmarks/results/campaign_<scale>_<variant>.jsonl``: a 
 ``pacgen conformance`` with ``--resume`` on it up to the round's count (the mid family to a third
 of it), so the committed log is where the next session starts. The variant ``legacy`` is the
 whole-problem stack (``--solver sqpmethod``, ``--qp osqp``), whose builds take minutes at mid size:
-it runs a fifth of each round's count after the defaults' share. ``--summary`` prints each log's table.
+it runs a fifth of each round's count after the defaults' share. ``--summary`` prints each log's table, ``--markdown`` one table of them all (docs/conformance.md).
 """
 
 from __future__ import annotations
@@ -32,6 +32,31 @@ def log_path(scale: str, variant: str) -> Path:
     return RESULTS / f"campaign_{scale}_{variant}.jsonl"
 
 
+def markdown(families, variants) -> str:
+    """docs/conformance.md's table: per family, variant and backend, the problems, the fallbacks where
+    IPOPT solved, the agreement within the backend's tolerance, validate's pass rate and the failed
+    problems' seeds."""
+    rows = ["| family | controller | problems (discarded) | fallbacks where IPOPT solved | agree within tol | "
+            "p99 abs du | validate passes | failed seeds |", "|---|---|---:|---:|---:|---:|---:|---|"]
+    for scale in families:
+        for variant in variants:
+            log = log_path(scale, variant)
+            if not log.is_file():
+                continue
+            kept, discarded = conformance.read_log(log)
+            names = sorted({b.backend for o in kept for b in o.backends})
+            for b in conformance.summary(kept, discarded, 0, STEPS, names, scale, None, None,
+                                         VARIANTS[variant])["backends"]:
+                n = len(kept)
+                rows.append(f"| {scale} | {b['label']} | {n} ({len(discarded)}) | "
+                            f"{b['fallback_where_reference_solved']} of {b['steps_reference_solved']} | "
+                            f"{100 * b['agree_fraction']:.2f} % (tol {b['tolerance_du']:g}) | "
+                            f"{b['max_abs_du_p99']:.2g} | {b['problems_passed']}/{n} "
+                            f"({100 * b['problems_passed'] / max(n, 1):.1f} %) | "
+                            f"{', '.join(str(f['seed']) for f in b['problems_failed']) or '-'} |")
+    return "\n".join(rows)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, nargs="+", default=[10, 25, 50, 100, 200, 300],
@@ -39,7 +64,12 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=["default"])
     ap.add_argument("--families", nargs="+", choices=list(FAMILIES), default=list(FAMILIES))
     ap.add_argument("--summary", action="store_true", help="only print the table of every log")
+    ap.add_argument("--markdown", action="store_true",
+                    help="only print one markdown table of every log: a row per family and variant")
     args = ap.parse_args(argv)
+    if args.markdown:
+        print(markdown(args.families, args.variants))
+        return 0
     if args.summary:
         for variant in args.variants:
             for scale in args.families:

@@ -173,7 +173,7 @@ def test_float(tmp_path_factory, paper_kalman):
 def test_every_option_changes_the_generated_sources(tmp_path, paper_input, key, value):
     """Each option the stage solver reads changes what is generated (solver against sqpmethod, the
     others against the stage solver's defaults)."""
-    base = {} if key == "solver" else {"solver": "stage"}
+    base = {"solver": "sqpmethod"} if key == "solver" else {}
 
     def sources(opts, tag):
         b = backends.build(paper_input, "nlp", tmp_path / tag, prefix="pi", compile=False, options=opts or None)

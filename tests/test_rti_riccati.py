@@ -186,7 +186,7 @@ def test_the_qp_option_is_checked(tmp_path, capsys, paper_input):
         codegen_rti.RtiOptions.make(qp="qpoases")
     with pytest.raises(SpecError, match="--qp"):
         codegen_rti.RtiOptions.make(qp="riccati", slack_penalty=10.0)
-    assert codegen_rti.RtiOptions.make()["qp"] == "osqp"
+    assert codegen_rti.RtiOptions.make()["qp"] == codegen_rti.QP_SOLVERS[0] == "riccati"   # the default
     code = cli.main(["build", "paper_input", "--backend", "rti", "--qp", "qpoases", "--out", str(tmp_path),
                      "--no-validate"])
     err = capsys.readouterr().err
