@@ -27,10 +27,10 @@ from pacgen.errors import SpecError
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not on PATH")
 
 STEPS = 40
-# Family draws whose rti closed loop ends more than validate's 1e-3 from the reference's with one QP per
-# step: the reference keeps (8h) active at steps where the rti QP with (8h) stops at its ADMM budget and
-# the step drops (8h) (10007 near the end of the loop, 10030 at several steps).
-DRAWS = (10007, 10030)
+# Family draws whose OSQP rti closed loop, with validate's step-by-step noise, ends more than validate's
+# 1e-3 from the reference's with one QP per step and within it with the further QPs (draws 10000-10044
+# searched: these two are the ones where the further QPs decide it).
+DRAWS = (10008, 10042)
 ALLOWED = {st.OK, st.ITERATION_LIMIT, st.TERMINAL_RELAXED}
 
 

@@ -38,7 +38,12 @@ def test_nlp_backend_relaxes_like_the_reference(scenario, tmp_path):
     own = simulate(problem, ctrl, steps=40, noise=noise)
     assert np.array_equal(own.status, ref.status)
     assert [r.detail for r in own.plans] == [r.detail for r in ref.plans]
-    assert np.max(np.abs(own.u - ref.u)) < 1e-5
+    # its own loop: each step's solver tolerance feeds back into the next state
+    assert np.max(np.abs(own.u - ref.u)) < 1e-3
+    ctrl.reset()   # fed the reference's states, every step agrees to validate's tolerance
+    replay = [ctrl.solve(ref.x[k], ref.mu[k], ref.Sigma[k]) for k in range(ref.u.shape[0])]
+    assert [r.status for r in replay] == list(ref.status)
+    assert max(float(np.max(np.abs(r.u - ref.u[k]))) for k, r in enumerate(replay)) <= 1e-5
     assert ctrl.status_message(st.TERMINAL_RELAXED) == st.message(st.TERMINAL_RELAXED)
 
 
