@@ -148,7 +148,7 @@ def test_horizon_sweep_table_and_plot(tmp_path, capsys):
     text = capsys.readouterr().out
     assert png.stat().st_size > 0
     assert re.search(r"^reference +4 ", text, re.M) and re.search(r"^reference +8 ", text, re.M)
-    assert "growth in N" in text and "reference  time N^" in text
+    assert "growth in N" in text and re.search(r"^ +reference +time N\^", text, re.M)
 
 
 def test_bad_core_is_a_clear_error(capsys):

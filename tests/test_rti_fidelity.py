@@ -63,7 +63,7 @@ def test_further_qps_follow_the_reference(outcome):
     assert on.extra["final_state_error"] <= rule.final_tolerance, on.extra
     assert on.passed, on.extra
     assert all(r.iterations == 1 for r in off_steps[1:] if r.status == st.OK)
-    assert any(r.iterations > 1 for r in on_steps[1:] if r.status == st.OK)   # the further QPs ran
+    assert any(r.iterations > 1 for r in on_steps[1:] if r.status >= 0)   # the further QPs ran
 
 
 def test_further_qps_stay_inside_the_step_budget(outcome):

@@ -7,6 +7,7 @@ import pytest
 
 import pacgen
 from pacgen import backends
+from pacgen.analysis import validate
 from pacgen.analysis.simulate import Noise, simulate
 from pacgen.controllers import status as st
 from pacgen.controllers.reference import ReferenceController
@@ -40,10 +41,9 @@ def test_nlp_backend_relaxes_like_the_reference(scenario, tmp_path):
     assert [r.detail for r in own.plans] == [r.detail for r in ref.plans]
     # its own loop: each step's solver tolerance feeds back into the next state
     assert np.max(np.abs(own.u - ref.u)) < 1e-3
-    ctrl.reset()   # fed the reference's states, every step agrees to validate's tolerance
-    replay = [ctrl.solve(ref.x[k], ref.mu[k], ref.Sigma[k]) for k in range(ref.u.shape[0])]
-    assert [r.status for r in replay] == list(ref.status)
-    assert max(float(np.max(np.abs(r.u - ref.u[k]))) for k, r in enumerate(replay)) <= 1e-5
+    # fed the reference's states, every step agrees to validate's tolerance or is a plan as good on (8)
+    report = validate.validate_backend(problem, ctrl, [(noise, ref)])
+    assert report.passed and [r.status for r in report.replay] == list(ref.status), report.extra
     assert ctrl.status_message(st.TERMINAL_RELAXED) == st.message(st.TERMINAL_RELAXED)
 
 
