@@ -169,8 +169,8 @@ def test_conformance_with_the_cache_gives_the_same_results(tmp_path):
 
 
 def test_a_cached_build_prints_the_certificate_the_build_recorded(tmp_path, monkeypatch, capsys):
-    """The design's certificate is kept with the build (problem.json): ``pacgen build`` from the
-    cache prints it without designing again."""
+    """The design's certificate is kept with the build in the cache (``cache.annotate``): ``pacgen
+    build`` from the cache prints it without designing again."""
     import importlib
 
     certificate = importlib.import_module("pacgen.design.certificate")   # the module, not the function
@@ -178,7 +178,9 @@ def test_a_cached_build_prints_the_certificate_the_build_recorded(tmp_path, monk
     args = ["build", "paper_input", "--no-validate", "--cache", str(tmp_path / "cache"), "--out"]
     assert cli.main(args + [str(tmp_path / "a")]) == 0
     first = capsys.readouterr().out
-    recorded = json.loads((tmp_path / "a" / "paper_input_nlp" / "problem.json").read_text())["certificate"]
+    (entry,) = [path for _, _, path in cache.entries(tmp_path / "cache")]
+    recorded = json.loads((entry / cache.RESULT).read_text())["certificate"]
+    assert "certificate" not in json.loads((tmp_path / "a" / "paper_input_nlp" / "problem.json").read_text())
     assert recorded["conditions"] >= 10 and recorded["failing"] == []
 
     def no_design(problem):

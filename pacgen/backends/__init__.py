@@ -302,7 +302,8 @@ def build(problem, backend: str, out, prefix: str | None = None, compile: bool =
         hit = build_cache.fetch(folder, digest, out_dir)
         if hit is not None:
             return BuildResult(out_dir, prefix, hit["files"], hit["compile_time_s"], hit["library_bytes"],
-                               hit["workspace_bytes"], tgt.name, hit["footprint"], cached=True)
+                               hit["workspace_bytes"], tgt.name, hit["footprint"], cached=True, cache_key=digest,
+                               certificate=hit.get("certificate"))
     from pacgen.backends.common import compile_dir
 
     files = spec.generator()(problem, out_dir, prefix, terminal, **kwargs)
@@ -324,5 +325,7 @@ def build(problem, backend: str, out, prefix: str | None = None, compile: bool =
                          tgt.name, footprint)
     if cache is not None and compile:
         build_cache.store(folder, digest, out_dir, {k: v for k, v in dataclasses.asdict(result).items()
-                                                    if k not in ("directory", "prefix", "target", "cached")})
+                                                    if k not in ("directory", "prefix", "target", "cached",
+                                                                 "cache_key", "certificate")})
+        result.cache_key = digest
     return result

@@ -151,6 +151,20 @@ def store(folder: Path, digest: str, out_dir: Path, fields: dict, limit: int = L
         return
 
 
+def annotate(folder, digest: str, fields: dict) -> None:
+    """Add ``fields`` to the stored BuildResult of the entry ``digest`` (written aside, renamed into
+    place): what a caller derives once from a build and wants back with it, as ``pacgen build`` the
+    design certificate. A missing entry or a cache that cannot be written is skipped."""
+    path = Path(folder) / digest / RESULT
+    try:
+        stored = json.loads(path.read_text())
+        tmp = path.with_name(f".{RESULT}.{os.getpid()}")
+        tmp.write_text(json.dumps({**stored, **fields}, sort_keys=True))
+        os.replace(tmp, path)
+    except (OSError, ValueError):
+        return
+
+
 def _size(path: Path) -> int:
     return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
 

@@ -24,7 +24,6 @@ from pacgen.backends import precision
 from pacgen.controllers import fallback
 from pacgen.controllers import status as st
 from pacgen.design import Terminal
-from pacgen.design.certificate import summary as certificate_summary
 from pacgen.errors import SolverError
 from pacgen.ocp import OCP
 from pacgen.problem.scenario import Noise, sqrt_psd
@@ -134,12 +133,9 @@ def glue_values(problem: Problem, terminal: Terminal, ocp: OCP, prefix: str, fun
 
 
 def problem_json(problem: Problem, terminal: Terminal, backend: str, variant: str, extra: dict) -> str:
-    """The build's ``problem.json``: the problem, the design, the outcome of the design's certificate
-    (Corollary 3: which conditions fail; ``pacgen build`` prints it from here, also from the build
-    cache), the backend and its variant (the solver stack, ``Backend.variant``) and the backend's
-    own facts (``extra``)."""
+    """The build's ``problem.json``: the problem, the design, the backend and its variant (the solver
+    stack, ``Backend.variant``) and the backend's own facts (``extra``)."""
     data = {"pacgen_version": __version__, "backend": backend, "variant": variant, "problem": problem.to_dict(),
-            "certificate": certificate_summary(problem),
             "design": {k: (v.tolist() if isinstance(v, np.ndarray) else v)
                        for k, v in dataclasses.asdict(terminal).items()}, **extra}
     return json.dumps(data, indent=1, sort_keys=True, default=float) + "\n"

@@ -21,6 +21,8 @@ class BuildResult:
     target: str = "host"
     footprint: dict | None = None   # cross targets: pacgen.backends.targets.Footprint as a dict
     cached: bool = False            # copied from the build cache (compile_time_s: the original build's)
+    cache_key: str | None = None    # its entry in the build cache (None: no cache)
+    certificate: dict | None = None  # the design certificate's outcome kept with the entry (cache.annotate)
 
 
 def default_prefix(problem: Problem, backend: str) -> str:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -33,19 +32,19 @@ def cmd_build(args) -> int:
     target = targets.get(args.target)
     out = Path(args.out)
     options = selected_options(names, args)   # checked before any work
-    results = []
+    results, cache = [], cache_dir(args)
     for backend in names:
         print(f"building {backend} backend of {problem.name} for {target.name} ...", file=sys.stderr, flush=True)
         results.append(backends.build(problem, backend, out, args.name, precision=precision,
                                       options=options[backend], target=target.name,
-                                      cache=cache_dir(args)))
+                                      cache=cache))
     for r in results:
         how = "from the build cache" if r.cached else f"compiled in {r.compile_time_s:.1f} s"
         print(f"{r.prefix}: {r.directory}/  ({len(r.files)} source files, lib{r.prefix}.a "
               f"{r.library_bytes / 1024:.0f} KiB, workspace {r.workspace_bytes} B, {how})")
         if r.footprint:
             print(footprint_line(r.prefix, target.name, r.footprint))
-    _print_certificate(problem, results)
+    _print_certificate(problem, results, cache)
     if target.name != targets.HOST:
         print(f"the {target.name} libraries run on the target only: `pacgen target-test` runs them under QEMU "
               "against the host build")
@@ -81,20 +80,21 @@ def footprint_line(prefix: str, target: str, fp: dict) -> str:
             f"({fp['largest_frame_function']}), soft-double call sites {fp['soft_double_calls']:,}")
 
 
-def _print_certificate(problem, results) -> None:
-    """One line of the Corollary 3 certificate (`pacgen design` prints it in full), as the build
-    recorded it in problem.json (also a build from the cache: the design is cached with it)."""
-    for r in results:
-        try:
-            outcome = json.loads((r.directory / "problem.json").read_text()).get("certificate")
-        except (OSError, ValueError):
-            outcome = None
-        if outcome is not None:
-            break
-    else:
+def _print_certificate(problem, results, cache) -> None:
+    """One line of the Corollary 3 certificate (`pacgen build` prints it; `pacgen design` in full).
+    Computed once per spec and kept with the build in the cache (``cache.annotate``), so that a build
+    from the cache neither designs nor checks again."""
+    outcome = next((r.certificate for r in results if r.certificate is not None), None)
+    if outcome is None:
         from pacgen.design.certificate import summary
 
         outcome = summary(problem)
+        if cache is not None:
+            from pacgen.backends import cache as build_cache
+
+            for r in results:
+                if r.cache_key is not None:
+                    build_cache.annotate(cache, r.cache_key, {"certificate": outcome})
     if "error" in outcome:
         print(f"design certificate: no stabilizing design ({outcome['error']})")
         return

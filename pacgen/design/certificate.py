@@ -254,9 +254,8 @@ def reference_risk_lines(risk: list) -> list:
 
 
 def summary(problem: Problem) -> dict:
-    """The certificate's outcome as a build records it (problem.json): how many conditions, the
-    names of the failing ones, or the error when no stabilizing design exists. Margins are left out:
-    their last digits depend on the machine's BLAS, and the build's files must not."""
+    """The certificate's outcome as ``pacgen build`` keeps it with a cached build: how many
+    conditions, the names of the failing ones, or the error when no stabilizing design exists."""
     try:
         _, conditions, _ = certificate(problem)
     except DesignError as exc:
