@@ -9,8 +9,10 @@ import numpy as np
 import pgbuild
 import pytest
 
+import pacgen
 from pacgen import backends, cli
 from pacgen.analysis import conformance
+from pacgen.backends.cache import controller_digest
 from pacgen.controllers.result import SolveResult
 from pacgen.errors import SpecError
 
@@ -141,7 +143,8 @@ def test_log_keeps_every_outcome_as_it_arrives(tmp_path):
     header, *rows = [json.loads(line) for line in log.read_text().splitlines()]
     assert header["campaign"] == {"first_seed": 0, "steps": 2, "scale": "small", "backends": ["rti"],
                                   "build_timeout_s": None, "variants": {"rti": backends.label("rti")},
-                                  "options": {"rti": {}}}
+                                  "options": {"rti": {}}, "pacgen": pacgen.__version__,
+                                  "solvers": controller_digest()}
     assert [r["seed"] for r in rows if r["discarded"] is None] == result["seeds"]
     assert rows[-1]["backends"][0]["backend"] == "rti"
 
@@ -248,6 +251,23 @@ def test_resume_refuses_a_log_of_another_campaign(tmp_path, monkeypatch, change,
     with pytest.raises(SpecError, match=word) as err:
         conformance.run(2, **dict(args, **change), resume=True)
     assert err.value.field == "--resume"
+
+
+def test_resume_refuses_a_log_of_other_solver_code(tmp_path, monkeypatch):
+    """A log records pacgen's version and the digest of its controller code; a resumed campaign whose
+    solvers changed since refuses it (its figures would mix two versions), and the log is untouched."""
+    monkeypatch.setattr(conformance, "check_problem", _fake_problem([]))
+    log = tmp_path / "c.jsonl"
+    args = dict(seed=0, steps=3, names=("nlp",), scale="small", log=log)
+    conformance.run(2, **args)
+    written = conformance.log_settings(log)
+    assert written["solvers"] == controller_digest() and written["pacgen"] == pacgen.__version__
+    conformance.run(2, **args, resume=True)                   # the same code: resumable
+    before = log.read_text()
+    monkeypatch.setattr(conformance, "controller_digest", lambda: "0" * 64)
+    with pytest.raises(SpecError, match="other solver code") as err:
+        conformance.run(2, **args, resume=True)
+    assert err.value.field == "--resume" and log.read_text() == before
 
 
 def test_an_existing_log_needs_resume(tmp_path, monkeypatch, capsys):

@@ -88,3 +88,17 @@ def test_docs_spec_lists_exactly_the_keys_the_parser_accepts():
     documented = re.findall(r"^\| `([\w.]+)` \|", section, re.M)
     assert len(documented) == len(set(documented)), "a key is listed twice"
     assert set(documented) == schema_keys(), (set(documented) ^ schema_keys())
+
+
+BENCH_ROW = re.compile(r"^\| `([^`]+)` \| ([^|]+) \| (docs/[\w]+\.md) \| `[^`]+", re.M)
+
+
+def test_every_benchmark_script_is_in_the_toolbox_index_and_on_its_page():
+    """benchmarks/README.md has one row per script (what it measures, the page of its figures, the
+    command), and the page it names for a script names that script: no orphan study, no stale row."""
+    bench = ROOT / "benchmarks"
+    rows = {name: page for name, _, page in BENCH_ROW.findall((bench / "README.md").read_text())}
+    scripts = {p.name for p in bench.iterdir() if p.is_file() and p.suffix in (".py", ".sh")}
+    assert scripts and set(rows) == scripts
+    for name, page in rows.items():
+        assert f"benchmarks/{name}" in (ROOT / page).read_text(), (name, page)

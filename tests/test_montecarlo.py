@@ -13,9 +13,12 @@ from scipy.stats import beta, binomtest
 
 from pacgen import cli
 from pacgen.analysis import montecarlo as mc
+from pacgen.analysis import resume as resume_file
 from pacgen.analysis import statistics as mc_stats
 from pacgen.analysis.simulate import simulate
+from pacgen.backends.cache import controller_digest
 from pacgen.controllers.result import SolveResult
+from pacgen.errors import SpecError
 from pacgen.problem import spec
 
 
@@ -615,6 +618,20 @@ def test_an_interrupted_campaign_resumed_equals_an_uninterrupted_one(paper_input
 def test_a_campaign_without_resume_file_still_raises_keyboard_interrupt(paper_input):
     with pytest.raises(KeyboardInterrupt):
         mc.run(paper_input, "fixed", runs=8, steps=2, jobs=1, seed=3, factory=fixed_input, on_chunk=lambda *a: True)
+
+
+def test_resume_refuses_a_file_of_other_solver_code(paper_input, tmp_path, monkeypatch):
+    """The resume file records the digest of pacgen's controller code; after a change of the solvers
+    the file is refused (naming it), not merged with runs of the new code."""
+    path = tmp_path / "mc.npz"
+    kw = dict(runs=8, steps=2, jobs=1, seed=3, factory=fixed_input)
+    mc.run(paper_input, "fixed", resume=path, **kw)
+    assert resume_file.read(path).settings["solvers"] == controller_digest()
+    before = path.read_bytes()
+    monkeypatch.setattr(resume_file, "controller_digest", lambda: "f" * 64)
+    with pytest.raises(SpecError, match="other solver code") as err:
+        mc.run(paper_input, "fixed", resume=path, **kw)
+    assert err.value.field == "--resume" and path.read_bytes() == before
 
 
 def test_cli_resume_with_another_setting_exits_2_naming_it(capsys, built_input, monkeypatch, tmp_path):

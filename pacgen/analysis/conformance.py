@@ -31,8 +31,11 @@ import numpy as np
 from pacgen import backends, family
 from pacgen.analysis import candidates, engines
 from pacgen.analysis.progress import ProgressBar
+from pacgen.analysis.resume import other_code
+from pacgen.backends.cache import controller_digest
 from pacgen.controllers import status as st
 from pacgen.errors import PacgenError, SpecError
+from pacgen.version import __version__
 
 WORST = 10   # failure records kept per backend
 
@@ -232,6 +235,8 @@ def _open_log(log: Path, settings: dict, resume: bool) -> dict:
     if theirs is None:
         raise SpecError("--resume", f"'{log}' has no campaign settings line (written by an older pacgen)")
     for key, value in settings.items():
+        if key == "solvers" and theirs.get(key) != value:
+            raise SpecError("--resume", other_code(f"'{log}'", theirs.get(key), value))
         if theirs.get(key) != value:
             raise SpecError("--resume", f"'{log}' was written with {key} = {theirs.get(key)!r}, this run has {value!r}")
     return {o.seed: o for o in kept + discarded}
@@ -353,7 +358,8 @@ def run(count: int, seed: int = 0, steps: int = 40, names=backends.NAMES, jobs: 
         settings = {"first_seed": seed, "steps": steps, "scale": scale, "backends": list(names),
                     "build_timeout_s": build_timeout,
                     "variants": {n: backends.label(n, (options or {}).get(n)) for n in names},
-                    "options": {n: dict(sorted(dict((options or {}).get(n) or {}).items())) for n in names}}
+                    "options": {n: dict(sorted(dict((options or {}).get(n) or {}).items())) for n in names},
+                    "pacgen": __version__, "solvers": controller_digest()}
         done = _open_log(Path(log), settings, resume)
     t0 = time.perf_counter()
     bar = ProgressBar(count, "conformance", unit="problems", enabled=progress)

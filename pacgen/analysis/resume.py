@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from pacgen.analysis.statistics import Tally
+from pacgen.backends.cache import controller_digest
 from pacgen.errors import SpecError
 from pacgen.version import __version__
 
@@ -44,14 +45,22 @@ def settings(problem, backend: str, runs: int, steps: int, seed: int, keep: int,
             "runs": int(runs), "steps": int(steps), "seed": int(seed),
             "tightening": problem.options["tightening"], "terminal_set": bool(problem.options["terminal_set"]),
             "fan": int(keep), "epsilon": [float(e) for e in np.ravel(epsilon)],
-            "problem": problem_digest(problem), "pacgen": __version__, "format": FORMAT}
+            "problem": problem_digest(problem), "pacgen": __version__, "solvers": controller_digest(),
+            "format": FORMAT}
 
 
 OPTION = {"spec": "SPEC", "backend": "--backend", "options": "the build options (--solver, --qp, --budget, ...)",
           "runs": "--runs", "steps": "--steps", "seed": "--seed",
           "tightening": "--tightening", "terminal_set": "--no-terminal-set", "fan": "--fan",
           "epsilon": "chance_constraints.*.epsilon", "problem": "the spec's numbers (SHA-256 of the problem)",
-          "pacgen": "the pacgen version", "format": "the file format"}
+          "pacgen": "the pacgen version", "solvers": "the solver code", "format": "the file format"}
+
+
+def other_code(path, theirs, ours) -> str:
+    """Why a file of other solver code is refused (``controller_digest`` there and here)."""
+    there = "not recorded" if not theirs else f"{str(theirs)[:12]}..."
+    return (f"{path} was written by other solver code (SHA-256 of pacgen's controller code {there} there, "
+            f"{str(ours)[:12]}... now): its figures would mix two versions of the solvers; start another FILE")
 
 
 class Campaign:
@@ -99,6 +108,8 @@ def load(path, setting: dict, steps: int, nc: int) -> Campaign:
         return Campaign(setting, Tally(steps, nc))
     campaign = read(path)
     for key, value in setting.items():
+        if key == "solvers" and campaign.settings.get(key) != value:
+            raise SpecError("--resume", other_code(path, campaign.settings.get(key), value))
         if campaign.settings.get(key) != value:
             raise SpecError("--resume", f"{path} belongs to another campaign: {OPTION.get(key, key)} was "
                             f"{campaign.settings.get(key)!r} there and is {value!r} now (use the same settings, "

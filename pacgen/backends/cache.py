@@ -50,14 +50,34 @@ def default_dir_text() -> str:
     return "$XDG_CACHE_HOME/pacgen/builds or ~/.cache/pacgen/builds"
 
 
+# what makes a controller and its reference: the stages before the analysis and the command line
+CONTROLLER_CODE = ("problem", "model.py", "design", "ocp.py", "stages.py", "controllers", "backends", "family")
+
+
+def _files_digest(roots) -> str:
+    """SHA-256 over the path and bytes of every file below ``roots`` (byte code excluded)."""
+    h = hashlib.sha256()
+    for root in roots:
+        for path in sorted([root] if root.is_file() else root.rglob("*")):
+            if path.is_file() and "__pycache__" not in path.parts and path.suffix != ".pyc":
+                h.update(str(path.relative_to(PACKAGE)).encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
 @functools.lru_cache(maxsize=1)
 def sources_digest() -> str:
     """SHA-256 over the path and bytes of every file of the pacgen package (byte code excluded)."""
-    h = hashlib.sha256()
-    for path in sorted(PACKAGE.rglob("*")):
-        if path.is_file() and "__pycache__" not in path.parts and path.suffix != ".pyc":
-            h.update(str(path.relative_to(PACKAGE)).encode() + b"\0" + path.read_bytes() + b"\0")
-    return h.hexdigest()
+    return _files_digest([PACKAGE])
+
+
+@functools.lru_cache(maxsize=1)
+def controller_digest() -> str:
+    """SHA-256 of the code that decides a controller's and its reference's numbers (``CONTROLLER_CODE``:
+    spec, model, design, OCP, controllers, backends with their C, the random family), not of the
+    analysis and command line around them. A long campaign records it and a resumed one refuses a
+    file of other solver code, so its figures never mix two versions of the solvers, while work on
+    the reports and the command line leaves it resumable."""
+    return _files_digest([PACKAGE / name for name in CONTROLLER_CODE])
 
 
 def _version(dist: str) -> str:
