@@ -105,6 +105,7 @@ def test_unknown_scale_is_a_spec_error():
         conformance.run(1, scale="huge")
 
 
+@pytest.mark.slow
 def test_ci_slice_no_backend_falls_back_where_ipopt_solved():
     """12 problems of the small class x 15 steps, both backends (the full campaign, 200 problems of
     the full class x 40 steps, is benchmarks/conformance.py; its table is in docs/conformance.md)."""
@@ -191,6 +192,7 @@ def test_validate_fails_a_fallback_only_where_the_reference_solved():
     assert "1 fallback(s) where IPOPT solved" in conformance.validate_failure(worse)
 
 
+@pytest.mark.slow
 def test_conformance_on_dask_equals_the_process_pool():
     """--scheduler local:2 runs the same problems as --jobs 2 and gives the same outcomes (wall
     times apart): each problem is drawn and built from its seed alone."""

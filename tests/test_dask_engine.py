@@ -135,6 +135,7 @@ def test_a_campaign_stopped_on_dask_resumes_in_process_to_the_same_result(paper_
     assert [s["runs"] for s in got.sessions] == [info.value.done, RUNS - info.value.done]
 
 
+@pytest.mark.slow
 def test_cli_local_cluster_gives_the_counts_of_the_process_pool(capsys):
     argv = ["montecarlo", "paper_input", "--backend", "rti", "--runs", "40", "--steps", "5", "--seed", "2",
             "--json", "--quiet", "--no-per-step"]

@@ -102,3 +102,20 @@ def test_every_benchmark_script_is_in_the_toolbox_index_and_on_its_page():
     assert scripts and set(rows) == scripts
     for name, page in rows.items():
         assert f"benchmarks/{name}" in (ROOT / page).read_text(), (name, page)
+
+
+def test_the_readme_test_command_is_what_ci_runs_and_the_subset_is_a_marker():
+    """The README's second command is the last line of .ci/run, and the development subset it names
+    excludes a registered marker that some tests carry (pytest runs with --strict-markers)."""
+    import tomllib
+
+    readme = (ROOT / "README.md").read_text()
+    commands = re.search(r"```sh\n(.+?)\n(.+?)\n```", readme).groups()
+    ci = [line for line in (ROOT / ".ci" / "run").read_text().splitlines() if line.strip()]
+    assert ci[-1] == commands[1]
+    subset = re.search(r'pytest -q -n auto -m "not (\w+)"', readme).group(1)
+    pytest_options = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]
+    assert "--strict-markers" in pytest_options["addopts"]
+    assert any(m.startswith(f"{subset}:") for m in pytest_options["markers"])
+    marked = [p.name for p in (ROOT / "tests").glob("test_*.py") if f"mark.{subset}" in p.read_text()]
+    assert len(marked) >= 3, marked

@@ -16,6 +16,8 @@ import sys
 import pgbuild
 import pytest
 
+pytestmark = pytest.mark.slow
+
 SCRIPT = pgbuild.REPO / "benchmarks" / "fuzz.sh"
 SECONDS = 60
 

@@ -660,6 +660,7 @@ def test_cli_resume_with_another_setting_exits_2_naming_it(capsys, built_input, 
     assert "not a `pacgen montecarlo --resume` file" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_sigterm_stops_the_cli_keeping_the_runs_done_and_the_same_command_continues(tmp_path):
     """As a user would: SIGTERM to `pacgen montecarlo --resume FILE` once FILE holds some runs;
     it exits 130 saying so, and the same command finishes the campaign with every run once."""

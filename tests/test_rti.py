@@ -178,6 +178,7 @@ def test_startup_first_input_agrees_with_ipopt(tmp_path_factory, name, request):
     assert 1 <= a.iterations <= codegen_rti.DEFAULTS["startup_iterations"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 6, 11])
 def test_startup_on_family_draws_within_its_bound(tmp_path, seed):
     """On family draws: with the convergence test off (startup_tol 0) the start-up runs its bound K of

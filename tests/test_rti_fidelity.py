@@ -24,7 +24,7 @@ from pacgen.cli import common as cli_common
 from pacgen.controllers import status as st
 from pacgen.errors import SpecError
 
-pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not on PATH")
+pytestmark = [pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not on PATH"), pytest.mark.slow]
 
 STEPS = 40
 # Family draws whose OSQP rti closed loop, with validate's step-by-step noise, ends more than validate's
