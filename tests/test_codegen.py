@@ -80,6 +80,12 @@ def test_build_cli_summary_deterministic_and_matches_generated(built_input, tmp_
         assert (d / name).is_file(), name
 
     first, second = source_files(built_input.directory), source_files(d)
+    # `pacgen build` adds what the certificate says to problem.json; backends.build does not check it
+    meta = json.loads(second["problem.json"])
+    assert meta.pop("certified") is True
+    first_meta = json.loads(first["problem.json"])
+    assert "certified" not in first_meta and meta == first_meta
+    second_cli, second = second, {**second, "problem.json": first["problem.json"]}
     assert sorted(first) == sorted(built_input.files)
     assert first.keys() == second.keys()
     differ = [n for n in first if first[n] != second[n]]
@@ -90,7 +96,7 @@ def test_build_cli_summary_deterministic_and_matches_generated(built_input, tmp_
     # within pgbuild.NUMBER_RTOL (a CPU's kernels round the design's last digits their own way)
     committed = source_files(GENERATED)
     assert committed.keys() == second.keys(), f"generated/ has {sorted(committed)}, a build {sorted(second)}"
-    stale = pgbuild.source_differences(committed, second)
+    stale = pgbuild.source_differences(committed, second_cli)
     assert not stale, f"generated/paper_input_nlp/ differs from `pacgen build`: {stale}: {STALE_HINT}"
 
 

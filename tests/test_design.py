@@ -392,3 +392,79 @@ def test_sigma_ref_consistent(paper_input):
     _, D = m.sensing_np(paper_input.r_x, paper_input.r_u, paper_input.mu0)
     R = paper_input.L @ D @ D.T @ paper_input.L.T
     assert np.allclose(S, scipy.linalg.solve_discrete_lyapunov(Lam, R))
+
+
+# ----------------------------------------------------------------------------- remedies, uncertified builds
+
+def _certified(p) -> bool:
+    return all(c.passed for c in design.certificate(p)[1])
+
+
+def test_kalman_remedy_applied_certifies(kalman_input):
+    """A Kalman gain fails Corollary 3; the remedy of its failing (23a)/(23b) is a computed
+    Luenberger gain, and the spec with it is certified."""
+    _, conds, _ = design.certificate(kalman_input)
+    failed = [c for c in conds if not c.passed]
+    fix = next(c.remedy for c in failed if c.name.startswith("(23b)"))
+    assert "estimator.L = " in fix and "< 1 with it" in fix, fix
+    L = np.array(json.loads(fix.split("estimator.L = ")[1].split(" (")[0]))
+    fixed = kalman_input.replace(gain="luenberger", L=L)
+    assert np.sum((fixed.Ae + L @ Model(fixed).sensing_np(fixed.r_x, fixed.r_u, fixed.mu0)[0]) ** 2) < 1
+    assert _certified(fixed)
+
+
+def test_no_design_names_a_gain_that_works(tmp_path, capsys):
+    """theta_Lambda >= 1 with W = "auto": no design; the message's example gain gives one that is certified."""
+    data = base_dict("paper_input")
+    data["estimator"]["L"] = [[-0.1, 0.0], [0.0, -0.1]]
+    data["cost"]["W"] = "auto"
+    assert cli.main(["design", str(_write(tmp_path, data))]) == 2
+    err = capsys.readouterr().err
+    L = json.loads(err.split("e.g. estimator.L = ")[1].split(" (")[0])
+    data["estimator"]["L"] = L
+    assert _certified(spec.load(str(_write(tmp_path, data, "fixed.toml"))))
+
+
+def test_W_too_small_remedy(paper_input):
+    """A given W_c below S_c / (1 - theta_Lambda^2): (23b) fails and its remedy's W_c certifies."""
+    d = design.synthesize(paper_input)
+    need = paper_input.S / (1 - d.theta_Lambda ** 2)
+    p = paper_input.replace(W=0.9 * need)
+    c = next(c for c in design.certificate(p)[1] if c.name.startswith("(23b)"))
+    assert not c.passed and "cost.W >= " in c.remedy
+    W = float(c.remedy.split("cost.W >= ")[1].split(" ")[0])
+    assert W > need and _certified(p.replace(W=W))
+
+
+def test_uncertified_build_exits_1(tmp_path, monkeypatch, capsys):
+    """`pacgen build` of an uncertified design exits 1 with the failing conditions and their
+    remedies, marks problem.json certified = false and keeps the library; --allow-uncertified
+    exits 0. (backends.build is replaced: the certificate handling is what is tested.)"""
+    from pacgen import backends
+    from pacgen.backends.result import BuildResult
+
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    (lib / "problem.json").write_text(json.dumps({"prefix": "paper_kalman_nlp"}))
+    monkeypatch.setattr(backends, "build", lambda *a, **k: BuildResult(lib, "paper_kalman_nlp", ["problem.json"],
+                                                                       0.0, 0, 0))
+    args = ["build", "paper_kalman", "--no-validate", "--out", str(tmp_path), "--no-cache"]
+    assert cli.main(args) == 1
+    cap = capsys.readouterr()
+    assert "not certified" in cap.err and "--allow-uncertified" in cap.err and str(lib) in cap.err
+    assert "remedy for (23b): estimator.gain = \"luenberger\"" in cap.out, cap.out
+    assert json.loads((lib / "problem.json").read_text())["certified"] is False
+    assert cli.main(args + ["--allow-uncertified"]) == 0
+    assert "remedy" in capsys.readouterr().out and (lib / "problem.json").is_file()
+
+
+def test_certified_build_marks_problem_json(tmp_path, monkeypatch, capsys):
+    from pacgen import backends
+    from pacgen.backends.result import BuildResult
+
+    (tmp_path / "problem.json").write_text("{}")
+    monkeypatch.setattr(backends, "build", lambda *a, **k: BuildResult(tmp_path, "paper_input_nlp",
+                                                                       ["problem.json"], 0.0, 0, 0))
+    assert cli.main(["build", "paper_input", "--no-validate", "--out", str(tmp_path), "--no-cache"]) == 0
+    assert json.loads((tmp_path / "problem.json").read_text())["certified"] is True
+    assert "remedy" not in capsys.readouterr().out

@@ -44,7 +44,7 @@ def cmd_build(args) -> int:
               f"{r.library_bytes / 1024:.0f} KiB, workspace {r.workspace_bytes} B, {how})")
         if r.footprint:
             print(footprint_line(r.prefix, target.name, r.footprint))
-    _print_certificate(problem, results, cache)
+    certified = _print_certificate(problem, results, cache)
     if target.name != targets.HOST:
         print(f"the {target.name} libraries run on the target only: `pacgen target-test` runs them under QEMU "
               "against the host build")
@@ -69,6 +69,12 @@ def cmd_build(args) -> int:
                   "--no-validate skips the check.", file=sys.stderr)
         if failed:
             return 1
+    if not certified and not args.allow_uncertified:
+        print(f"pacgen build: the design of {problem.name} is not certified (exit 1): Corollary 3 does not "
+              "hold for it, so the controller has no stability guarantee; the library stays in "
+              f"{', '.join(str(r.directory) + '/' for r in results)}. Details and remedies: pacgen design "
+              f"{args.spec}; --allow-uncertified accepts it.", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -80,12 +86,14 @@ def footprint_line(prefix: str, target: str, fp: dict) -> str:
             f"({fp['largest_frame_function']}), soft-double call sites {fp['soft_double_calls']:,}")
 
 
-def _print_certificate(problem, results, cache) -> None:
-    """One line of the Corollary 3 certificate (`pacgen build` prints it; `pacgen design` in full).
-    Computed once per spec and kept with the build in the cache (``cache.annotate``), so that a build
-    from the cache neither designs nor checks again."""
+def _print_certificate(problem, results, cache) -> bool:
+    """The Corollary 3 certificate in short (`pacgen build` prints it; `pacgen design` in full):
+    its count, each failing condition with its remedy, and ``"certified"`` in every build's
+    problem.json. Computed once per spec and kept with the build in the cache
+    (``cache.annotate``), so that a build from the cache neither designs nor checks again.
+    Returns whether the design is certified."""
     outcome = next((r.certificate for r in results if r.certificate is not None), None)
-    if outcome is None:
+    if outcome is None or "certified" not in outcome:
         from pacgen.design.certificate import summary
 
         outcome = summary(problem)
@@ -95,12 +103,29 @@ def _print_certificate(problem, results, cache) -> None:
             for r in results:
                 if r.cache_key is not None:
                     build_cache.annotate(cache, r.cache_key, {"certificate": outcome})
+    certified = bool(outcome["certified"])
+    for r in results:
+        _mark_certified(Path(r.directory) / "problem.json", certified)
     if "error" in outcome:
         print(f"design certificate: no stabilizing design ({outcome['error']})")
-        return
+        return False
     n, failing = outcome["conditions"], outcome["failing"]
     print(f"design certificate: {n - len(failing)}/{n} conditions pass"
           + ("" if not failing else " (failing: " + "; ".join(failing) + ")") + "; details: pacgen design")
+    for name, fix in zip(failing, outcome["remedies"]):
+        print(f"  remedy for {name.split(' ')[0]}: {fix}")
+    return certified
+
+
+def _mark_certified(path: Path, certified: bool) -> None:
+    """``"certified"`` in a build's problem.json: whether its design passes every condition of the
+    certificate (``pacgen design``)."""
+    import json
+
+    if path.is_file():
+        meta = json.loads(path.read_text())
+        meta["certified"] = certified
+        path.write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
 
 
 def register(sub) -> None:
@@ -116,6 +141,8 @@ def register(sub) -> None:
                    help=f"where the library runs: {'; '.join(f'{t.name}: {t.summary}' for t in targets.REGISTRY.values())} "
                         f"(default {targets.HOST})")
     p.add_argument("--no-validate", action="store_true", help="skip the quick validation")
+    p.add_argument("--allow-uncertified", action="store_true",
+                   help="exit 0 even when the design certificate (Corollary 3, `pacgen design`) fails")
     add_backend_options(p)
     add_cache(p)
     p.set_defaults(func=cmd_build)

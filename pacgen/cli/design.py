@@ -60,6 +60,8 @@ def cmd_design(args) -> int:
         for c in conds:
             print(f"    {'PASS' if c.passed else 'FAIL'}  {c.margin:+.4e}  {c.name}"
                   + (f"  [{c.detail}]" if c.detail else ""))
+            if c.remedy:
+                print(f"          remedy: {c.remedy}")
         for n in notes:
             print(f"  note: {n}")
         for line in design.reference_risk_lines(risk):
@@ -67,6 +69,7 @@ def cmd_design(args) -> int:
         print(f"  result: {len(conds) - len(failed)}/{len(conds)} conditions pass"
               + ("" if not failed else " - no certified stabilizing design"))
     if failed:
-        reasons = "; ".join(c.name + (f" ({c.detail})" if c.detail else "") for c in failed)
+        reasons = "; ".join(c.name + (f" ({c.detail})" if c.detail else "") + f"; remedy: {c.remedy}"
+                            for c in failed)
         raise DesignError(f"no certified stabilizing design for '{problem.name}': failed {reasons}")
     return 0

@@ -10,15 +10,19 @@ import numpy as np
 from pacgen.design import sets
 from pacgen.design.synthesis import (
     CHECK_TOL,
+    FRESH_SEED,
     N_ASSUME,
-    N_VERIFY,
+    N_FRESH,
+    TAU,
     Design,
     Domain,
     Symbols,
     eval_map,
     mu_box,
     steady_state_residual,
+    suggested_gain,
     synthesize,
+    verification_points,
     verify_23a,
 )
 from pacgen.errors import DesignError, SpecError
@@ -141,9 +145,10 @@ class Condition:
     margin: float
     passed: bool
     detail: str = ""
+    remedy: str = ""    # for a failing condition: the change to the spec that makes it hold
 
     def to_dict(self):
-        return {"name": self.name, "margin": self.margin, "passed": self.passed}
+        return {"name": self.name, "margin": self.margin, "passed": self.passed, "remedy": self.remedy}
 
 
 def certificate(problem: Problem) -> tuple[Design, list[Condition], list[str]]:
@@ -175,13 +180,20 @@ def certificate(problem: Problem) -> tuple[Design, list[Condition], list[str]]:
     add("(14) O_inf(eta) has an interior at the reference (Chebyshev radius, eta <= eta_lo)", cheb)
     if d.applicable:
         dom = Domain(p, o, d.mu_box)
-        V = np.vstack([dom.vertices(), dom.sample(N_VERIFY, seed=2024)])
-        rel, worst = verify_23a(p, Symbols(p, K, d.F_f), dom, d.m_unit, V)
-        factor = d.W_c * (1.0 + d.rho)
-        lam_min = float(np.min(np.linalg.eigvalsh(d.M_c)))
-        add("(23a) x~' M_c x~ >= W_c (1 + rho) ||R-bar||_F^2 on Z_f (min slack / ||x~||^2, "
-            f"{len(V)} points) and M_c >= 0", min(factor * rel, lam_min + 0.0) if lam_min < 0 else factor * rel,
-            f"largest sampled ratio ||R-bar||^2 / bound = {worst:.4g}")
+        sym = Symbols(p, K, d.F_f)
+        V = d.fit_points if d.fit_points is not None else verification_points(dom)
+        worst = verify_23a(p, sym, dom, d.m_unit, V)
+        fresh = dom.sample(N_FRESH, seed=FRESH_SEED)
+        worst2 = verify_23a(p, sym, dom, d.m_unit, fresh)
+        w = np.linalg.eigvalsh(d.M_c)
+        psd = w[0] >= -1e-12 * max(abs(w[-1]), 1e-300)
+        ratio = max(worst, worst2)
+        add(f"(23a) x~' M_c x~ >= W_c (1 + rho) ||R-bar||_F^2 on Z_f, M_c >= 0 (relative margin "
+            f"1 / max ratio - 1 on the {len(V)} fit points and {len(fresh)} fresh samples)",
+            _rel(ratio) if psd else float(w[0]),
+            f"largest ratio W_c (1 + rho) ||R-bar||^2 / x~' M_c x~ = {ratio:.4g} (fit points {worst:.4g}, "
+            f"fresh samples {worst2:.4g}); {d.fit_rounds} fit / adversarial search rounds"
+            + ("" if d.fit_converged else " (the search still found points below the design margin)"))
         t = d.theta_Lambda ** 2
         add("(23b) S_c <= W_c [1 - (1 + 1/rho) theta_Lambda^2]", d.W_c * (1.0 - (1.0 + 1.0 / d.rho) * t) - d.S_c,
             d.reason)
@@ -195,6 +207,9 @@ def certificate(problem: Problem) -> tuple[Design, list[Condition], list[str]]:
         passed=bool(np.min(np.linalg.eigvalsh(d.P_c)) > 0))
     add(f"Assumption 2 (sampled, {N_ASSUME}): gamma(g-hat) >= gamma(g), covariance part", assumption2_margin(p))
     add(f"Assumption 3 (sampled, {N_ASSUME}): gamma(g-hat) monotone in Sigma (Loewner)", assumption3_margin(p))
+    for c in conds:
+        if not c.passed:
+            c.remedy = remedy(p, d, c)
     notes = list(d.notes)
     try:
         a, b = corollary2_margins(p, d)
@@ -206,6 +221,51 @@ def certificate(problem: Problem) -> tuple[Design, list[Condition], list[str]]:
     except (DesignError, SpecError) as exc:  # pragma: no cover - informational only
         notes.append(f"Corollary 2 predictor condition: not evaluated ({exc})")
     return d, conds, notes
+
+
+def _gain_remedy(problem: Problem) -> str:
+    """estimator.L of :func:`synthesis.suggested_gain`, with theta_Lambda over Z_f of the design it gives."""
+    L, _ = suggested_gain(problem)
+    text = f"estimator.gain = \"luenberger\", estimator.L = {_toml(L)}"
+    try:
+        theta = synthesize(problem.replace(gain="luenberger", L=L)).theta_Lambda
+    except (DesignError, SpecError) as exc:
+        return f"{text} (the least-squares direction; its design still fails: {exc})"
+    return text + f" (theta_Lambda over Z_f = {theta:.4g} < 1 with it)" if theta < 1 else \
+        f"{text} (the best gain of this form still has theta_Lambda = {theta:.4g} >= 1: C^e cannot contract the covariance)"
+
+
+def remedy(problem: Problem, d: Design, c: Condition) -> str:
+    """The change to the spec that would make the failing condition ``c`` hold, computed where a
+    spec entry decides it: the estimator gain for (23b) with theta_Lambda >= 1 and for a Kalman gain
+    (Corollary 3 needs a Luenberger one), cost.W for (23b) with a W_c too small, cost.P = "auto" for
+    (23c) with a given P_c; otherwise what the condition depends on."""
+    p = problem
+    name = c.name
+    if name.startswith("(23") and not d.applicable:
+        return _gain_remedy(p)
+    if name.startswith("(23b)"):
+        if not d.theta_Lambda < 1:
+            return _gain_remedy(p)
+        need = d.S_c / (1.0 - d.theta_Lambda ** 2)
+        return f"cost.W = \"auto\", or cost.W >= {need * (1.0 + TAU):.6g} (S_c / (1 - theta_Lambda^2) = {need:.6g})"
+    if name.startswith("(23c)") and d.sources["P"] == "given":
+        return "cost.P = \"auto\" (the Lyapunov solution of (23c) with the synthesized M_c)"
+    if name.startswith("(23a)"):
+        return ("no spec entry decides it: the quadratic bound M_c was fitted and searched on Z_f but is exceeded "
+                "on the fresh samples; a smaller design region helps (tighter state bounds, or a smaller Sigma0 "
+                "where C^e/D^e involve xe, whose box mu0 +- 3 sqrt(diag Sigma0) Z_f covers)")
+    if name.startswith("Assumption"):
+        return (_gain_remedy(p) if p.gain == "kalman" else
+                "the sensing model (19b) and estimator.Sigma_y decide it: a D^e that grows less over X x U")
+    if name.startswith("(14) O_inf admissible"):
+        return "looser state/input bounds or chance rows at the reference (the reference must satisfy them)"
+    return "the reference must be a steady state inside the bounds ([reference] and the constraints)"
+
+
+def _toml(a) -> str:
+    a = np.atleast_2d(np.asarray(a, float))
+    return "[" + ", ".join("[" + ", ".join(f"{v:.6g}" for v in row) + "]" for row in a) + "]"
 
 
 def to_json(d: Design, conds: list[Condition], notes: list[str]) -> dict:
@@ -221,6 +281,11 @@ def to_json(d: Design, conds: list[Condition], notes: list[str]) -> dict:
         "terminal_rows": len(h), "eta_lo": arr(d.o_inf.eta_lo), "eta_hi": arr(d.o_inf.eta_hi),
         "sources": d.sources, "notes": notes, "passed": all(c.passed for c in conds),
     }
+
+
+def _rel(worst: float) -> float:
+    """The relative margin 1 / ratio - 1 of (23a) (capped at 1e6 where R-bar vanishes)."""
+    return 1e6 if worst <= 1e-6 else 1.0 / worst - 1.0
 
 
 def _num(v):
@@ -255,10 +320,13 @@ def reference_risk_lines(risk: list) -> list:
 
 def summary(problem: Problem) -> dict:
     """The certificate's outcome as ``pacgen build`` keeps it with a cached build: how many
-    conditions, the names of the failing ones, or the error when no stabilizing design exists."""
+    conditions, the names of the failing ones with their remedies, or the error when no
+    stabilizing design exists; ``certified`` when every condition passes."""
     try:
         _, conditions, _ = certificate(problem)
     except DesignError as exc:
-        return {"error": str(exc)}
-    return {"conditions": len(conditions), "failing": [c.name for c in conditions if not c.passed]}
+        return {"error": str(exc), "certified": False}
+    failing = [c for c in conditions if not c.passed]
+    return {"conditions": len(conditions), "failing": [c.name for c in failing],
+            "remedies": [c.remedy for c in failing], "certified": not failing}
 

@@ -49,8 +49,14 @@ from pacgen.problem.spec import Problem
 
 TAU = 1e-2           # (23b) is met with slack TAU * S_c
 EPS_P = 1e-2         # (23c): P_c solves the Lyapunov equation with (1 + EPS_P)(Q + K^T R K + M_c)
-M_SAFETY = 1e-2      # M_c of (23a) is inflated by this factor after the optimization
+REL_MARGIN = 2e-2    # (23a): the fit stops when no point of Z_f found has x~' m x~ < (1 + REL_MARGIN) ||R-bar||^2
+MAX_FIT_ROUNDS = 20  # fit / adversarial search / refit rounds of (23a)
+ADVERSARIAL_STARTS = 6  # local maximizations of the (23a) ratio per round, from the batch and from the fit set
+SEARCH_BATCH = 2_000  # new points of Z_f drawn each round of the adversarial search
 N_VERIFY = 10_000    # sampled points of Z_f for (23a) and theta_Lambda verification
+VERIFY_SEED = 2024   # their seed (design and certificate use the same points)
+N_FRESH = 10_000     # fresh samples of the certificate's second, independent sampled check of (23a)
+FRESH_SEED = 7919    # their seed
 N_ASSUME = 2_000     # sampled (x, u, M) for Assumptions 2-3
 MU_SIGMAS = 3.0      # design box of estimates: mu0 +- MU_SIGMAS sqrt(diag Sigma0)
 CHECK_TOL = 1e-9     # a margin >= -CHECK_TOL passes (LP / eigenvalue rounding)
@@ -132,6 +138,9 @@ class Design:
     m_unit: np.ndarray              # quadratic bound of ||R-bar||_F^2 (M_c = W_c (1 + rho) m_unit)
     terminal: Terminal
     notes: tuple = ()
+    fit_points: np.ndarray | None = None  # the points of Z_f (23a) was fitted and verified on
+    fit_rounds: int = 0                   # fit / adversarial search rounds used
+    fit_converged: bool = False           # the last round found no point below REL_MARGIN
 
 
 _CACHE: "weakref.WeakKeyDictionary[Problem, Design]" = weakref.WeakKeyDictionary()
@@ -304,104 +313,188 @@ def _theta_lambda(sym: Symbols, dom: Domain, V) -> float:
     return best
 
 
-def _quadratic_bound(problem, sym: Symbols, dom: Domain, V_fit, seed=1):
-    """m_unit >= 0 with (x - r^x)^T m_unit (x - r^x) >= ||R-bar||_F^2 on Z_f, for (23a).
+def verification_points(dom: "Domain") -> np.ndarray:
+    """The points of Z_f on which (23a) is fitted and then verified: the vertices of the domain
+    polytope and N_VERIFY uniform samples (fixed seed, so design and certificate see the same)."""
+    return np.vstack([dom.vertices(), dom.sample(N_VERIFY, seed=VERIFY_SEED)])
 
-    An LP over the entries of m_unit (minimizing tr(Y m_unit), Y = sum_k A_K^k A_K^k^T, i.e. the
-    trace of the P_c it adds through (23c)) with one constraint per point: the vertices and samples
-    of Z_f plus points close to r^x in many directions (the ratio's limit there is a squared
-    directional derivative). Cutting planes enforce m_unit >= 0; the violation is then maximized
-    over the polytope (SLSQP from the worst points) and any violating point added, and finally
-    m_unit is inflated by (1 + M_SAFETY) and verified by dense sampling in :func:`verify_23a`.
-    """
-    p = problem
-    nx = p.nx
-    rng = np.random.default_rng(seed)
-    x, r, mu = dom.split(V_fit)
-    F = sym.rbar(p, x, r, mu)
-    if np.max(F, initial=0.0) <= 1e-300:
-        return np.zeros((nx, nx)), 0
-    # points near r^x: r^x + t d for small t, with the (theta, mu) of random fit points
-    pts = [V_fit]
+
+def _near_reference(dom: "Domain", V, nx, rng):
+    """Points r^x + t d for t = 1e-4 of the state span, d the coordinate axes and random unit
+    directions, with the (theta, mu) of random points of V: the ratio ||R-bar||^2 / ||x~||^2 tends
+    there to the squared directional derivative of R-bar, which a quadratic bound must cover too."""
     span = np.maximum(dom.hi[:nx] - dom.lo[:nx], 1e-6)
     dirs = np.vstack([np.eye(nx), -np.eye(nx), rng.standard_normal((8 * nx * nx, nx))])
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    base = V_fit[rng.integers(0, len(V_fit), len(dirs))].copy()
+    base = V[rng.integers(0, len(V), len(dirs))].copy()
     _, rb, _ = dom.split(base)
     base[:, :nx] = rb[:, :nx] + 1e-4 * dirs * span
-    inside = np.all(base @ dom.H.T <= dom.h, axis=1)
-    pts.append(base[inside])
-    V = np.vstack(pts)
-    iu = np.triu_indices(nx)
+    return base[np.all(base @ dom.H.T <= dom.h, axis=1)]
 
-    def coef(Xt):
-        # x~^T M x~ = sum_{i<=j} c_ij M_ij with c_ii = x~_i^2, c_ij = 2 x~_i x~_j
-        C = Xt[:, iu[0]] * Xt[:, iu[1]]
-        C[:, iu[0] != iu[1]] *= 2.0
-        return C
 
-    A_K = dom.o.A_K                                          # A + B K_f
-    Y = scipy.linalg.solve_discrete_lyapunov(A_K, np.eye(nx))
-    cY = Y[iu]
-    cY = np.where(iu[0] == iu[1], cY, 2.0 * cY)
-    cuts = []
-    M = np.zeros((nx, nx))
-    for _ in range(8):
-        x, r, mu = dom.split(V)
-        F = sym.rbar(p, x, r, mu)
-        Xt = x - r[:, :nx]
-        nrm = np.maximum(np.sum(Xt ** 2, axis=1), 1e-300)
-        scale = 1.0 / nrm                                   # constraints per unit ||x~||^2
-        A_ub = -coef(Xt) * scale[:, None]
-        b_ub = -F * scale
-        if cuts:
-            A_ub = np.vstack([A_ub, -coef(np.array(cuts))])
-            b_ub = np.concatenate([b_ub, np.zeros(len(cuts))])
-        res = linprog(cY, A_ub=A_ub, b_ub=b_ub, bounds=[(None, None)] * len(cY), method="highs-ds")
-        if res.status != 0:
-            raise DesignError(f"no quadratic bound M_c for (23a) ({res.message}): ||R-bar||_F^2 does not "
-                              "vanish quadratically at the reference")
-        M = np.zeros((nx, nx))
-        M[iu] = res.x
-        M = M + M.T - np.diag(np.diag(M))
-        w, Vec = np.linalg.eigh(M)
-        if w[0] < -1e-12 * max(1.0, w[-1]):
-            cuts.extend(list(Vec[:, w < 0].T))
+def _ray_points(dom: "Domain", V, dirs, nx, rng, bases=3):
+    """Points r^x + t d along the unit state directions ``dirs`` at fractions of the distance to the
+    boundary of the polytope, with the (theta, mu) of ``bases`` random points of V: the rays from
+    the reference on which the ratio ||R-bar||^2 / ||x~||^2 of (23a) varies with the distance only."""
+    out = []
+    dv = np.zeros((len(dirs), V.shape[1]))
+    dv[:, :nx] = dirs
+    for b in V[rng.integers(0, len(V), bases)]:
+        v0 = b.copy()
+        v0[:nx] = dom.split(b[None])[1][0, :nx]
+        if np.any(dom.H @ v0 > dom.h):
             continue
-        # maximize the violation ratio over the polytope from the worst points
-        ratio = (F - np.sum((Xt @ M) * Xt, axis=1)) * scale
-        cons = {"type": "ineq", "fun": lambda v: dom.h - dom.H @ v, "jac": lambda v: -dom.H}
-
-        def neg_ratio(v, M=M):
-            xx, rr, mm = dom.split(v[None])
-            d = xx[0] - rr[0, :nx]
-            return -(sym.rbar(p, xx, rr, mm)[0] - d @ M @ d) / max(d @ d, 1e-12)
-
-        found = []
-        for i in np.argsort(-ratio)[:6]:
-            out = minimize(neg_ratio, V[i], constraints=[cons], method="SLSQP", options={"maxiter": 60})
-            if -out.fun > 1e-12 and np.all(dom.H @ out.x <= dom.h + 1e-9):
-                found.append(out.x)
-        if not found:
-            break
-        V = np.vstack([V, np.array(found)])
-    M = 0.5 * (M + M.T)
-    w, Vec = np.linalg.eigh(M)
-    M = (Vec * np.clip(w, 0.0, None)) @ Vec.T
-    return (1.0 + M_SAFETY) * M, len(V)
+        hd = dv @ dom.H.T                                     # (directions, rows)
+        room = dom.h - dom.H @ v0
+        t_max = np.min(np.where(hd > 1e-12, room / np.where(hd > 1e-12, hd, 1.0), np.inf), axis=1)
+        t_max = np.where(np.isfinite(t_max), t_max, 0.0)
+        for frac in (0.05, 0.2, 0.5, 0.8, 0.99):
+            out.append(v0 + frac * t_max[:, None] * dv)
+    return np.vstack(out) if out else np.zeros((0, V.shape[1]))
 
 
-def verify_23a(problem, sym: Symbols, dom: Domain, m_unit, V):
-    """min over V of (x~^T M x~ - ||R-bar||^2) / ||x~||^2 (per unit W_c (1 + rho)), and the worst ratio."""
+def _eigen_probes(dom: "Domain", M, V, nx, rng, jitter=4):
+    """:func:`_ray_points` along the eigenvectors of M, both signs, and a few jittered copies of
+    each. The ratio ||R-bar||^2 / x~^T M x~ is largest where x~^T M x~ is small, along M's weak
+    directions; a line of them is a set that random samples of Z_f rarely come near."""
+    _, vec = np.linalg.eigh(M)
+    dirs = []
+    for k in range(nx):
+        for sign in (1.0, -1.0):
+            d = sign * vec[:, k]
+            dirs.append(d)
+            dirs.extend(d + 0.1 * rng.standard_normal((jitter, nx)))
+    dirs = np.array(dirs)
+    return _ray_points(dom, V, dirs / np.linalg.norm(dirs, axis=1, keepdims=True), nx, rng)
+
+
+def _quad_coef(Xt, iu):
+    """x~^T M x~ = sum_{i<=j} c_ij M_ij with c_ii = x~_i^2, c_ij = 2 x~_i x~_j."""
+    C = Xt[:, iu[0]] * Xt[:, iu[1]]
+    C[:, iu[0] != iu[1]] *= 2.0
+    return C
+
+
+def _sym_from_upper(vals, nx, iu):
+    M = np.zeros((nx, nx))
+    M[iu] = vals
+    return M + M.T - np.diag(np.diag(M))
+
+
+def _ratio(problem, sym: "Symbols", dom: "Domain", M, V):
+    """||R-bar||^2 / x~^T M x~ at the points V (0 where R-bar = 0). x~^T M x~ is floored at
+    1e-12 lambda_max(M) ||x~||^2, so a direction M does not weigh counts as nearly unbounded
+    rather than as a division by zero."""
     x, r, mu = dom.split(V)
     F = sym.rbar(problem, x, r, mu)
     Xt = x - r[:, :problem.nx]
+    floor = 1e-12 * max(float(np.max(np.linalg.eigvalsh(M))), 1e-300) * np.sum(Xt ** 2, axis=1)
+    q = np.maximum(np.sum((Xt @ M) * Xt, axis=1), floor)
+    return np.where(F > 0, F / np.maximum(q, 1e-300), 0.0)
+
+
+def _worst_points(problem, sym: "Symbols", dom: "Domain", M, starts, target):
+    """Adversarial search of (23a): maximize the ratio ||R-bar||^2 / x~^T M x~ over the domain
+    polytope (SLSQP from ``starts``); returns the points where it exceeds ``target``."""
+    cons = {"type": "ineq", "fun": lambda v: dom.h - dom.H @ v, "jac": lambda v: -dom.H}
+    found = []
+    for v0 in starts:
+        out = minimize(lambda v: -float(_ratio(problem, sym, dom, M, v[None])[0]), v0, constraints=[cons],
+                       method="SLSQP", options={"maxiter": 60})
+        if np.all(dom.H @ out.x <= dom.h + 1e-9) and -out.fun > target:
+            found.append(out.x)
+    return found
+
+
+def _fit_lp(Xt, F, cY, cuts, iu, grow):
+    """The LP of :func:`_quadratic_bound`: min tr(Y M) s.t. x~^T M x~ >= grow ||R-bar||^2 at every
+    point and d^T M d >= 0 for every cut direction d. Rows are divided by ||x~||^2 and the right
+    side by the largest ratio, so every tolerance of the solver is relative to the data."""
+    nx = Xt.shape[1]
     nrm = np.sum(Xt ** 2, axis=1)
-    ok = nrm > 1e-16
-    q = np.sum((Xt @ m_unit) * Xt, axis=1)
-    rel = (q[ok] - F[ok]) / nrm[ok]
-    worst = float(np.max(F[ok] / np.maximum(q[ok], 1e-300))) if np.any(F[ok] > 0) else 0.0
-    return float(np.min(rel, initial=0.0)), worst
+    ok = nrm > 1e-24
+    ratio = F[ok] / nrm[ok]
+    scale = max(float(ratio.max(initial=0.0)), 1e-300)
+    A_ub = -_quad_coef(Xt[ok], iu) / nrm[ok, None]
+    b_ub = -grow * ratio / scale
+    if cuts:
+        A_ub = np.vstack([A_ub, -_quad_coef(np.array(cuts), iu)])
+        b_ub = np.concatenate([b_ub, np.zeros(len(cuts))])
+    res = linprog(cY, A_ub=A_ub, b_ub=b_ub, bounds=[(None, None)] * len(cY), method="highs-ds")
+    if res.status != 0:
+        raise DesignError(f"no quadratic bound M_c for (23a) ({res.message}): ||R-bar||_F^2 does not "
+                          "vanish quadratically at the reference")
+    return scale * _sym_from_upper(res.x, nx, iu)
+
+
+def _quadratic_bound(problem, sym: "Symbols", dom: "Domain", V_verify, seed=1):
+    """m_unit >= 0 with (x - r^x)^T m_unit (x - r^x) >= ||R-bar||_F^2 on Z_f with relative margin
+    REL_MARGIN, for (23a).
+
+    Fitted on the points where it is then verified (``V_verify``: vertices and samples of Z_f) plus
+    points close to r^x in many directions and along rays from it (:func:`_ray_points`), by an LP over the entries of m_unit that minimizes
+    tr(Y m_unit), Y = sum_k A_K^k A_K^k^T (the trace of the P_c it adds through (23c)), with
+    x~^T m_unit x~ >= (1 + 2 REL_MARGIN) ||R-bar||^2 at every point; cutting planes enforce
+    m_unit >= 0 (a small negative eigenvalue left is clipped, which only enlarges m_unit). Then
+    iterated: each round draws a new batch of SEARCH_BATCH points of Z_f, adds points along the
+    weak directions of m_unit (:func:`_eigen_probes`) and maximizes the ratio ||R-bar||^2 / x~^T m_unit x~ over the polytope (SLSQP) from the worst points
+    of the batch and of the fit set; every point whose relative margin is below REL_MARGIN joins
+    the fit set and the LP is solved again, until a round finds none (at most MAX_FIT_ROUNDS).
+
+    The LP is scaled by the largest ratio, so a flatter noise (a smaller ||R-bar||) never gets a
+    looser fit; on the same points its feasible set only grows when ||R-bar|| shrinks pointwise,
+    so its optimum never grows. Returns (m_unit, the fit points with the adversarial ones, the
+    rounds used, whether the last round found no point below the margin)."""
+    p = problem
+    nx = p.nx
+    rng = np.random.default_rng(seed)
+    x, r, mu = dom.split(V_verify)
+    if np.max(sym.rbar(p, x, r, mu), initial=0.0) <= 1e-300:
+        return np.zeros((nx, nx)), V_verify, 0, True
+    dirs = rng.standard_normal((8 * nx * nx, nx))
+    rays = _ray_points(dom, V_verify, dirs / np.linalg.norm(dirs, axis=1, keepdims=True), nx, rng)
+    V = np.vstack([V_verify, _near_reference(dom, V_verify, nx, rng), rays])
+    iu = np.triu_indices(nx)
+    Y = scipy.linalg.solve_discrete_lyapunov(dom.o.A_K, np.eye(nx))
+    cY = np.where(iu[0] == iu[1], Y[iu], 2.0 * Y[iu])
+    cuts = []
+    target = 1.0 / (1.0 + REL_MARGIN)
+    M, converged, rounds = np.zeros((nx, nx)), False, 0
+    x, r, mu = dom.split(V)
+    F = sym.rbar(p, x, r, mu)
+    cut_rounds = 0
+    while rounds < MAX_FIT_ROUNDS:
+        M = _fit_lp(x - r[:, :nx], F, cY, cuts, iu, 1.0 + 2.0 * REL_MARGIN)
+        w, Vec = np.linalg.eigh(M)
+        if w[0] < -1e-6 * max(1e-300, abs(w[-1])) and cut_rounds < MAX_FIT_ROUNDS:
+            cuts.extend(list(Vec[:, w < 0].T))
+            cut_rounds += 1
+            continue
+        rounds += 1
+        M = (Vec * np.clip(w, 0.0, None)) @ Vec.T            # clipping only enlarges M: the bound still holds
+        batch = np.vstack([dom.sample(SEARCH_BATCH, seed=VERIFY_SEED + rounds), _eigen_probes(dom, M, V, nx, rng)])
+        rb = _ratio(p, sym, dom, M, batch)
+        rv = _ratio(p, sym, dom, M, V)
+        starts = np.vstack([batch[np.argsort(-rb)[:ADVERSARIAL_STARTS]], V[np.argsort(-rv)[:ADVERSARIAL_STARTS]]])
+        new = [batch[rb > target]] + [np.array(v)[None] for v in _worst_points(p, sym, dom, M, starts, target)]
+        new = np.vstack(new)
+        if not len(new):
+            converged = True
+            break
+        xn, rn, mun = dom.split(new)
+        V, x, r, mu = np.vstack([V, new]), np.vstack([x, xn]), np.vstack([r, rn]), np.vstack([mu, mun])
+        F = np.concatenate([F, sym.rbar(p, xn, rn, mun)])
+    if not converged:                                       # the last round's points join the fit
+        M = _fit_lp(x - r[:, :nx], F, cY, cuts, iu, 1.0 + 2.0 * REL_MARGIN)
+        w, Vec = np.linalg.eigh(M)
+        M = (Vec * np.clip(w, 0.0, None)) @ Vec.T
+    return 0.5 * (M + M.T), V, rounds, converged
+
+
+def verify_23a(problem, sym: "Symbols", dom: "Domain", m_unit, V) -> float:
+    """(23a) on the points V: the largest ratio ||R-bar||^2 / x~^T m_unit x~ (<= 1 holds; the
+    relative margin is 1 / ratio - 1, 0 ratio where R-bar vanishes)."""
+    return float(np.max(_ratio(problem, sym, dom, m_unit, V), initial=0.0))
 
 
 def choose_rho_W(problem: Problem, theta: float):
@@ -413,10 +506,12 @@ def choose_rho_W(problem: Problem, theta: float):
     A design exists only if theta_Lambda < 1 (then some rho makes (1 + 1/rho) theta^2 < 1)."""
     S = float(problem.S)
     if theta >= 1.0:
+        L, theta_L = suggested_gain(problem)
         reason = (f"(23b) needs (1 + 1/rho) theta_Lambda^2 < 1 for some rho > 0, i.e. theta_Lambda < 1, but "
                   f"theta_Lambda = max ||Lambda||_F^2 over Z_f = {theta:.6g} >= 1 (Lambda = A^e + L C^e): the "
                   "estimator (20) does not contract the covariance fast enough in the Frobenius norm; choose "
-                  "estimator.L so that ||A^e + L C^e||_F^2 < 1")
+                  f"estimator.L so that ||A^e + L C^e||_F^2 < 1, e.g. estimator.L = {L.tolist()} "
+                  f"(||A^e + L C^e||_F^2 = {theta_L:.3g} at the reference)")
         return 1.0, (float(problem.W) if not isinstance(problem.W, str) else float("nan")), reason
     if isinstance(problem.W, str):
         rho = theta / (1.0 - theta) if theta > 0 else 1e6
@@ -433,6 +528,30 @@ def choose_rho_W(problem: Problem, theta: float):
     reason = (f"cost.W = {W:g} is too small for (23b): it needs W_c > S_c / (1 - theta_Lambda^2) = "
               f"{S / (1.0 - t):.6g} (S_c = {S:g}, theta_Lambda = {theta:.6g}); use cost.W = \"auto\"")
     return rho, W, reason
+
+
+THETA_REMEDY = 0.5   # theta_Lambda the suggested estimator gain aims at, at the reference
+
+
+def suggested_gain(problem: Problem) -> tuple[np.ndarray, float]:
+    """A Luenberger gain L of (20) with a smaller theta_Lambda = ||A^e + L C^e||_F^2, for the remedy
+    of a failing (23b) (or of a Kalman gain, for which Corollary 3 does not apply).
+
+    With C^e at the reference (r^x, r^u, mu0), L_ls = -A^e C^e+ minimizes ||A^e + L C^e||_F; the
+    gain is a L_ls with the smallest a in [0, 1] that gives ||A^e + a L_ls C^e||_F^2 <= THETA_REMEDY
+    (a quadratic in a), the smallest step from L = 0 toward it, since a larger gain passes more
+    measurement noise into R-bar of (23a). When even a = 1 does not get there it is L_ls.
+    Returns (L, ||A^e + L C^e||_F^2 at the reference)."""
+    p = problem
+    C, _ = Model(p).sensing_np(p.r_x, p.r_u, p.mu0)
+    L_ls = -p.Ae @ np.linalg.pinv(C)
+    G = L_ls @ C
+    a0, a1, a2 = float(np.sum(p.Ae ** 2)), 2.0 * float(np.sum(p.Ae * G)), float(np.sum(G ** 2))
+    roots = np.roots([a2, a1, a0 - THETA_REMEDY]) if a2 > 0 else np.zeros(0)
+    cand = sorted(float(r.real) for r in roots if abs(r.imag) < 1e-12 and 0.0 <= r.real <= 1.0)
+    a = 0.0 if a0 <= THETA_REMEDY else (cand[0] if cand else 1.0)
+    L = canonical(a * L_ls)
+    return L, float(np.sum((p.Ae + L @ C) ** 2))
 
 
 def lyapunov_P(A_K, K_f, Q, R, M):
@@ -467,15 +586,16 @@ def _synthesize(problem: Problem) -> Design:
             raise DesignError(f"cost.W = 'auto': {reason}; give cost.W or use a Luenberger gain")
         theta, rho, W, m_unit, applicable, lam_const = float("nan"), float("nan"), float(p.W), \
             np.zeros((p.nx, p.nx)), False, False
+        fit_points, fit_rounds, converged = None, 0, False
         notes.append("P_c = 'auto' uses M_c = 0 (control part (18a) only): " + reason)
     else:
         applicable, lam_const = True, sym.lambda_constant
-        V_fit = np.vstack([dom.vertices(), dom.sample(4000, seed=11)])
+        V_fit = verification_points(dom)
         theta = _theta_lambda(sym, dom, V_fit)
         rho, W, reason = choose_rho_W(p, theta)
         if reason and isinstance(p.W, str):
             raise DesignError(f"no stabilizing design (Corollary 3): {reason}")
-        m_unit, _ = _quadratic_bound(p, sym, dom, V_fit)
+        m_unit, fit_points, fit_rounds, converged = _quadratic_bound(p, sym, dom, V_fit)
     W = canonical(W)
     M_c = W * (1.0 + rho) * m_unit if np.isfinite(rho) else np.zeros((p.nx, p.nx))
     P_c = canonical(lyapunov_P(A_K, K, p.Q, p.R, M_c) if isinstance(p.P, str) else np.array(p.P, float))
@@ -485,7 +605,8 @@ def _synthesize(problem: Problem) -> Design:
     return Design(K_f=K, F_f=F, o_inf=o, theta_Lambda=theta, lambda_constant=lam_const, rho=rho, W_c=float(W),
                   S_c=float(p.S), M_c=M_c, P_c=P_c, mu_box=box, applicable=applicable,
                   reason=reason,
-                  sources=sources, m_unit=m_unit, terminal=term, notes=tuple(notes))
+                  sources=sources, m_unit=m_unit, terminal=term, notes=tuple(notes),
+                  fit_points=fit_points, fit_rounds=fit_rounds, fit_converged=converged)
 
 
 # ----------------------------------------------------------------------------- Assumptions 2-3
