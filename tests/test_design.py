@@ -9,6 +9,7 @@ Chance-constrained MPC in Uncertain Environments).
 from __future__ import annotations
 
 import json
+import re
 
 import casadi as ca
 import numpy as np
@@ -143,28 +144,34 @@ def _sample_Zf(p, d, n, rng):
     return np.vstack(out_x)[:n], np.vstack(out_mu)[:n]
 
 
-def test_23a_on_sampled_Zf(cert):
-    """(23a) x~' M_c x~ >= W_c (1 + rho) ||R(x, kappa_f) - R(r)||_F^2 on 10^4 points of Z_f."""
-    p, d, *_ = cert
+def _ratio_23a(p, d, n, rng):
+    """The largest W_c (1 + rho) ||R(x, kappa_f) - R(r)||_F^2 / x~' M_c x~ over n points of Z_f
+    (own sampler and numpy R; Lambda constant, so R-bar = R(x) - R(r^x) as in the paper)."""
     m = Model(p)
-    rng = np.random.default_rng(123)
-    X, MU = _sample_Zf(p, d, 10_000, rng)
+    X, MU = _sample_Zf(p, d, n, rng)
     r = np.concatenate([p.r_x, p.r_u])
 
     def R(x, u, mu):
         _, D = m.sensing_np(x, u, mu)
         return p.L @ D @ p.Sigma_zeta @ D.T @ p.L.T
 
-    worst = np.inf
+    worst = 0.0
     for x, mu in zip(X, MU):
         u = d.K_f @ x + d.F_f @ r
-        Rbar = R(x, u, mu) - R(p.r_x, p.r_u, mu)
         dx = x - p.r_x
-        slack = dx @ d.M_c @ dx - d.W_c * (1 + d.rho) * np.sum(Rbar ** 2)
-        worst = min(worst, slack)
-    assert worst >= -1e-12, worst
+        f = d.W_c * (1 + d.rho) * np.sum((R(x, u, mu) - R(p.r_x, p.r_u, mu)) ** 2)
+        if f > 0:
+            worst = max(worst, f / max(dx @ d.M_c @ dx, 1e-300))
+    return worst
+
+
+def test_23a_on_sampled_Zf(cert):
+    """(23a) x~' M_c x~ >= W_c (1 + rho) ||R(x, kappa_f) - R(r)||_F^2 on 10^4 points of Z_f."""
+    p, d, *_ = cert
+    worst = _ratio_23a(p, d, 10_000, np.random.default_rng(123))
+    assert worst <= 1.0, worst
     assert np.linalg.eigvalsh(d.M_c).min() >= -1e-12
-    print(f"{p.name}: (23a) min slack over 10^4 points of Z_f {worst:.4g}, M_c = {d.M_c.tolist()}")
+    print(f"{p.name}: (23a) largest ratio over 10^4 points of Z_f {worst:.4g}, M_c = {d.M_c.tolist()}")
 
 
 def test_json_output(capsys):
@@ -468,3 +475,77 @@ def test_certified_build_marks_problem_json(tmp_path, monkeypatch, capsys):
     assert cli.main(["build", "paper_input", "--no-validate", "--out", str(tmp_path), "--no-cache"]) == 0
     assert json.loads((tmp_path / "problem.json").read_text())["certified"] is True
     assert "remedy" not in capsys.readouterr().out
+
+
+def test_not_stabilizable_names_the_mode(paper_input):
+    """An unstable mode that no input reaches: the error names its eigenvalue and left eigenvector,
+    which satisfy w' A = lambda w' and w' B = 0 (checked here with numpy)."""
+    A = np.array([[1.1, 0.0], [0.3, 0.9]])
+    B = np.array([[0.0, 0.0], [1.0, 0.5]])
+    with pytest.raises(DesignError) as exc:
+        z = np.zeros(2)
+        design.synthesize(paper_input.replace(A=A, B=B, r_x=z, r_u=z, r_x_min=z, r_x_max=z, r_u_min=z, r_u_max=z))
+    msg = str(exc.value)
+    assert "not stabilizable" in msg and "eigenvalue 1.1 " in msg and "system.B" in msg, msg
+    w = np.array(json.loads(msg.split("left eigenvector w = ")[1].split("]")[0] + "]"))
+    assert np.allclose(w @ A, 1.1 * w) and np.allclose(w @ B, 0.0) and np.linalg.norm(w) == pytest.approx(1.0)
+    # a stabilizable pair with the same unstable eigenvalue is not reported
+    assert synthesis.unstabilizable_modes(A, np.array([[1.0, 0.0], [0.0, 1.0]])) == []
+
+
+def test_jointly_infeasible_chance_constraints_named(tmp_path, capsys):
+    """Two chance constraints that cannot hold together (x_0 <= xe_0 and x_0 >= xe_0 + 1): `pacgen
+    design` exits 2 naming both rows, and the certificate's weights combine the named rows into
+    0 <= negative (recomputed here from the spec)."""
+    data = base_dict("paper_input")
+    data["chance_constraints"].append({"h_s": [-1.0, 0.0], "h_e": [1.0, 0.0], "h_b": -1.0, "epsilon": 0.05})
+    path = _write(tmp_path, data)
+    assert cli.main(["design", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "cannot hold together" in err and "chance_constraints[0]" in err and "chance_constraints[2]" in err, err
+    assert "Traceback" not in err and "unbounded" not in err
+    p = spec.load(str(path))
+    named = [int(k) for k in re.findall(r"chance_constraints\[(\d)\]", err)]
+    weights = [float(w) for w in err.split("weights ")[1].split(" of these")[0].split(", ")]
+    assert len(weights) == len(named)
+    combo = sum(w * p.h_s[i] for w, i in zip(weights, named))
+    rhs = sum(w * (p.h_b[i] - p.h_e[i] @ p.mu0) for w, i in zip(weights, named))
+    assert np.allclose(combo, 0.0, atol=1e-9) and rhs < 0
+
+
+def test_flatter_noise_never_a_worse_bound(tmp_path):
+    """paper_state with the noise's length scale l_L doubled (a flatter D^e, so a pointwise smaller
+    ||R-bar||): both certified, and the bound of (23a) is no larger in the LP's own measure
+    tr(Y m_unit), Y = sum_k A_K^k A_K^k' (scipy), than for the steeper noise."""
+    out = []
+    for l_L in (1.0, 2.0):
+        data = base_dict("paper_state")
+        data["parameters"]["l_L"] = l_L
+        p = spec.load(str(_write(tmp_path, data, f"l{l_L:g}.toml")))
+        d, conds, _ = design.certificate(p)
+        assert all(c.passed for c in conds), (l_L, [c.name for c in conds if not c.passed])
+        A_K = p.A + p.B @ d.K_f
+        Y = scipy.linalg.solve_discrete_lyapunov(A_K, np.eye(p.nx))
+        out.append(float(np.trace(Y @ d.m_unit)))
+    assert out[1] <= out[0] * (1 + 1e-6), out
+
+
+# draws of the random family with a Luenberger gain, cost.W = "auto" and a state-dependent D^e,
+# from seeds past the 200 of docs/problems.md
+FAMILY_STATE_SEEDS = (242, 245, 258)
+
+
+@pytest.mark.parametrize("seed", FAMILY_STATE_SEEDS)
+def test_family_state_dependent_noise_certified(seed):
+    """The certificate passes on family draws with state-dependent sensing noise, and (23a) holds
+    on 5,000 points of Z_f drawn by this test's own sampler with R computed in numpy."""
+    from pacgen import family
+
+    p = family.load(seed)
+    assert p.gain == "luenberger" and p.W == "auto"
+    x, u, xe = (ca.SX.sym(n, k) for n, k in (("x", p.nx), ("u", p.nu), ("xe", p.ne)))
+    assert ca.depends_on(ca.vec(Model(p).sensing(x, u, xe)[1]), x)
+    d, conds, _ = design.certificate(p)
+    assert all(c.passed for c in conds), [c.name for c in conds if not c.passed]
+    assert d.lambda_constant
+    assert _ratio_23a(p, d, 5_000, np.random.default_rng(seed)) <= 1.0

@@ -238,3 +238,12 @@ def test_the_verdict_and_design_sentences_follow_the_text_rules():
     assert any(line.startswith("WARNING") for line in lines)
     sentences = [x for line in lines for x in re.split(r"(?<=[.!?])\s+(?=[A-Z])", line)]
     assert text_rule_breaks(sentences) == []
+
+
+def test_the_design_section_gives_each_failing_condition_its_remedy():
+    """The report's certificate table has a remedy column: the computed estimator gain for the
+    Kalman example, whose (23a)/(23b) fail, and nothing for a certified design."""
+    body, _, check = report.design_section(spec.load("paper_kalman"), "paper_kalman")
+    assert not check.passed and "remedy (computed)" in body and "estimator.L = [[" in body
+    body, _, check = report.design_section(spec.load("paper_input"), "paper_input")
+    assert check.passed and "estimator.L = [[" not in body

@@ -390,3 +390,16 @@ def test_names_used():
     assert expr.names_used("0.5*(1 - beta*u[1])") == {"u"}
     assert expr.names_used("abs(x[0] - xe[0]) + 1") == {"x", "xe"}
     assert expr.names_used("2.0") == set()
+
+
+@pytest.mark.parametrize("path, wrong, right", [(("horizn",), "horizn", "horizon"),
+                                                (("options", "tighten"), "options.tighten", "tightening"),
+                                                (("cost", "q"), "cost.q", "Q"),
+                                                (("simulation", "x_0"), "simulation.x_0", "x0")])
+def test_unknown_key_names_the_nearest(path, wrong, right):
+    """An unknown key is reported with the allowed key it most resembles (difflib, or case)."""
+    data = base_dict()
+    _set(path, 1.0)(data)
+    with pytest.raises(SpecError) as exc:
+        spec.from_dict(data)
+    assert exc.value.field == wrong and f"did you mean {right!r}?" in str(exc.value), str(exc.value)

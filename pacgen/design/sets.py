@@ -70,6 +70,21 @@ def lp_max(c, H, h, bounds=None):
     return -res.fun, res.x
 
 
+def farkas_rows(H, h, tol=1e-9):
+    """The rows of an infeasible H z <= h that contradict each other, from an infeasibility
+    certificate (Farkas' lemma): y >= 0 with y' H = 0 and y' h < 0, found by the LP
+    min y' h s.t. H' y = 0, y >= 0, sum y = 1. Returns (indices with y_i > tol, y), or None when
+    the system is feasible (the LP's optimum is >= 0)."""
+    m = H.shape[0]
+    A_eq = np.vstack([H.T, np.ones((1, m))])
+    b_eq = np.concatenate([np.zeros(H.shape[1]), [1.0]])
+    res = linprog(h, A_eq=A_eq, b_eq=b_eq, bounds=[(0.0, None)] * m, method="highs-ds", options=_HIGHS)
+    if res.status != 0 or res.fun >= -tol * max(1.0, float(np.max(np.abs(h), initial=0.0))):
+        return None
+    y = res.x
+    return [int(i) for i in np.flatnonzero(y > tol * y.max())], y
+
+
 def normalize(H, h):
     """Rows scaled to unit 2-norm; tiny coefficients cleaned to exact zeros (deterministic output)."""
     H, h = np.array(H, float), np.array(h, float)

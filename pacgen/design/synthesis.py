@@ -72,10 +72,40 @@ def lqr_gain(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
     try:
         P = scipy.linalg.solve_discrete_are(A, B, Q, R)
     except (np.linalg.LinAlgError, ValueError) as exc:
+        modes = unstabilizable_modes(A, B)
+        if modes:
+            raise DesignError("no LQR terminal controller: (system.A, system.B) is not stabilizable: " + "; ".join(
+                f"the mode of eigenvalue {_cfmt(lam)} (|lambda| = {abs(lam):.4g} >= 1) is not moved by any input: "
+                f"w' B = 0 for its left eigenvector w = [{', '.join(_cfmt(v) for v in w)}], so w' x evolves as "
+                "w' x+ = lambda w' x whatever u" for lam, w in modes)
+                + "; give system.B an input acting on it (or make the mode stable)") from exc
         raise DesignError(f"no LQR terminal controller: the DARE of (A, B, Q_c, R_c) has no solution ({exc})") from exc
     K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
     K[np.abs(K) < 1e-14 * max(1.0, np.max(np.abs(K)))] = 0.0  # exact zeros for inputs without effect
     return K, P
+
+
+def unstabilizable_modes(A, B, tol=1e-9):
+    """The modes of A that no input moves and that are not stable (Hautus test: rank
+    [A - lambda I, B] < n for an eigenvalue |lambda| >= 1), each as (lambda, w) with w the unit
+    left null vector of [A - lambda I, B], so w' A = lambda w' and w' B = 0. Empty iff (A, B) is
+    stabilizable, the condition for the DARE of (13) to have a stabilizing solution."""
+    n = A.shape[0]
+    out = []
+    for lam in np.linalg.eigvals(A):
+        if abs(lam) < 1.0 - tol or any(abs(lam - m) < 1e-9 for m, _ in out):
+            continue
+        U, sv, _ = np.linalg.svd(np.hstack([A - lam * np.eye(n), B]))
+        if sv[-1] <= tol * max(1.0, sv[0]):
+            w = U[:, -1].conj()
+            w = w / w[np.argmax(np.abs(w))]                  # largest entry 1: a readable direction
+            out.append((complex(lam), w / np.linalg.norm(w)))
+    return out
+
+
+def _cfmt(z) -> str:
+    z = complex(z)
+    return f"{z.real:.4g}" if abs(z.imag) < 1e-12 else f"{z.real:.4g}{z.imag:+.4g}j"
 
 
 def feedforward(problem: Problem, K_f: np.ndarray) -> np.ndarray:
@@ -101,6 +131,44 @@ def steady_state_residual(problem: Problem, K_f, F_f, ref: sets.ReferenceSet) ->
         u_ss = K_f @ x_ss + F_f @ r
         worst = max(worst, float(np.max(np.abs(x_ss - r[:p.nx]))), float(np.max(np.abs(u_ss - r[p.nx:]))))
     return worst
+
+
+def check_jointly_feasible(problem: Problem) -> None:
+    """The state constraints (12) and the chance rows (9) with the environment at its prior mean
+    and no tightening, h_s x + h_e mu0 <= h_b, must hold together for some x: every tightening
+    gamma(M) >= h_e mu only removes states. If they cannot, the rows of the infeasibility
+    certificate (:func:`sets.farkas_rows`) are named, with the certificate's combination."""
+    p = problem
+    rows, names = [], []
+    for i in range(p.nx):
+        e = np.eye(p.nx)[i]
+        if np.isfinite(p.x_max[i]):
+            rows.append((e, p.x_max[i]))
+            names.append(f"system.x_max[{i}]: x[{i}] <= {p.x_max[i]:g}")
+        if np.isfinite(p.x_min[i]):
+            rows.append((-e, -p.x_min[i]))
+            names.append(f"system.x_min[{i}]: x[{i}] >= {p.x_min[i]:g}")
+    for k, (a, b) in enumerate(zip(p.Hx, p.Kx)):
+        rows.append((a, b))
+        names.append(f"system.Hx[{k}] x <= system.Kx[{k}] = {b:g}")
+    for i in range(p.nc):
+        b = p.h_b[i] - p.h_e[i] @ p.mu0
+        rows.append((p.h_s[i], b))
+        names.append(f"chance_constraints[{i}]: h_s x <= h_b - h_e mu0 = {b:g}")
+    if not rows:
+        return
+    H = np.array([a for a, _ in rows]).reshape(-1, p.nx)
+    h = np.array([b for _, b in rows])
+    found = sets.farkas_rows(H, h)
+    if found is None:
+        return
+    idx, y = found
+    raise DesignError("the constraints cannot hold together for any state (with the environment at its prior "
+                      "mean mu0 and no tightening; the chance constraints only tighten further): "
+                      + "; ".join(names[i] for i in idx)
+                      + f". Infeasibility certificate: the combination with weights "
+                      f"{', '.join(f'{y[i] / y[idx].max():.3g}' for i in idx)} of these rows reads 0 <= "
+                      f"{float(y @ h) / y[idx].max():.4g}")
 
 
 def terminal_controller(problem: Problem):
@@ -354,16 +422,21 @@ def _ray_points(dom: "Domain", V, dirs, nx, rng, bases=3):
 
 
 def _eigen_probes(dom: "Domain", M, V, nx, rng, jitter=4):
-    """:func:`_ray_points` along the eigenvectors of M, both signs, and a few jittered copies of
-    each. The ratio ||R-bar||^2 / x~^T M x~ is largest where x~^T M x~ is small, along M's weak
+    """:func:`_ray_points` along the eigenvectors of M, both signs, a few jittered copies of each,
+    and random directions near the span of the weak ones (eigenvalue <= 1e-6 of the largest).
+    The ratio ||R-bar||^2 / x~^T M x~ is largest where x~^T M x~ is small, along M's weak
     directions; a line of them is a set that random samples of Z_f rarely come near."""
-    _, vec = np.linalg.eigh(M)
+    lam, vec = np.linalg.eigh(M)
     dirs = []
     for k in range(nx):
         for sign in (1.0, -1.0):
             d = sign * vec[:, k]
             dirs.append(d)
             dirs.extend(d + 0.1 * rng.standard_normal((jitter, nx)))
+    weak = vec[:, lam <= 1e-6 * max(lam[-1], 1e-300)]
+    if weak.shape[1] > 1:                                  # its basis is arbitrary: random combinations
+        comb = weak @ rng.standard_normal((weak.shape[1], 10 * nx))
+        dirs.extend(comb.T + 0.1 * np.linalg.norm(comb, axis=0)[:, None] * rng.standard_normal((10 * nx, nx)))
     dirs = np.array(dirs)
     return _ray_points(dom, V, dirs / np.linalg.norm(dirs, axis=1, keepdims=True), nx, rng)
 
@@ -408,15 +481,19 @@ def _worst_points(problem, sym: "Symbols", dom: "Domain", M, starts, target):
 
 def _fit_lp(Xt, F, cY, cuts, iu, grow):
     """The LP of :func:`_quadratic_bound`: min tr(Y M) s.t. x~^T M x~ >= grow ||R-bar||^2 at every
-    point and d^T M d >= 0 for every cut direction d. Rows are divided by ||x~||^2 and the right
-    side by the largest ratio, so every tolerance of the solver is relative to the data."""
+    point and d^T M d >= 0 for every cut direction d. Rows are divided by ||x~||^2, M by the
+    largest ratio ||R-bar||^2 / ||x~||^2 and each row by its own, so every tolerance of the solver
+    is relative to the data."""
     nx = Xt.shape[1]
     nrm = np.sum(Xt ** 2, axis=1)
     ok = nrm > 1e-24
     ratio = F[ok] / nrm[ok]
     scale = max(float(ratio.max(initial=0.0)), 1e-300)
-    A_ub = -_quad_coef(Xt[ok], iu) / nrm[ok, None]
-    b_ub = -grow * ratio / scale
+    # each row divided by its own ratio (floored at 1e-6 of the largest): the solver's absolute
+    # feasibility tolerance is then relative to every point's own ||R-bar||^2, not to the largest
+    w = 1.0 / np.maximum(ratio / scale, 1e-6)
+    A_ub = -_quad_coef(Xt[ok], iu) / nrm[ok, None] * w[:, None]
+    b_ub = -grow * ratio / scale * w
     if cuts:
         A_ub = np.vstack([A_ub, -_quad_coef(np.array(cuts), iu)])
         b_ub = np.concatenate([b_ub, np.zeros(len(cuts))])
@@ -431,20 +508,22 @@ def _quadratic_bound(problem, sym: "Symbols", dom: "Domain", V_verify, seed=1):
     """m_unit >= 0 with (x - r^x)^T m_unit (x - r^x) >= ||R-bar||_F^2 on Z_f with relative margin
     REL_MARGIN, for (23a).
 
-    Fitted on the points where it is then verified (``V_verify``: vertices and samples of Z_f) plus
-    points close to r^x in many directions and along rays from it (:func:`_ray_points`), by an LP over the entries of m_unit that minimizes
-    tr(Y m_unit), Y = sum_k A_K^k A_K^k^T (the trace of the P_c it adds through (23c)), with
-    x~^T m_unit x~ >= (1 + 2 REL_MARGIN) ||R-bar||^2 at every point; cutting planes enforce
-    m_unit >= 0 (a small negative eigenvalue left is clipped, which only enlarges m_unit). Then
-    iterated: each round draws a new batch of SEARCH_BATCH points of Z_f, adds points along the
-    weak directions of m_unit (:func:`_eigen_probes`) and maximizes the ratio ||R-bar||^2 / x~^T m_unit x~ over the polytope (SLSQP) from the worst points
-    of the batch and of the fit set; every point whose relative margin is below REL_MARGIN joins
-    the fit set and the LP is solved again, until a round finds none (at most MAX_FIT_ROUNDS).
+    Fitted on the points where it is then verified (``V_verify``: vertices and samples of Z_f)
+    plus points close to r^x in many directions and along rays from it (:func:`_ray_points`), by
+    an LP over the entries of m_unit that minimizes tr(Y m_unit), Y = sum_k A_K^k A_K^k^T (the
+    trace of the P_c it adds through (23c)), with x~^T m_unit x~ >= (1 + 2 REL_MARGIN) ||R-bar||^2
+    at every point; cutting planes enforce m_unit >= 0 (a small negative eigenvalue left is
+    clipped, which only enlarges m_unit). Then iterated: each round draws a new batch of
+    SEARCH_BATCH points of Z_f, adds points along the weak directions of m_unit
+    (:func:`_eigen_probes`) and maximizes the ratio ||R-bar||^2 / x~^T m_unit x~ over the polytope
+    (SLSQP) from the worst points of the batch and of the fit set; every point whose relative
+    margin is below REL_MARGIN joins the fit set and the LP is solved again, until a round finds
+    none (at most MAX_FIT_ROUNDS).
 
-    The LP is scaled by the largest ratio, so a flatter noise (a smaller ||R-bar||) never gets a
-    looser fit; on the same points its feasible set only grows when ||R-bar|| shrinks pointwise,
-    so its optimum never grows. Returns (m_unit, the fit points with the adversarial ones, the
-    rounds used, whether the last round found no point below the margin)."""
+    The LP is scaled by the ratios (:func:`_fit_lp`), so a flatter noise (a smaller ||R-bar||)
+    never gets a looser fit; on the same points its feasible set only grows when ||R-bar||
+    shrinks pointwise, so its optimum never grows. Returns (m_unit, the fit points with the
+    adversarial ones, the rounds used, whether the last round found no point below the margin)."""
     p = problem
     nx = p.nx
     rng = np.random.default_rng(seed)
@@ -563,6 +642,7 @@ def lyapunov_P(A_K, K_f, Q, R, M):
 
 def _synthesize(problem: Problem) -> Design:
     p = problem
+    check_jointly_feasible(p)
     K, F = terminal_controller(p)
     ref = reference_set(p)
     res = steady_state_residual(p, K, F, ref)

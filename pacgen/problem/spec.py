@@ -8,6 +8,7 @@ Properties of Perception-aware Chance-constrained MPC in Uncertain Environments)
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
 import keyword
 import math
@@ -465,7 +466,10 @@ def _check_keys(table: dict, schema: str, where: str | None = None):
     unknown = sorted(set(table) - SCHEMA[schema], key=str)
     if unknown:
         prefix = (where or schema) + "." if (where or schema) else ""
-        raise SpecError(prefix + _key(unknown[0]), "unknown key (allowed: " + ", ".join(sorted(SCHEMA[schema])) + ")")
+        near = difflib.get_close_matches(str(unknown[0]), sorted(SCHEMA[schema]), n=1, cutoff=0.6) + \
+            [k for k in sorted(SCHEMA[schema]) if k.lower() == str(unknown[0]).lower()]
+        raise SpecError(prefix + _key(unknown[0]), "unknown key" + (f" (did you mean {near[-1]!r}?)" if near else "")
+                        + " (allowed: " + ", ".join(sorted(SCHEMA[schema])) + ")")
 
 
 def _key(key) -> str:
