@@ -549,3 +549,46 @@ def test_family_state_dependent_noise_certified(seed):
     assert all(c.passed for c in conds), [c.name for c in conds if not c.passed]
     assert d.lambda_constant
     assert _ratio_23a(p, d, 5_000, np.random.default_rng(seed)) <= 1.0
+
+
+def _lyapunov_decrease(p, d, n, rng):
+    """Corollary 3's claim checked on the closed loop under kappa_f (13) with own numpy code: for
+    n states of Z_f and covariances Sigma = Sigma^r + Sigma-bar >= 0, the terminal cost
+    V = ||x - r^x||_{P_c}^2 + W_c ||Sigma - Sigma^r||_F^2 of (21b), (22) decreases by at least the
+    stage cost, V(x+, Sigma+) - V(x, Sigma) + l_c + S_c ||Sigma-bar||_F^2 <= 0, with x+ of (11a)
+    and Sigma+ = Lambda Sigma Lambda' + B^e Sigma_psi B^e' + L D Sigma_zeta D' L' of (20).
+    Returns the largest value of the left side over the points, relative to V."""
+    m = Model(p)
+    X, MU = _sample_Zf(p, d, n, rng)
+    Qe = p.Be @ p.Sigma_psi @ p.Be.T
+    worst = -np.inf
+    for x, mu in zip(X, MU):
+        u = p.r_u + d.K_f @ (x - p.r_x)
+        C, D = m.sensing_np(x, u, mu)
+        Cr, Dr = m.sensing_np(p.r_x, p.r_u, mu)
+        Lr = p.Ae + p.L @ Cr
+        Sr = scipy.linalg.solve_discrete_lyapunov(Lr, Qe + p.L @ Dr @ p.Sigma_zeta @ Dr.T @ p.L.T)
+        G = rng.standard_normal((p.ne, p.ne))
+        Sig = G @ G.T * rng.uniform(0.0, 2.0) + Sr * rng.uniform(0.0, 2.0)
+        Lam = p.Ae + p.L @ C
+        Sig_n = Lam @ Sig @ Lam.T + Qe + p.L @ D @ p.Sigma_zeta @ D.T @ p.L.T
+        dx, dxn = x - p.r_x, p.A @ x + p.B @ u - p.r_x
+        V = dx @ d.P_c @ dx + d.W_c * np.sum((Sig - Sr) ** 2)
+        Vn = dxn @ d.P_c @ dxn + d.W_c * np.sum((Sig_n - Sr) ** 2)
+        stage = dx @ p.Q @ dx + (u - p.r_u) @ p.R @ (u - p.r_u) + d.S_c * np.sum((Sig - Sr) ** 2)
+        worst = max(worst, (Vn - V + stage) / max(V, 1e-300))
+    return worst
+
+
+@pytest.mark.parametrize("seed", FAMILY_STATE_SEEDS)
+def test_family_lyapunov_decrease(seed):
+    """Where the certificate passes, the terminal cost is a Lyapunov function of the closed loop
+    under kappa_f on Z_f (the statement Corollary 3 proves via (18a)-(18b)), on 2,000 sampled
+    states and covariances of each family draw with state-dependent noise."""
+    from pacgen import family
+
+    p = family.load(seed)
+    d, conds, _ = design.certificate(p)
+    assert all(c.passed for c in conds)
+    worst = _lyapunov_decrease(p, d, 2_000, np.random.default_rng(seed + 1))
+    assert worst <= 1e-9, worst
