@@ -218,7 +218,9 @@ def test_no_design_explained(tmp_path, capsys):
     data["cost"]["W"] = 12.5
     path = _write(tmp_path, data, "given.toml")
     assert cli.main(["design", str(path)]) == 2
-    assert "(23b)" in capsys.readouterr().err
+    cap = capsys.readouterr()
+    assert "(23b)" in cap.err and "remedy: estimator.gain = \"luenberger\", estimator.L = [[" in cap.err
+    assert "remedy: estimator.gain" in cap.out
 
 
 def test_mid_size_builtins(quadrotor, quadrotor_kalman):
