@@ -182,6 +182,9 @@ def test_json_output(capsys):
                 "o_inf_rows", "o_inf_index"):
         assert key in out
     assert all(set(c) >= {"name", "margin", "passed"} and c["passed"] for c in out["conditions"])
+    kinds = {c["name"].split(" ")[0]: c["check"] for c in out["conditions"]}
+    assert set(kinds.values()) == {"exact", "sampled"}
+    assert kinds["(23a)"] == "sampled" and kinds["(23c)"] == "exact" and kinds["Assumption"] == "sampled"
     assert out["o_inf_rows"] > 0 and out["o_inf_index"] >= 1
 
 

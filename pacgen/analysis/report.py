@@ -195,11 +195,13 @@ def design_section(problem: Problem, spec_arg: str) -> tuple[str, object, Check]
 
     d, conds, notes = design.certificate(problem)
     o = d.o_inf
-    rows = [[c.name, f"{c.margin:+.4e}", "PASS" if c.passed else "FAIL", c.detail, c.remedy] for c in conds]
+    rows = [[c.name, f"{c.margin:+.4e}", "PASS" if c.passed else "FAIL", c.check, c.detail, c.remedy]
+            for c in conds]
     ok = all(c.passed for c in conds)
     body = (f"<p>Result: {html.verdict(ok, 'every condition passes', 'a condition fails')} "
             f"({sum(c.passed for c in conds)} of {len(conds)}; margin >= 0 passes).</p>"
-            + html.table(["condition", "margin", "verdict", "detail", "remedy (computed)"], rows, numeric={1})
+            + html.table(["condition", "margin", "verdict", "check", "detail", "remedy (computed)"], rows,
+                         numeric={1})
             + html.table(["ingredient", "value"], [
                 ["terminal controller (13): K_f", _matrix(d.K_f)], ["F_f", _matrix(d.F_f)],
                 ["O_inf(eta) (14)", f"{o.n_rows} rows, determination index {o.index}, {o.lps} LPs"],

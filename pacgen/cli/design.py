@@ -56,9 +56,10 @@ def cmd_design(args) -> int:
         print(f"  Corollary 3: theta_Lambda = {d.theta_Lambda:.6g}, rho = {d.rho:.6g}, "
               f"W_c = {d.W_c:.6g} ({d.sources['W']}), S_c = {d.S_c:.6g}")
         print(f"               M_c = {_m(d.M_c)}, P_c = {_m(d.P_c)} ({d.sources['P']})")
-        print("  conditions (margin >= 0 passes):")
+        print("  conditions (margin >= 0 passes; exact: an LP or eigenvalue check on the whole set, "
+              "sampled: evidence from points of it):")
         for c in conds:
-            print(f"    {'PASS' if c.passed else 'FAIL'}  {c.margin:+.4e}  {c.name}"
+            print(f"    {'PASS' if c.passed else 'FAIL'}  {c.margin:+.4e}  {c.check:7s}  {c.name}"
                   + (f"  [{c.detail}]" if c.detail else ""))
             if c.remedy:
                 print(f"          remedy: {c.remedy}")

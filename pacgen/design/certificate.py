@@ -139,6 +139,10 @@ def _predictor_steady_state(p: Problem, m: Model):
     return S
 
 
+EXACT = "exact"      # an LP or eigenvalue computation over the whole set
+SAMPLED = "sampled"  # points of the set (and local maximizations): evidence, not a proof
+
+
 @dataclasses.dataclass
 class Condition:
     name: str
@@ -146,9 +150,11 @@ class Condition:
     passed: bool
     detail: str = ""
     remedy: str = ""    # for a failing condition: the change to the spec that makes it hold
+    check: str = EXACT  # EXACT (LPs, eigenvalues: holds on the whole set) or SAMPLED (evidence, not proof)
 
     def to_dict(self):
-        return {"name": self.name, "margin": self.margin, "passed": self.passed, "remedy": self.remedy}
+        return {"name": self.name, "margin": self.margin, "passed": self.passed, "remedy": self.remedy,
+                "check": self.check}
 
 
 def certificate(problem: Problem) -> tuple[Design, list[Condition], list[str]]:
@@ -159,10 +165,10 @@ def certificate(problem: Problem) -> tuple[Design, list[Condition], list[str]]:
     A_K = p.A + p.B @ K
     conds = []
 
-    def add(name, margin, detail="", passed=None):
+    def add(name, margin, detail="", passed=None, check=EXACT):
         margin = float(margin)
         ok = (margin >= -CHECK_TOL) if passed is None else passed
-        conds.append(Condition(name, margin, bool(ok and np.isfinite(margin)), detail))
+        conds.append(Condition(name, margin, bool(ok and np.isfinite(margin)), detail, check=check))
 
     radius = max(abs(np.linalg.eigvals(A_K)))
     add("(13) terminal controller: A + B K_f Schur stable (1 - spectral radius)", 1.0 - radius,
@@ -193,10 +199,11 @@ def certificate(problem: Problem) -> tuple[Design, list[Condition], list[str]]:
             _rel(ratio) if psd else float(w[0]),
             f"largest ratio W_c (1 + rho) ||R-bar||^2 / x~' M_c x~ = {ratio:.4g} (fit points {worst:.4g}, "
             f"fresh samples {worst2:.4g}); {d.fit_rounds} fit / adversarial search rounds"
-            + ("" if d.fit_converged else " (the search still found points below the design margin)"))
+            + ("" if d.fit_converged else " (the search still found points below the design margin)"),
+            check=SAMPLED)
         t = d.theta_Lambda ** 2
         add("(23b) S_c <= W_c [1 - (1 + 1/rho) theta_Lambda^2]", d.W_c * (1.0 - (1.0 + 1.0 / d.rho) * t) - d.S_c,
-            d.reason)
+            d.reason, check=EXACT if d.lambda_constant else SAMPLED)
     else:
         add("(23a) quadratic bound of the perception-cost increase", float("nan"), d.reason, passed=False)
         add("(23b) S_c <= W_c [1 - (1 + 1/rho) theta_Lambda^2]", float("nan"), d.reason, passed=False)
@@ -205,8 +212,10 @@ def certificate(problem: Problem) -> tuple[Design, list[Condition], list[str]]:
         float(np.min(np.linalg.eigvalsh(0.5 * ((d.P_c - Z) + (d.P_c - Z).T)))))
     add("(23c) P_c > 0 (min eigenvalue)", float(np.min(np.linalg.eigvalsh(d.P_c))) - 0.0,
         passed=bool(np.min(np.linalg.eigvalsh(d.P_c)) > 0))
-    add(f"Assumption 2 (sampled, {N_ASSUME}): gamma(g-hat) >= gamma(g), covariance part", assumption2_margin(p))
-    add(f"Assumption 3 (sampled, {N_ASSUME}): gamma(g-hat) monotone in Sigma (Loewner)", assumption3_margin(p))
+    add(f"Assumption 2 (sampled, {N_ASSUME}): gamma(g-hat) >= gamma(g), covariance part", assumption2_margin(p),
+        check=SAMPLED)
+    add(f"Assumption 3 (sampled, {N_ASSUME}): gamma(g-hat) monotone in Sigma (Loewner)", assumption3_margin(p),
+        check=SAMPLED)
     for c in conds:
         if not c.passed:
             c.remedy = remedy(p, d, c)
