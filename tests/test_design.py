@@ -464,7 +464,7 @@ def test_uncertified_build_exits_1(tmp_path, monkeypatch, capsys):
     assert cli.main(args) == 1
     cap = capsys.readouterr()
     assert "not certified" in cap.err and "--allow-uncertified" in cap.err and str(lib) in cap.err
-    assert "remedy for (23b): estimator.gain = \"luenberger\"" in cap.out, cap.out
+    assert "remedy for (23a), (23b): estimator.gain = \"luenberger\"" in cap.out, cap.out
     assert json.loads((lib / "problem.json").read_text())["certified"] is False
     assert cli.main(args + ["--allow-uncertified"]) == 0
     assert "remedy" in capsys.readouterr().out and (lib / "problem.json").is_file()

@@ -70,8 +70,8 @@ def cmd_build(args) -> int:
         if failed:
             return 1
     if not certified and not args.allow_uncertified:
-        print(f"pacgen build: the design of {problem.name} is not certified (exit 1): Corollary 3 does not "
-              "hold for it, so the controller has no stability guarantee; the library stays in "
+        print(f"pacgen build: the design of {problem.name} is not certified (exit 1): a condition of the "
+              "certificate (Corollary 3) fails, so the controller has no stability guarantee; the library stays in "
               f"{', '.join(str(r.directory) + '/' for r in results)}. Details and remedies: pacgen design "
               f"{args.spec}; --allow-uncertified accepts it.", file=sys.stderr)
         return 1
@@ -112,8 +112,11 @@ def _print_certificate(problem, results, cache) -> bool:
     n, failing = outcome["conditions"], outcome["failing"]
     print(f"design certificate: {n - len(failing)}/{n} conditions pass"
           + ("" if not failing else " (failing: " + "; ".join(failing) + ")") + "; details: pacgen design")
+    by_fix: dict = {}
     for name, fix in zip(failing, outcome["remedies"]):
-        print(f"  remedy for {name.split(' ')[0]}: {fix}")
+        by_fix.setdefault(fix, []).append(name.split(" ")[0])
+    for fix, names in by_fix.items():
+        print(f"  remedy for {', '.join(names)}: {fix}")
     return certified
 
 
