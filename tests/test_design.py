@@ -597,3 +597,9 @@ def test_family_lyapunov_decrease(seed):
     assert all(c.passed for c in conds)
     worst = _lyapunov_decrease(p, d, 2_000, np.random.default_rng(seed + 1))
     assert worst <= 1e-9, worst
+
+
+def test_kalman_conditions_not_applicable_are_not_called_checked(kalman_input):
+    _, conds, _ = design.certificate(kalman_input)
+    kinds = {c.name.split(" ")[0]: c.check for c in conds}
+    assert kinds["(23a)"] == kinds["(23b)"] == "n/a" and kinds["(23c)"] == "exact"

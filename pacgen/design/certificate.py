@@ -141,6 +141,7 @@ def _predictor_steady_state(p: Problem, m: Model):
 
 EXACT = "exact"      # an LP or eigenvalue computation over the whole set
 SAMPLED = "sampled"  # points of the set (and local maximizations): evidence, not a proof
+NOT_APPLICABLE = "n/a"  # the condition does not apply to the spec (no check)
 
 
 @dataclasses.dataclass
@@ -150,7 +151,7 @@ class Condition:
     passed: bool
     detail: str = ""
     remedy: str = ""    # for a failing condition: the change to the spec that makes it hold
-    check: str = EXACT  # EXACT (LPs, eigenvalues: holds on the whole set) or SAMPLED (evidence, not proof)
+    check: str = EXACT  # EXACT (LPs, eigenvalues: on the whole set), SAMPLED (evidence) or NOT_APPLICABLE
 
     def to_dict(self):
         return {"name": self.name, "margin": self.margin, "passed": self.passed, "remedy": self.remedy,
@@ -205,8 +206,10 @@ def certificate(problem: Problem) -> tuple[Design, list[Condition], list[str]]:
         add("(23b) S_c <= W_c [1 - (1 + 1/rho) theta_Lambda^2]", d.W_c * (1.0 - (1.0 + 1.0 / d.rho) * t) - d.S_c,
             d.reason, check=EXACT if d.lambda_constant else SAMPLED)
     else:
-        add("(23a) quadratic bound of the perception-cost increase", float("nan"), d.reason, passed=False)
-        add("(23b) S_c <= W_c [1 - (1 + 1/rho) theta_Lambda^2]", float("nan"), d.reason, passed=False)
+        add("(23a) quadratic bound of the perception-cost increase", float("nan"), d.reason, passed=False,
+            check=NOT_APPLICABLE)
+        add("(23b) S_c <= W_c [1 - (1 + 1/rho) theta_Lambda^2]", float("nan"), d.reason, passed=False,
+            check=NOT_APPLICABLE)
     Z = K.T @ p.R @ K + p.Q + d.M_c + A_K.T @ d.P_c @ A_K
     add("(23c) P_c >= K_f' R_c K_f + Q_c + M_c + A_K' P_c A_K (min eigenvalue of the difference)",
         float(np.min(np.linalg.eigvalsh(0.5 * ((d.P_c - Z) + (d.P_c - Z).T)))))
