@@ -9,6 +9,7 @@ Chance-constrained MPC in Uncertain Environments).
 from __future__ import annotations
 
 import json
+import re
 
 import casadi as ca
 import numpy as np
@@ -143,28 +144,34 @@ def _sample_Zf(p, d, n, rng):
     return np.vstack(out_x)[:n], np.vstack(out_mu)[:n]
 
 
-def test_23a_on_sampled_Zf(cert):
-    """(23a) x~' M_c x~ >= W_c (1 + rho) ||R(x, kappa_f) - R(r)||_F^2 on 10^4 points of Z_f."""
-    p, d, *_ = cert
+def _ratio_23a(p, d, n, rng):
+    """The largest W_c (1 + rho) ||R(x, kappa_f) - R(r)||_F^2 / x~' M_c x~ over n points of Z_f
+    (own sampler and numpy R; Lambda constant, so R-bar = R(x) - R(r^x) as in the paper)."""
     m = Model(p)
-    rng = np.random.default_rng(123)
-    X, MU = _sample_Zf(p, d, 10_000, rng)
+    X, MU = _sample_Zf(p, d, n, rng)
     r = np.concatenate([p.r_x, p.r_u])
 
     def R(x, u, mu):
         _, D = m.sensing_np(x, u, mu)
         return p.L @ D @ p.Sigma_zeta @ D.T @ p.L.T
 
-    worst = np.inf
+    worst = 0.0
     for x, mu in zip(X, MU):
         u = d.K_f @ x + d.F_f @ r
-        Rbar = R(x, u, mu) - R(p.r_x, p.r_u, mu)
         dx = x - p.r_x
-        slack = dx @ d.M_c @ dx - d.W_c * (1 + d.rho) * np.sum(Rbar ** 2)
-        worst = min(worst, slack)
-    assert worst >= -1e-12, worst
+        f = d.W_c * (1 + d.rho) * np.sum((R(x, u, mu) - R(p.r_x, p.r_u, mu)) ** 2)
+        if f > 0:
+            worst = max(worst, f / max(dx @ d.M_c @ dx, 1e-300))
+    return worst
+
+
+def test_23a_on_sampled_Zf(cert):
+    """(23a) x~' M_c x~ >= W_c (1 + rho) ||R(x, kappa_f) - R(r)||_F^2 on 10^4 points of Z_f."""
+    p, d, *_ = cert
+    worst = _ratio_23a(p, d, 10_000, np.random.default_rng(123))
+    assert worst <= 1.0, worst
     assert np.linalg.eigvalsh(d.M_c).min() >= -1e-12
-    print(f"{p.name}: (23a) min slack over 10^4 points of Z_f {worst:.4g}, M_c = {d.M_c.tolist()}")
+    print(f"{p.name}: (23a) largest ratio over 10^4 points of Z_f {worst:.4g}, M_c = {d.M_c.tolist()}")
 
 
 def test_json_output(capsys):
@@ -175,6 +182,9 @@ def test_json_output(capsys):
                 "o_inf_rows", "o_inf_index"):
         assert key in out
     assert all(set(c) >= {"name", "margin", "passed"} and c["passed"] for c in out["conditions"])
+    kinds = {c["name"].split(" ")[0]: c["check"] for c in out["conditions"]}
+    assert set(kinds.values()) == {"exact", "sampled"}
+    assert kinds["(23a)"] == "sampled" and kinds["(23c)"] == "exact" and kinds["Assumption"] == "sampled"
     assert out["o_inf_rows"] > 0 and out["o_inf_index"] >= 1
 
 
@@ -211,7 +221,9 @@ def test_no_design_explained(tmp_path, capsys):
     data["cost"]["W"] = 12.5
     path = _write(tmp_path, data, "given.toml")
     assert cli.main(["design", str(path)]) == 2
-    assert "(23b)" in capsys.readouterr().err
+    cap = capsys.readouterr()
+    assert "(23b)" in cap.err and "remedy: estimator.gain = \"luenberger\", estimator.L = [[" in cap.err
+    assert "remedy: estimator.gain" in cap.out
 
 
 def test_mid_size_builtins(quadrotor, quadrotor_kalman):
@@ -392,3 +404,202 @@ def test_sigma_ref_consistent(paper_input):
     _, D = m.sensing_np(paper_input.r_x, paper_input.r_u, paper_input.mu0)
     R = paper_input.L @ D @ D.T @ paper_input.L.T
     assert np.allclose(S, scipy.linalg.solve_discrete_lyapunov(Lam, R))
+
+
+# ----------------------------------------------------------------------------- remedies, uncertified builds
+
+def _certified(p) -> bool:
+    return all(c.passed for c in design.certificate(p)[1])
+
+
+def test_kalman_remedy_applied_certifies(kalman_input):
+    """A Kalman gain fails Corollary 3; the remedy of its failing (23a)/(23b) is a computed
+    Luenberger gain, and the spec with it is certified."""
+    _, conds, _ = design.certificate(kalman_input)
+    failed = [c for c in conds if not c.passed]
+    fix = next(c.remedy for c in failed if c.name.startswith("(23b)"))
+    assert "estimator.L = " in fix and "< 1 with it" in fix, fix
+    L = np.array(json.loads(fix.split("estimator.L = ")[1].split(" (")[0]))
+    fixed = kalman_input.replace(gain="luenberger", L=L)
+    assert np.sum((fixed.Ae + L @ Model(fixed).sensing_np(fixed.r_x, fixed.r_u, fixed.mu0)[0]) ** 2) < 1
+    assert _certified(fixed)
+
+
+def test_no_design_names_a_gain_that_works(tmp_path, capsys):
+    """theta_Lambda >= 1 with W = "auto": no design; the message's example gain gives one that is certified."""
+    data = base_dict("paper_input")
+    data["estimator"]["L"] = [[-0.1, 0.0], [0.0, -0.1]]
+    data["cost"]["W"] = "auto"
+    assert cli.main(["design", str(_write(tmp_path, data))]) == 2
+    err = capsys.readouterr().err
+    L = json.loads(err.split("e.g. estimator.L = ")[1].split(" (")[0])
+    data["estimator"]["L"] = L
+    assert _certified(spec.load(str(_write(tmp_path, data, "fixed.toml"))))
+
+
+def test_W_too_small_remedy(paper_input):
+    """A given W_c below S_c / (1 - theta_Lambda^2): (23b) fails and its remedy's W_c certifies."""
+    d = design.synthesize(paper_input)
+    need = paper_input.S / (1 - d.theta_Lambda ** 2)
+    p = paper_input.replace(W=0.9 * need)
+    c = next(c for c in design.certificate(p)[1] if c.name.startswith("(23b)"))
+    assert not c.passed and "cost.W >= " in c.remedy
+    W = float(c.remedy.split("cost.W >= ")[1].split(" ")[0])
+    assert W > need and _certified(p.replace(W=W))
+
+
+def test_uncertified_build_exits_1(tmp_path, monkeypatch, capsys):
+    """`pacgen build` of an uncertified design exits 1 with the failing conditions and their
+    remedies, marks problem.json certified = false and keeps the library; --allow-uncertified
+    exits 0. (backends.build is replaced: the certificate handling is what is tested.)"""
+    from pacgen import backends
+    from pacgen.backends.result import BuildResult
+
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    (lib / "problem.json").write_text(json.dumps({"prefix": "paper_kalman_nlp"}))
+    monkeypatch.setattr(backends, "build", lambda *a, **k: BuildResult(lib, "paper_kalman_nlp", ["problem.json"],
+                                                                       0.0, 0, 0))
+    args = ["build", "paper_kalman", "--no-validate", "--out", str(tmp_path), "--no-cache"]
+    assert cli.main(args) == 1
+    cap = capsys.readouterr()
+    assert "not certified" in cap.err and "--allow-uncertified" in cap.err and str(lib) in cap.err
+    assert "remedy for (23a), (23b): estimator.gain = \"luenberger\"" in cap.out, cap.out
+    assert json.loads((lib / "problem.json").read_text())["certified"] is False
+    assert cli.main(args + ["--allow-uncertified"]) == 0
+    assert "remedy" in capsys.readouterr().out and (lib / "problem.json").is_file()
+
+
+def test_certified_build_marks_problem_json(tmp_path, monkeypatch, capsys):
+    from pacgen import backends
+    from pacgen.backends.result import BuildResult
+
+    (tmp_path / "problem.json").write_text("{}")
+    monkeypatch.setattr(backends, "build", lambda *a, **k: BuildResult(tmp_path, "paper_input_nlp",
+                                                                       ["problem.json"], 0.0, 0, 0))
+    assert cli.main(["build", "paper_input", "--no-validate", "--out", str(tmp_path), "--no-cache"]) == 0
+    assert json.loads((tmp_path / "problem.json").read_text())["certified"] is True
+    assert "remedy" not in capsys.readouterr().out
+
+
+def test_not_stabilizable_names_the_mode(paper_input):
+    """An unstable mode that no input reaches: the error names its eigenvalue and left eigenvector,
+    which satisfy w' A = lambda w' and w' B = 0 (checked here with numpy)."""
+    A = np.array([[1.1, 0.0], [0.3, 0.9]])
+    B = np.array([[0.0, 0.0], [1.0, 0.5]])
+    with pytest.raises(DesignError) as exc:
+        z = np.zeros(2)
+        design.synthesize(paper_input.replace(A=A, B=B, r_x=z, r_u=z, r_x_min=z, r_x_max=z, r_u_min=z, r_u_max=z))
+    msg = str(exc.value)
+    assert "not stabilizable" in msg and "eigenvalue 1.1 " in msg and "system.B" in msg, msg
+    w = np.array(json.loads(msg.split("left eigenvector w = ")[1].split("]")[0] + "]"))
+    assert np.allclose(w @ A, 1.1 * w) and np.allclose(w @ B, 0.0) and np.linalg.norm(w) == pytest.approx(1.0)
+    # a stabilizable pair with the same unstable eigenvalue is not reported
+    assert synthesis.unstabilizable_modes(A, np.array([[1.0, 0.0], [0.0, 1.0]])) == []
+
+
+def test_jointly_infeasible_chance_constraints_named(tmp_path, capsys):
+    """Two chance constraints that cannot hold together (x_0 <= xe_0 and x_0 >= xe_0 + 1): `pacgen
+    design` exits 2 naming both rows, and the certificate's weights combine the named rows into
+    0 <= negative (recomputed here from the spec)."""
+    data = base_dict("paper_input")
+    data["chance_constraints"].append({"h_s": [-1.0, 0.0], "h_e": [1.0, 0.0], "h_b": -1.0, "epsilon": 0.05})
+    path = _write(tmp_path, data)
+    assert cli.main(["design", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "cannot hold together" in err and "chance_constraints[0]" in err and "chance_constraints[2]" in err, err
+    assert "Traceback" not in err and "unbounded" not in err
+    p = spec.load(str(path))
+    named = [int(k) for k in re.findall(r"chance_constraints\[(\d)\]", err)]
+    weights = [float(w) for w in err.split("weights ")[1].split(" of these")[0].split(", ")]
+    assert len(weights) == len(named)
+    combo = sum(w * p.h_s[i] for w, i in zip(weights, named))
+    rhs = sum(w * (p.h_b[i] - p.h_e[i] @ p.mu0) for w, i in zip(weights, named))
+    assert np.allclose(combo, 0.0, atol=1e-9) and rhs < 0
+
+
+def test_flatter_noise_never_a_worse_bound(tmp_path):
+    """paper_state with the noise's length scale l_L doubled (a flatter D^e, so a pointwise smaller
+    ||R-bar||): both certified, and the bound of (23a) is no larger in the LP's own measure
+    tr(Y m_unit), Y = sum_k A_K^k A_K^k' (scipy), than for the steeper noise."""
+    out = []
+    for l_L in (1.0, 2.0):
+        data = base_dict("paper_state")
+        data["parameters"]["l_L"] = l_L
+        p = spec.load(str(_write(tmp_path, data, f"l{l_L:g}.toml")))
+        d, conds, _ = design.certificate(p)
+        assert all(c.passed for c in conds), (l_L, [c.name for c in conds if not c.passed])
+        A_K = p.A + p.B @ d.K_f
+        Y = scipy.linalg.solve_discrete_lyapunov(A_K, np.eye(p.nx))
+        out.append(float(np.trace(Y @ d.m_unit)))
+    assert out[1] <= out[0] * (1 + 1e-6), out
+
+
+# draws of the random family with a Luenberger gain, cost.W = "auto" and a state-dependent D^e,
+# from seeds past the 200 of docs/problems.md
+FAMILY_STATE_SEEDS = (242, 245, 258)
+
+
+@pytest.mark.parametrize("seed", FAMILY_STATE_SEEDS)
+def test_family_state_dependent_noise_certified(seed):
+    """The certificate passes on family draws with state-dependent sensing noise, and (23a) holds
+    on 5,000 points of Z_f drawn by this test's own sampler with R computed in numpy."""
+    from pacgen import family
+
+    p = family.load(seed)
+    assert p.gain == "luenberger" and p.W == "auto"
+    x, u, xe = (ca.SX.sym(n, k) for n, k in (("x", p.nx), ("u", p.nu), ("xe", p.ne)))
+    assert ca.depends_on(ca.vec(Model(p).sensing(x, u, xe)[1]), x)
+    d, conds, _ = design.certificate(p)
+    assert all(c.passed for c in conds), [c.name for c in conds if not c.passed]
+    assert d.lambda_constant
+    assert _ratio_23a(p, d, 5_000, np.random.default_rng(seed)) <= 1.0
+
+
+def _lyapunov_decrease(p, d, n, rng):
+    """Corollary 3's claim checked on the closed loop under kappa_f (13) with own numpy code: for
+    n states of Z_f and covariances Sigma = Sigma^r + Sigma-bar >= 0, the terminal cost
+    V = ||x - r^x||_{P_c}^2 + W_c ||Sigma - Sigma^r||_F^2 of (21b), (22) decreases by at least the
+    stage cost, V(x+, Sigma+) - V(x, Sigma) + l_c + S_c ||Sigma-bar||_F^2 <= 0, with x+ of (11a)
+    and Sigma+ = Lambda Sigma Lambda' + B^e Sigma_psi B^e' + L D Sigma_zeta D' L' of (20).
+    Returns the largest value of the left side over the points, relative to V."""
+    m = Model(p)
+    X, MU = _sample_Zf(p, d, n, rng)
+    Qe = p.Be @ p.Sigma_psi @ p.Be.T
+    worst = -np.inf
+    for x, mu in zip(X, MU):
+        u = p.r_u + d.K_f @ (x - p.r_x)
+        C, D = m.sensing_np(x, u, mu)
+        Cr, Dr = m.sensing_np(p.r_x, p.r_u, mu)
+        Lr = p.Ae + p.L @ Cr
+        Sr = scipy.linalg.solve_discrete_lyapunov(Lr, Qe + p.L @ Dr @ p.Sigma_zeta @ Dr.T @ p.L.T)
+        G = rng.standard_normal((p.ne, p.ne))
+        Sig = G @ G.T * rng.uniform(0.0, 2.0) + Sr * rng.uniform(0.0, 2.0)
+        Lam = p.Ae + p.L @ C
+        Sig_n = Lam @ Sig @ Lam.T + Qe + p.L @ D @ p.Sigma_zeta @ D.T @ p.L.T
+        dx, dxn = x - p.r_x, p.A @ x + p.B @ u - p.r_x
+        V = dx @ d.P_c @ dx + d.W_c * np.sum((Sig - Sr) ** 2)
+        Vn = dxn @ d.P_c @ dxn + d.W_c * np.sum((Sig_n - Sr) ** 2)
+        stage = dx @ p.Q @ dx + (u - p.r_u) @ p.R @ (u - p.r_u) + d.S_c * np.sum((Sig - Sr) ** 2)
+        worst = max(worst, (Vn - V + stage) / max(V, 1e-300))
+    return worst
+
+
+@pytest.mark.parametrize("seed", FAMILY_STATE_SEEDS)
+def test_family_lyapunov_decrease(seed):
+    """Where the certificate passes, the terminal cost is a Lyapunov function of the closed loop
+    under kappa_f on Z_f (the statement Corollary 3 proves via (18a)-(18b)), on 2,000 sampled
+    states and covariances of each family draw with state-dependent noise."""
+    from pacgen import family
+
+    p = family.load(seed)
+    d, conds, _ = design.certificate(p)
+    assert all(c.passed for c in conds)
+    worst = _lyapunov_decrease(p, d, 2_000, np.random.default_rng(seed + 1))
+    assert worst <= 1e-9, worst
+
+
+def test_kalman_conditions_not_applicable_are_not_called_checked(kalman_input):
+    _, conds, _ = design.certificate(kalman_input)
+    kinds = {c.name.split(" ")[0]: c.check for c in conds}
+    assert kinds["(23a)"] == kinds["(23b)"] == "n/a" and kinds["(23c)"] == "exact"
