@@ -27,3 +27,22 @@ class SolverError(PacgenError):
     """A solver or compiler failed where a result was required."""
 
     exit_code = 1
+
+
+class BuildMismatchError(PacgenError, ValueError):
+    """A compiled controller is used with a problem, backend or variant other than the one it was
+    built for (or its folder mixes two builds); the message names both."""
+
+    exit_code = 2
+
+
+class StatusError(PacgenError):
+    """A controller call returned a negative status (``SolveResult.check()``, or a controller made with
+    ``raise_on_status=True``): ``status`` is the code, ``result`` what the call returned (a ``SolveResult``
+    of ``solve`` still carries the safe fallback input)."""
+
+    exit_code = 1
+
+    def __init__(self, what: str, status: int, message: str, result=None):
+        self.status, self.result = status, result
+        super().__init__(f"{what} returned status {status}: {message}")

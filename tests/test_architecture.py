@@ -101,7 +101,7 @@ def test_the_cycle_check_finds_a_cycle():
 
 def test_each_stage_is_a_folder():
     top = sorted(p.name for p in PACKAGE.iterdir() if p.suffix == ".py")
-    assert top == ["__init__.py", "__main__.py", "errors.py", "model.py", "ocp.py", "stages.py", "version.py"], top
+    assert top == ["__init__.py", "__main__.py", "api.py", "errors.py", "model.py", "ocp.py", "stages.py", "version.py"], top
     for stage in STAGES:
         assert (PACKAGE / stage / "__init__.py").is_file(), stage
 

@@ -160,12 +160,12 @@ def _campaign(max_fallback=None):
 
 
 def test_coverage_counts_fallback_and_terminal_dropped_steps_and_runs():
-    c = _campaign().coverage()
+    c = _campaign().coverage
     assert (c["fallback_steps"], c["fallback_runs"], c["terminal_controller_steps"]) == (30, 20, 10)
     assert (c["terminal_dropped_steps"], c["terminal_dropped_runs"], c["uncovered_runs"]) == (60, 30, 50)
     assert c["covered"] is False
     clean = S.summarize(np.zeros((5, 4, 1), bool), 0.1, np.zeros((5, 3), int))
-    assert clean.coverage()["covered"] is True and clean.coverage()["uncovered_runs"] == 0
+    assert clean.coverage["covered"] is True and clean.coverage["uncovered_runs"] == 0
 
 
 def test_max_fallback_fails_a_campaign_the_chance_constraints_pass():

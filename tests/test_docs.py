@@ -88,3 +88,22 @@ def test_docs_spec_lists_exactly_the_keys_the_parser_accepts():
     documented = re.findall(r"^\| `([\w.]+)` \|", section, re.M)
     assert len(documented) == len(set(documented)), "a key is listed twice"
     assert set(documented) == schema_keys(), (set(documented) ^ schema_keys())
+
+
+def guide_blocks(path: Path) -> list:
+    """The ```python blocks of a guide, in order."""
+    return re.findall(r"^```python\n(.*?)^```", path.read_text(), flags=re.S | re.M)
+
+
+def test_the_python_guide_runs_as_written(tmp_path, monkeypatch):
+    """docs/python.md: from_dict -> certify -> build -> load -> closed loop -> validate -> montecarlo ->
+    plot, every block in order in one namespace (its files go to a fresh folder)."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    blocks = guide_blocks(ROOT / "docs" / "python.md")
+    assert len(blocks) >= 8
+    namespace: dict = {}
+    for i, code in enumerate(blocks):
+        exec(compile(code, f"docs/python.md block {i + 1}", "exec"), namespace)
+    assert (tmp_path / "robot.png").stat().st_size > 0
+    assert namespace["summary"].runs == 100 and namespace["cert"].passed

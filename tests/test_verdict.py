@@ -198,7 +198,7 @@ def test_fallback_share_by_detail_code_stands_next_to_the_verdict():
     status[1, 2], detail[1, 2] = -15, st.DETAIL_ITERATION_LIMIT
     status[2, 0], detail[2, 0] = -5, st.DETAIL_INFEASIBLE
     s = S.summarize(violated, 0.1, status, detail=detail)
-    f = s.fallback_share()
+    f = s.fallback_share
     assert (f["runs"], f["steps"]) == (3, 4) and f["runs_share"] == 0.75 and f["steps_share"] == 4 / 12
     assert f["by_detail"]["INFEASIBLE"] == {"steps": 3, "steps_share": 0.25, "runs": 2, "runs_share": 0.5}
     assert f["by_detail"]["ITERATION_LIMIT"]["runs"] == 1

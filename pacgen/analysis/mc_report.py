@@ -58,7 +58,7 @@ def text_report(problem: Problem, s: Summary) -> str:
 
 def coverage_text(s: Summary) -> str:
     """What the certificate does not cover: the fallback steps and the steps without the terminal set."""
-    c = s.coverage()
+    c = s.coverage
     if c["covered"]:
         return (f"CERTIFICATE: every step of the {s.runs:,} runs solved (8) with the terminal set (8h): "
                 "the runs are the controller the certificate (Corollary 3) is about.")
@@ -71,7 +71,7 @@ def coverage_text(s: Summary) -> str:
 
 def fallback_check_text(s: Summary) -> str:
     """The share of fallback steps against ``--max-fallback``."""
-    f = s.fallback_check()
+    f = s.fallback_check
     if f["passed"]:
         return (f"Fallback check: {100 * f['steps_share']:.2f} % of the steps fell back, at most --max-fallback "
                 f"{100 * f['max_fallback']:g} %: passed.")
@@ -141,7 +141,7 @@ def runs_text(runs: int | None) -> str:
 
 def fallback_text(s: Summary) -> str:
     """The fallback share of runs and steps, in all and by detail code."""
-    f = s.fallback_share()
+    f = s.fallback_share
     text = (f"Fallbacks: {f['runs']:,} of {s.runs:,} runs ({100 * f['runs_share']:.1f} %) and {f['steps']:,} of "
             f"{s.runs * s.steps:,} steps ({100 * f['steps_share']:.1f} %)")
     if f["by_detail"]:

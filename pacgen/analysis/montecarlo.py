@@ -191,7 +191,7 @@ class ControllerRecipe:
         if self.directory is not None:
             from pacgen.controllers.cffi_loader import load_controller
 
-            return load_controller(self.directory)
+            return load_controller(self.directory, problem=self.problem, backend=self.backend)
         from pacgen.controllers.reference import ReferenceController
 
         return ReferenceController(self.problem)
@@ -458,16 +458,16 @@ def run(problem: Problem, backend: str = "nlp", runs: int = 1000, steps: int | N
         clock["save_s"] = clock["saved"] - t
 
     interrupted, stop = False, {"signals": 0}
-    named = _variant(backend, options, directory)
+    named = _variant(problem, backend, options, directory)
     if todo:
         with tempfile.TemporaryDirectory(prefix="pacgen-mc-") as tmp:
             if factory is None and backend != "reference" and directory is None:
                 backends.get(backend)
                 directory = backends.build(problem, backend, Path(tmp), options=options).directory
-                named = _variant(backend, options, directory)
+                named = _variant(problem, backend, options, directory)
             recipe = ControllerRecipe(backend, problem, str(directory) if directory else None, factory)
             make = WorkerFactory(recipe, steps, seed, keep, batch)
-            bar = ProgressBar(runs, f"montecarlo {backends.label(backend, options)}", enabled=progress,
+            bar = ProgressBar(runs, f"montecarlo {named[1]}", enabled=progress,
                               done=tally.runs)
 
             def on_start():  # the engine's workers are up: the campaign's wall time starts here
@@ -512,16 +512,27 @@ def run(problem: Problem, backend: str = "nlp", runs: int = 1000, steps: int | N
     return summary
 
 
-def _variant(backend: str, options, directory) -> tuple:
-    """(variant, label) of the campaign's controller: a given build directory's own (its problem.json
-    names the variant it was built as), else the one ``options`` build."""
-    if directory is not None and backend in backends.REGISTRY:
-        import json
+def _variant(problem: Problem, backend: str, options, directory) -> tuple:
+    """(variant, label) of the campaign's controller: a given build directory's own, read from its
+    library (which must have been built for ``problem`` as ``backend``, and as the variant
+    ``options`` name when they name one), else the one ``options`` build.
 
-        built = json.loads((Path(directory) / "problem.json").read_text()).get("variant")
-        if built:
-            options = {backends.get(backend).variant_key: built}
-    return backends.variant(backend, options), backends.label(backend, options)
+    Raises
+    ------
+    BuildMismatchError
+        The library in ``directory`` was built for another problem, backend or variant.
+    SolverError
+        ``directory`` is not a build output.
+    """
+    if directory is None or backend not in backends.REGISTRY:
+        return backends.variant(backend, options), backends.label(backend, options)
+    from pacgen.controllers.cffi_loader import load_controller
+
+    key = backends.get(backend).variant_key
+    asked = dict(getattr(options, "overrides", None) or options or {}).get(key)
+    built = load_controller(directory, problem=problem, backend=backend,
+                            variant=None if asked is None else backends.variant(backend, options))
+    return built.variant, built.label
 
 
 def _merged_clock(clock: dict, session: dict, wall: float, peaks: dict, final: bool) -> dict:

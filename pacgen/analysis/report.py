@@ -372,7 +372,7 @@ def montecarlo_section(problem: Problem, spec_arg: str, backend: str, directory,
     lines += [mc_report.coverage_text(summary)] + ([mc_report.fallback_check_text(summary)]
                                                   if max_fallback is not None else [])
     outcome = html.verdict(summary.consistent, summary.outcome.upper(), summary.outcome.upper())
-    share = summary.fallback_share()["steps_share"]
+    share = summary.fallback_share["steps_share"]
     check = Check("montecarlo", "Monte Carlo", f"chance constraints (4) of {summary.label}"
                   + (f", at most {100 * max_fallback:g} % fallback steps" if max_fallback is not None else ""),
                   bool(summary.passed), f"{summary.outcome}, {100 * share:.2f} % of the steps fell back")

@@ -38,8 +38,15 @@ class Trajectory:
     violated: np.ndarray      # (steps+1) x nc: h_s x_k + h_e xe_k > h_b (true constraint)
     plans: list = dataclasses.field(default_factory=list)  # SolveResult per step (not exported)
 
+    def __repr__(self) -> str:
+        """The run in one line; the arrays stay in the attributes."""
+        return (f"Trajectory({len(self.u)} steps, x_final={np.round(self.x[-1], 4).tolist()}, "
+                f"violations={self.violations}, fallback steps={int(np.sum(self.status < 0))}, "
+                f"closed-loop cost={float(self.stage_cost.sum()):.6g})")
+
     @property
     def violations(self) -> int:
+        """Time steps and constraints at which the true constraint h_s x + h_e xe <= h_b was violated."""
         return int(self.violated.sum())
 
     def to_dict(self) -> dict:

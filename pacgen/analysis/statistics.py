@@ -399,6 +399,13 @@ class Summary:
     uncovered_runs: int = 0               # runs with a fallback or a dropped terminal set at some step
     _verdicts: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
 
+    def __repr__(self) -> str:
+        """The headline of the campaign; the data stay in the attributes (``to_dict()`` for all)."""
+        worst = float(np.max(self.rate[1:])) if self.rate[1:].size else 0.0
+        return (f"Summary({self.label or self.backend}: {self.runs} runs x {self.steps} steps, {self.outcome}, "
+                f"passed={self.passed}, max rate {worst:.4g} (eps {', '.join(f'{e:g}' for e in self.epsilon)}), "
+                f"fallback steps {self.fallback_share['steps_share']:.3g}, mean cost {self.mean_cost:.6g})")
+
     @property
     def violated(self) -> np.ndarray | None:
         """runs x (steps+1) x nc bool, unpacked from ``bits``."""
@@ -431,8 +438,9 @@ class Summary:
     @property
     def fallback_passed(self) -> bool:
         """The share of fallback steps is at most ``max_fallback`` (True when not checked)."""
-        return self.max_fallback is None or self.fallback_share()["steps_share"] <= self.max_fallback
+        return self.max_fallback is None or self.fallback_share["steps_share"] <= self.max_fallback
 
+    @property
     def coverage(self) -> dict:
         """The steps and runs the certificate (Corollary 3: recursive feasibility from the terminal
         set (8h) and the optimal input of (8)) does not cover: fallback steps (status < 0; of them,
@@ -448,9 +456,10 @@ class Summary:
                 "uncovered_runs": self.uncovered_runs, "runs": self.runs, "steps": self.runs * self.steps,
                 "covered": self.uncovered_runs == 0 and runs(terminal) == 0}
 
+    @property
     def fallback_check(self) -> dict:
         """The share of fallback steps against ``max_fallback`` (the ``--json`` record)."""
-        return {"max_fallback": self.max_fallback, "steps_share": self.fallback_share()["steps_share"],
+        return {"max_fallback": self.max_fallback, "steps_share": self.fallback_share["steps_share"],
                 "passed": self.fallback_passed}
 
     @property
@@ -521,12 +530,12 @@ class Summary:
             "mean_cost": self.mean_cost, "std_cost": self.std_cost,
             "variant": self.variant, "label": self.label or self.backend,
             "passed": self.passed,
-            "fallback_check": self.fallback_check(),
-            "certificate_coverage": self.coverage(),
+            "fallback_check": self.fallback_check,
+            "certificate_coverage": self.coverage,
             "verdict": self.outcome,
             "verdict_test": self.verdict_dict(),
             "warning": self.warning(),
-            "fallback_share": self.fallback_share(),
+            "fallback_share": self.fallback_share,
             "failing": [{"constraint": c, "step": k, "rate": r,
                          ("upper_bound" if self.prove is not None else "p_value"): b}
                         for c, k, r, b in self.failing],
@@ -566,6 +575,7 @@ class Summary:
                 "worst": {"constraint": worst[0], "step": worst[1], "rate": worst[2]},
                 "runs_needed": v.runs_needed, "power": POWER, "alpha": v.alpha}
 
+    @property
     def fallback_share(self) -> dict:
         """The share of runs and of steps that fell back (status < 0), in all and by detail code."""
         steps = self.runs * self.steps

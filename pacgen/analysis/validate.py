@@ -48,6 +48,11 @@ class BackendReport:
     # per run: closed-loop cost of the backend's own loop over the reference loop's, minus 1
     cost_increase: list = dataclasses.field(default_factory=list)
 
+    def __repr__(self) -> str:
+        """The verdict in one line; the replayed steps stay in the attributes."""
+        return (f"BackendReport({self.label}: {'passed' if self.passed else 'FAILED'}, max |du| = {self.max_abs_du:.3g}, "
+                f"max |dx| closed loop = {self.max_abs_dx_closed_loop:.3g}, {self.steps} steps)")
+
     def to_dict(self) -> dict:
         d = {k: getattr(self, k) for k in ("backend", "max_abs_du", "max_abs_dx_closed_loop", "steps",
                                            "statuses", "passed")}
@@ -125,7 +130,14 @@ def validate_backend(problem: Problem, controller, runs, tolerance: float | None
     Steps whose inputs differ by more than the tolerance, where the C solved, are judged on the
     OCP (8) (``judge``, made on first use); the |du| criterion counts only the agreeing steps and
     those where the C's plan is worse.
+
+    Raises
+    ------
+    BuildMismatchError
+        ``controller`` is a C controller built for another problem (``CController.check``).
     """
+    if hasattr(controller, "check") and hasattr(controller, "digest"):
+        controller.check(problem)
     du, dx, statuses, details, steps = 0.0, 0.0, Counter(), Counter(), 0
     tol = du_tolerance(controller, tolerance)
     rule = backends.REGISTRY[controller.backend].closed_loop if controller.backend in backends.REGISTRY else None

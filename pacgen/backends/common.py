@@ -26,6 +26,7 @@ from pacgen.controllers import status as st
 from pacgen.design import Terminal
 from pacgen.errors import SolverError
 from pacgen.ocp import OCP
+from pacgen.problem import identity
 from pacgen.problem.scenario import Noise, sqrt_psd
 from pacgen.problem.spec import Problem
 from pacgen.version import __version__
@@ -134,8 +135,10 @@ def glue_values(problem: Problem, terminal: Terminal, ocp: OCP, prefix: str, fun
 
 def problem_json(problem: Problem, terminal: Terminal, backend: str, variant: str, extra: dict) -> str:
     """The build's ``problem.json``: the problem, the design, the backend and its variant (the solver
-    stack, ``Backend.variant``) and the backend's own facts (``extra``)."""
+    stack, ``Backend.variant``), the problem's digest (``pacgen.problem.identity``, also in the library) and
+    the backend's own facts (``extra``)."""
     data = {"pacgen_version": __version__, "backend": backend, "variant": variant, "problem": problem.to_dict(),
+            "digest": identity.digest(problem), "label": f"{backend} ({variant})",
             "design": {k: (v.tolist() if isinstance(v, np.ndarray) else v)
                        for k, v in dataclasses.asdict(terminal).items()}, **extra}
     return json.dumps(data, indent=1, sort_keys=True, default=float) + "\n"
@@ -158,9 +161,12 @@ def detail_defines(prefix: str) -> str:
 
 
 
-def common_values(problem: Problem, prefix: str, backend: str, real: str = "double") -> dict:
+def common_values(problem: Problem, prefix: str, backend: str, variant: str, real: str = "double") -> dict:
+    """The values of the header and the glue every backend shares; ``digest`` and ``label`` are the
+    build's identity (``<prefix>_problem_digest()``, ``<prefix>_variant()``), as in problem.json."""
     p = problem
     values = dict(precision.template_values(real), prefix=prefix, name=p.name, version=__version__, backend=backend,
+                  digest=identity.digest(p), label=f"{backend} ({variant})",
                   nx=p.nx, nu=p.nu, ne=p.ne, nye=p.nye, N=p.horizon, nc=p.nc, nzeta=p.nzeta, npsi=p.npsi,
                   detail_defines=detail_defines(prefix), detail_cases=detail_cases(),
                   coordinates=coordinates_comment(p))

@@ -24,6 +24,11 @@ class BuildResult:
     cache_key: str | None = None    # its entry in the build cache (None: no cache)
     certificate: dict | None = None  # the design certificate's outcome kept with the entry (cache.annotate)
 
+    def __repr__(self) -> str:
+        return (f"BuildResult('{self.directory}', prefix={self.prefix!r}, {len(self.files)} files, "
+                f"library {self.library_bytes} B, workspace {self.workspace_bytes} B, "
+                + ("from the cache)" if self.cached else f"compiled in {self.compile_time_s:.2f} s)"))
+
 
 def default_prefix(problem: Problem, backend: str) -> str:
     return f"{problem.name}_{backend}"

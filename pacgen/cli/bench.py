@@ -32,14 +32,15 @@ def _cores(values):
 
 
 def cmd_bench(args):
+    from pacgen import api
     from pacgen.analysis import bench
 
     problem = spec.load(args.spec)
     if args.warmup < 0:
         raise SpecError("--warmup", f"must be >= 0, got {args.warmup}")
-    report = bench.run(problem, args.backend, steps=args.steps, repeat=args.repeat, horizons=args.horizon,
-                       cores=_cores(args.cores), warmup=args.warmup, log=None if args.quiet else log,
-                       loop=args.loop, options=selected_options(bench.select_backends(args.backend), args, several=True))
+    report = api.bench(problem, args.backend, steps=args.steps, repeat=args.repeat, horizons=args.horizon,
+                       cores=_cores(args.cores), warmup=args.warmup, log=None if args.quiet else log, loop=args.loop,
+                       options=selected_options(bench.select_backends(args.backend), args, several=True)).to_dict()
     if args.plot:
         bench.plot(report, args.plot)
     if args.json:

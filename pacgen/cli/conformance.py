@@ -18,14 +18,15 @@ from pacgen.cli.common import (
 
 
 def cmd_conformance(args) -> int:
+    from pacgen import api
     from pacgen.analysis import conformance
 
     names = backends.select(args.backend)
-    result = conformance.run(args.problems, seed=args.seed, steps=args.steps, names=names,
+    result = api.conformance(args.problems, seed=args.seed, steps=args.steps, backends=args.backend,
                              jobs=args.jobs, progress=not args.quiet, build_timeout=args.build_timeout,
                              scale=args.scale, log=args.log, cache=cache_dir(args),
                              scheduler=args.scheduler, resume=args.resume,
-                             options=selected_options(names, args))
+                             options=selected_options(names, args)).to_dict()
     if args.json:
         print(json.dumps(result))
     else:

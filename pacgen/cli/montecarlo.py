@@ -15,7 +15,7 @@ from pacgen.problem import spec
 
 
 def cmd_montecarlo(args):
-    from pacgen.analysis import montecarlo
+    from pacgen import api
 
     check_arguments(args)
     problem = spec.load(args.spec)
@@ -30,13 +30,13 @@ def cmd_montecarlo(args):
     options = selected_options(backend, args)[backend[0]]
     if not args.quiet:
         log(f"montecarlo: {args.runs} runs of {problem.name} with the {backends.label(backend[0], options)} controller"
-             + ("" if backend[0] == "reference" else " (building it once first)"))
+             + ("" if backend[0] == "reference" else f" (from {args.dir})" if args.dir else " (building it once first)"))
     other = mc_stats.load_counts(args.compare) if args.compare else None  # fail before the long run
     engines.check_scheduler(args.scheduler)
-    summary = montecarlo.run(problem, backend[0], runs=args.runs, steps=args.steps, jobs=args.jobs,
+    summary = api.montecarlo(problem, backend[0], runs=args.runs, steps=args.steps, jobs=args.jobs,
                              seed=args.seed, progress=not args.quiet, keep=args.fan, scheduler=args.scheduler,
-                             resume=args.resume, options=options, max_fallback=args.max_fallback)
-    summary.prove = args.prove
+                             resume=args.resume, options=options, max_fallback=args.max_fallback,
+                             directory=args.dir, prove=args.prove)
     agree = mc_stats.agreement(summary, other) if other is not None else None
     if args.plot:
         mc_report.plot(problem, summary, args.plot)
@@ -75,6 +75,10 @@ def engine_fields(summary, scheduler) -> dict:
             "workers": summary.workers, "solve_time_s": summary.solve_time_s,
             "overhead_ratio": summary.overhead_ratio, "peak_memory": summary.peak_memory,
             "sessions": summary.sessions}
+
+
+DIR_HELP = ("run the controller built in DIR (a `pacgen build` output) instead of building one; refused "
+            "(exit 2) when its library was built for another problem, backend or variant")
 
 
 def check_arguments(args) -> None:
@@ -118,6 +122,7 @@ def register(sub) -> None:
                    f"(default {mc_stats.MAX_FALLBACK:g}: a fifth of the examples' eps = 0.05, so the fallback "
                    "inputs alone cannot carry a rate at eps; 1 turns the check off; docs/montecarlo.md)")
     add_backend_options(p)
+    p.add_argument("--dir", metavar="DIR", help=DIR_HELP)
     p.add_argument("--json", action="store_true")
     p.add_argument("--no-per-step", action="store_true", help="leave the per-step tables out of --json")
     p.add_argument("--compare", metavar="RUN.json",

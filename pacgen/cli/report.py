@@ -12,6 +12,7 @@ from pacgen.problem import spec
 
 
 def cmd_report(args):
+    from pacgen import api
     from pacgen.analysis import report
 
     problem = spec.load(args.spec)
@@ -19,9 +20,9 @@ def cmd_report(args):
     options = selected_options(backends.NAMES, args)
     if not (math.isfinite(args.max_fallback) and 0 <= args.max_fallback <= 1):
         raise SpecError("--max-fallback", f"RATE must be a fraction of the steps in [0, 1], got {args.max_fallback}")
-    path, checks = report.write_checked(problem, args.spec, args.out, runs=args.runs, quick=args.quick,
-                                        log=None if args.quiet else log, options=options,
-                                        max_fallback=args.max_fallback)
+    result = api.report(problem, args.out, runs=args.runs, quick=args.quick, log=None if args.quiet else log,
+                        options=options, max_fallback=args.max_fallback, spec=args.spec)
+    path, checks = result.path, result.checks
     failed = [c for c in checks if c.passed is False]
     ruled = [c for c in checks if c.passed is not None]
     print(f"{path} ({settings.runs} Monte Carlo runs{', quick' if args.quick else ''})")

@@ -12,7 +12,7 @@ from pacgen.problem import spec
 
 
 def cmd_simulate(args):
-    from pacgen.analysis.simulate import simulate
+    from pacgen.api import simulate
     from pacgen.controllers import status as st
     from pacgen.controllers.reference import ReferenceController
 

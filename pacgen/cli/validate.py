@@ -21,21 +21,27 @@ def cmd_validate(args) -> int:
 
     problem = spec.load(args.spec)
     names = backends.select(args.backend)
+    if args.dir and len(names) != 1:
+        raise SpecError("--dir", "holds one controller: give its --backend")
     if args.steps is not None and args.steps < 1:
         raise SpecError("--steps", "must be a positive integer")
     if args.seeds < 1:
         raise SpecError("--seeds", "must be a positive integer")
     steps = args.steps or problem.steps
     options = selected_options(names, args)   # checked before any work
+    given = load_controller(args.dir, problem=problem, backend=names[0]) if args.dir else None
     print(f"reference closed loops: {args.seeds} seed(s) x {steps} steps ...", file=sys.stderr, flush=True)
     runs = reference_runs(problem, steps, args.seeds)
     reports, named = [], []
     with tempfile.TemporaryDirectory(prefix="pacgen-validate-") as tmp:
         for backend in names:
-            print(f"building and validating {backend} ...", file=sys.stderr, flush=True)
-            built = backends.build(problem, backend, Path(tmp), None, options=options[backend],
-                                   cache=cache_dir(args))
-            ctrl = load_controller(built.directory)
+            if given is not None:   # an existing build, built for this problem and backend
+                ctrl = given
+            else:
+                print(f"building and validating {backend} ...", file=sys.stderr, flush=True)
+                built = backends.build(problem, backend, Path(tmp), None, options=options[backend],
+                                       cache=cache_dir(args))
+                ctrl = load_controller(built.directory)
             reports.append(validate_backend(problem, ctrl, runs))
             named.append({"variant": ctrl.variant, "label": ctrl.label})
     if args.json:
@@ -73,4 +79,6 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true")
     add_backend_options(p)
     add_cache(p)
+    p.add_argument("--dir", metavar="DIR", help="validate the controller built in DIR (a `pacgen build` output) "
+                   "instead of building one; refused (exit 2) when it was built for another problem or backend")
     p.set_defaults(func=cmd_validate)

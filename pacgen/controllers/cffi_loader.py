@@ -18,8 +18,10 @@ from pathlib import Path
 import cffi
 import numpy as np
 
+from pacgen.controllers import arguments
 from pacgen.controllers.result import SolveResult
-from pacgen.errors import SolverError
+from pacgen.errors import BuildMismatchError, SolverError, StatusError
+from pacgen.problem import identity
 
 CDEF = """
 typedef {R} {P}_real;
@@ -38,6 +40,8 @@ void {P}_get_info(const {P}_workspace *ws, {P}_info *info);
 int {P}_get_plan(const {P}_workspace *ws, {P}_real *u_plan);
 const char *{P}_status_message(int status);
 const char *{P}_detail_message(int detail);
+const char *{P}_problem_digest(void);
+const char *{P}_variant(void);
 typedef struct {{
     long runs, steps;
     const double *x0, *mu0, *Sigma0;
@@ -93,17 +97,28 @@ def workspace_bytes(directory: Path) -> int:
 
 
 class CController:
-    """A generated C controller driven through its shared library."""
+    """A generated C controller driven through its shared library (``pacgen.load_controller``).
 
-    def __init__(self, directory: str | Path):
+    Attributes
+    ----------
+    prefix, backend, variant, label : str
+        The C prefix, the backend, its solver stack and the build's name (``nlp (stage)``), read
+        from the library itself.
+    digest : str
+        The digest of the problem the library was built for (``pacgen.problem.identity``).
+    nx, nu, ne, nye, nzeta, horizon : int
+        The dimensions of the problem.
+    raise_on_status : bool
+        Whether ``solve`` and ``estimate`` raise ``StatusError`` on a negative status.
+    """
+
+    def __init__(self, directory: str | Path, raise_on_status: bool = False):
         directory = Path(directory)
         meta = _meta(directory)
         self.meta, self.prefix, self.backend = meta, meta["prefix"], meta["backend"]
         self.directory = directory
         self.name = self.backend
-        # the solver stack (Backend.variant) and the build's name in tables: "nlp (stage)"
-        self.variant = meta.get("variant", "")
-        self.label = f"{self.backend} ({self.variant})" if self.variant else self.backend
+        self.raise_on_status = bool(raise_on_status)
         lib = directory / f"lib{self.prefix}.so"
         if not lib.is_file():
             raise SolverError(f"{lib} is missing: run `pacgen build` (or `make`) in {directory}")
@@ -117,6 +132,7 @@ class CController:
         self.ctype, self.dtype = f"{real}[]", np.float32 if real == "float" else np.float64
         self.ffi.cdef(CDEF.format(P=self.prefix, R=real))
         self.lib = self.ffi.dlopen(str(content_copy(lib)))
+        self.digest, self.variant, self.label = self._identity(lib, meta)
         self.workspace_size = int(self._fn("workspace_size")())
         self._ws = self.ffi.new("char[]", self.workspace_size)
         self.ws = self.ffi.cast(f"{self.prefix}_workspace *", self._ws)
@@ -127,20 +143,97 @@ class CController:
         self._fn("init")(self.ws)
         self.r_x, self.r_u = np.array(prob["r_x"], float), np.array(prob["r_u"], float)
 
+    def __repr__(self) -> str:
+        return (f"CController({self.label}, prefix={self.prefix!r}, digest={self.digest[:identity.SHOWN]}, "
+                f"directory='{self.directory}')")
+
+    def _identity(self, lib: Path, meta: dict) -> tuple:
+        """(digest, variant, label) of the library, which must agree with its problem.json.
+
+        Raises
+        ------
+        BuildMismatchError
+            The library predates the digest, or its folder's problem.json is another build's.
+        """
+        try:
+            digest = self.ffi.string(self._fn("problem_digest")()).decode()
+            label = self.ffi.string(self._fn("variant")()).decode()
+        except AttributeError:
+            raise BuildMismatchError(f"{lib} records no problem digest (built by an older pacgen): rebuild it "
+                                     "with `pacgen build`") from None
+        if digest != meta.get("digest") or label != meta.get("label"):
+            raise BuildMismatchError(
+                f"{lib} was built for problem {digest[:identity.SHOWN]} ({label}), but {self.directory}/problem.json "
+                f"records {str(meta.get('digest'))[:identity.SHOWN]} ({meta.get('label')}): the folder mixes two "
+                "builds; rebuild it with `pacgen build`")
+        variant = label.partition(" (")[2].rstrip(")")
+        return digest, variant, label
+
+    def check(self, problem=None, backend: str | None = None, variant: str | None = None) -> CController:
+        """This controller when it was built for ``problem`` and, when given, ``backend`` and ``variant``.
+
+        Parameters
+        ----------
+        problem : Problem, optional
+            Compared by digest (``pacgen.problem.identity``): every field but the name and the
+            closed-loop scenario.
+        backend, variant : str, optional
+            ``nlp`` / ``rti`` and the solver stack (``stage``, ``sqpmethod``, ``riccati``, ``osqp``).
+
+        Returns
+        -------
+        CController
+            ``self``.
+
+        Raises
+        ------
+        BuildMismatchError
+            Naming both digests (and the fields that differ) or both variants.
+        """
+        if problem is not None:
+            theirs = identity.digest(problem)
+            if theirs != self.digest:
+                fields = identity.differences(self.meta["problem"], problem)
+                raise BuildMismatchError(
+                    f"the controller in {self.directory} ({self.label}) was built for problem digest "
+                    f"{self.digest[:identity.SHOWN]}, not for the given problem {problem.name!r} (digest "
+                    f"{theirs[:identity.SHOWN]}; they differ in {', '.join(fields) or 'a callable'}): rebuild it "
+                    "for this problem (`pacgen build`, pacgen.build)")
+        if (backend is not None and backend != self.backend) or (variant is not None and variant != self.variant):
+            asked = f"{backend or self.backend} ({variant})" if variant is not None else backend
+            raise BuildMismatchError(f"the controller in {self.directory} is {self.label}, not the {asked} asked for")
+        return self
+
     def _fn(self, name):
         return getattr(self.lib, f"{self.prefix}_{name}")
 
-    def _arr(self, a, n):
-        a = np.ascontiguousarray(np.asarray(a, dtype=self.dtype).ravel())
-        if a.size != n:
-            raise ValueError(f"expected {n} values, got {a.size}")
+    def _arr(self, a, n, name="values", dim="n"):
+        a = arguments.vector(a, n, name, dim, self.dtype)
         return self.ffi.from_buffer(self.ctype, a), a
 
+    def _args(self, **values) -> list:
+        """The C arrays of the keyword arguments (x, u, mu, Sigma, y, xe; checked: ``arguments``), in
+        the order given."""
+        names = {"x": "x", "u": "u", "mu": "mu_e", "Sigma": "Sigma_e", "y": "y_e", "xe": "xe"}
+        sizes = {"x": (self.nx, "nx"), "u": (self.nu, "nu"), "mu_e": (self.ne, "ne"), "y_e": (self.nye, "nye"),
+                 "xe": (self.ne, "ne")}
+        out = []
+        for key, value in values.items():
+            name = names[key]
+            if name == "Sigma_e":
+                a = arguments.square(value, self.ne, name, "ne", self.dtype).ravel()
+            else:
+                a = arguments.vector(value, *sizes[name][:1], name, sizes[name][1], self.dtype)
+            out.append((self.ffi.from_buffer(self.ctype, a), a))
+        return out
+
     def set_reference(self, r_x, r_u) -> int:
-        (rx, _a), (ru, _b) = self._arr(r_x, self.nx), self._arr(r_u, self.nu)
+        """P_set_reference: a new steady state (r_x, r_u) inside the admissible reference set (14);
+        returns 0, or INVALID_ARGUMENT (-6) outside it (the reference is then unchanged)."""
+        (rx, _a), (ru, _b) = self._arr(r_x, self.nx, "r_x", "nx"), self._arr(r_u, self.nu, "r_u", "nu")
         code = self._fn("set_reference")(self.ws, rx, ru)
         if code == 0:
-            self.r_x, self.r_u = np.array(r_x, float), np.array(r_u, float)
+            self.r_x, self.r_u = np.array(r_x, float).ravel(), np.array(r_u, float).ravel()
         return code
 
     def set_budget(self, budget: int) -> int:
@@ -152,15 +245,22 @@ class CController:
         self.set_reference(self.r_x, self.r_u)
 
     def solve(self, x, mu, Sigma) -> SolveResult:
-        (cx, _a), (cm, _b), (cS, _c) = self._arr(x, self.nx), self._arr(mu, self.ne), \
-            self._arr(Sigma, self.ne * self.ne)
+        """P_solve: the input u_0 (10) of the OCP (8) for state ``x`` and estimate N(``mu``, ``Sigma``).
+
+        The arguments, and the errors of a wrong shape or (with ``raise_on_status``) of a negative
+        status, are those of ``ReferenceController.solve``; the result has ``u`` (inside the input
+        bounds also on a negative status: the fallback), ``status``, ``detail``, ``iterations``,
+        ``cost``, ``solve_time_s`` and ``plan_u`` (the C reports no other part of the plan).
+        """
+        (cx, _a), (cm, _b), (cS, _c) = self._args(x=x, mu=mu, Sigma=Sigma)
         code = self._fn("solve")(self.ws, cx, cm, cS, self._u)
         self._fn("get_info")(self.ws, self._info)
         info = self._info
-        return SolveResult(u=np.frombuffer(self.ffi.buffer(self._u), dtype=self.dtype).astype(float), status=int(code),
-                           iterations=int(info.iterations), cost=float(info.cost),
-                           solve_time_s=float(info.solve_time_s), detail=int(info.detail),
-                           budget_used=int(info.budget_used), plan_u=self.plan())
+        result = SolveResult(u=np.frombuffer(self.ffi.buffer(self._u), dtype=self.dtype).astype(float),
+                             status=int(code), iterations=int(info.iterations), cost=float(info.cost),
+                             solve_time_s=float(info.solve_time_s), detail=int(info.detail),
+                             budget_used=int(info.budget_used), plan_u=self.plan())
+        return result.check() if self.raise_on_status else result
 
     def plan(self) -> np.ndarray | None:
         """P_get_plan: the inputs u_0..u_(N-1) of the last solve's plan (N x nu), None after a fallback."""
@@ -168,23 +268,70 @@ class CController:
             return None
         return np.frombuffer(self.ffi.buffer(self._plan), dtype=self.dtype).astype(float).reshape(self.horizon, self.nu)
 
-    def estimate(self, x, u, y, mu, Sigma):
-        mu = np.array(mu, self.dtype)
-        Sigma = np.array(Sigma, self.dtype)
-        args = [self._arr(x, self.nx), self._arr(u, self.nu), self._arr(y, self.nye)]
-        cmu = self.ffi.from_buffer(self.ctype, mu)
-        cS = self.ffi.from_buffer(self.ctype, Sigma)
-        code = self._fn("estimate")(self.ws, args[0][0], args[1][0], args[2][0], cmu, cS)
-        return code, mu.astype(float), Sigma.astype(float)
+    def estimate(self, x, u, y, mu, Sigma) -> tuple:
+        """P_estimate: the estimator (20), one step: N(mu, Sigma) of xe_k to that of xe_(k+1) after
+        applying ``u`` at ``x`` and measuring ``y``.
 
-    def sensing(self, x, u, xe):
+        Parameters
+        ----------
+        x : array-like, shape (nx,)
+        u : array-like, shape (nu,)
+        y : array-like, shape (nye,)
+            The measurement y^e of (19b).
+        mu : array-like, shape (ne,)
+        Sigma : array-like, shape (ne, ne)
+
+        Returns
+        -------
+        tuple
+            ``(status, mu_next, Sigma_next)``: the status code (0 on success; the arrays are then
+            the input's copy, unchanged, on an error), mu_next (ne,) and Sigma_next (ne, ne).
+
+        Raises
+        ------
+        SpecError
+            Naming an argument of the wrong shape (``x``, ``u``, ``y_e``, ``mu_e``, ``Sigma_e``).
+        StatusError
+            On a negative status, for a controller loaded with ``raise_on_status=True``.
+        """
+        (cx, _a), (cu, _b), (cy, _c), (cmu, amu), (cS, aS) = self._args(x=x, u=u, y=y, mu=mu, Sigma=Sigma)
+        amu, aS = amu.copy(), aS.copy()
+        cmu, cS = self.ffi.from_buffer(self.ctype, amu), self.ffi.from_buffer(self.ctype, aS)
+        code = int(self._fn("estimate")(self.ws, cx, cu, cy, cmu, cS))
+        if code < 0 and self.raise_on_status:
+            raise StatusError("estimate", code, self.status_message(code))
+        return code, amu.astype(float), aS.astype(float).reshape(self.ne, self.ne)
+
+    def sensing(self, x, u, xe) -> tuple:
+        """P_sensing: the sensing matrices C^e(x, u, xe) and D^e(x, u, xe) of (19b).
+
+        Parameters
+        ----------
+        x : array-like, shape (nx,)
+        u : array-like, shape (nu,)
+        xe : array-like, shape (ne,)
+
+        Returns
+        -------
+        tuple
+            ``(status, C, D)``: the status code (0 on success), C (nye, ne) and D (nye, nzeta).
+
+        Raises
+        ------
+        SpecError, StatusError
+            As ``estimate``.
+        """
         C = np.zeros(self.nye * self.ne, self.dtype)
         D = np.zeros(self.nye * self.nzeta, self.dtype)
-        code = self._fn("sensing")(self._arr(x, self.nx)[0], self._arr(u, self.nu)[0], self._arr(xe, self.ne)[0],
-                                   self.ffi.from_buffer(self.ctype, C), self.ffi.from_buffer(self.ctype, D))
+        (cx, _a), (cu, _b), (cxe, _c) = self._args(x=x, u=u, xe=xe)
+        code = int(self._fn("sensing")(cx, cu, cxe, self.ffi.from_buffer(self.ctype, C),
+                                       self.ffi.from_buffer(self.ctype, D)))
+        if code < 0 and self.raise_on_status:
+            raise StatusError("sensing", code, self.status_message(code))
         return code, C.astype(float).reshape(self.nye, self.ne), D.astype(float).reshape(self.nye, self.nzeta)
 
     def status_message(self, code: int) -> str:
+        """The C ``P_status_message`` of a status code."""
         return self.ffi.string(self._fn("status_message")(code)).decode()
 
     def detail_message(self, code: int) -> str:
@@ -192,6 +339,8 @@ class CController:
         return self.ffi.string(self._fn("detail_message")(code)).decode()
 
 
-def load_controller(directory: str | Path) -> CController:
-    """``pacgen.load_controller(DIR)``: the controller compiled in DIR."""
-    return CController(directory)
+def load_controller(directory: str | Path, problem=None, backend: str | None = None, variant: str | None = None,
+                    raise_on_status: bool = False) -> CController:
+    """``pacgen.load_controller(DIR)``: the controller compiled in DIR, checked against ``problem``,
+    ``backend`` and ``variant`` when given (``CController.check``)."""
+    return CController(directory, raise_on_status).check(problem, backend, variant)

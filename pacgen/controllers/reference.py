@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 
 from pacgen import design
-from pacgen.controllers import fallback
+from pacgen.controllers import arguments, fallback
 from pacgen.controllers import status as st
 from pacgen.controllers.result import SolveResult
 from pacgen.design import Terminal
@@ -40,8 +40,9 @@ class ReferenceController:
     """The IPOPT reference: solves (8) at each sampling time and applies u_0 (10)."""
 
     def __init__(self, problem: Problem, terminal: Terminal | None = None, ipopt_options: dict | None = None,
-                 retry_options: dict | None = None, budget: int = DEFAULT_BUDGET):
+                 retry_options: dict | None = None, budget: int = DEFAULT_BUDGET, raise_on_status: bool = False):
         self.problem = problem
+        self.raise_on_status = bool(raise_on_status)
         self.terminal = terminal if terminal is not None else design.terminal(problem)
         self.ocp = OCP(problem, self.terminal)
         self.model = self.ocp.model
@@ -97,7 +98,35 @@ class ReferenceController:
                                     self.r_x, self.r_u, self.sigma_ref(mu))
 
     def solve(self, x, mu, Sigma) -> SolveResult:
-        """Solve (8) for the current state and estimate; fall back to a safe input on failure."""
+        """Solve (8) for the current state and estimate; fall back to a safe input on failure.
+
+        Parameters
+        ----------
+        x : array-like, shape (nx,)
+        mu : array-like, shape (ne,)
+            The estimate mu^e of the environment (20).
+        Sigma : array-like, shape (ne, ne) (or ne*ne entries, row-major)
+            Its covariance Sigma^e.
+
+        Returns
+        -------
+        SolveResult
+            u_0 (10), the status, the plan of (8) (inputs, states, Sigma (8d), Sigma-hat (8c), gamma (9)).
+
+        Raises
+        ------
+        SpecError
+            An argument of the wrong shape, naming it.
+        StatusError
+            A negative status, when the controller was made with ``raise_on_status=True``.
+        """
+        p = self.problem
+        x, mu = arguments.vector(x, p.nx, "x", "nx"), arguments.vector(mu, p.ne, "mu_e", "ne")
+        Sigma = arguments.square(Sigma, p.ne, "Sigma_e", "ne")
+        result = self._solve(x, mu, Sigma)
+        return result.check() if self.raise_on_status else result
+
+    def _solve(self, x, mu, Sigma) -> SolveResult:
         bad = st.check_inputs(x, mu, Sigma)
         if bad:
             return self._fallback(x, bad, 0.0, 0)

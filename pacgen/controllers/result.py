@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 
 from pacgen.controllers import status as st
+from pacgen.errors import StatusError
 
 
 @dataclasses.dataclass
@@ -26,6 +27,33 @@ class SolveResult:
     solver_status: str = ""         # the solver's own status text (reference: IPOPT's return_status)
     detail: int = st.DETAIL_NONE    # why the solver stopped (pacgen.controllers.status.DETAILS), as P_info.detail
     budget_used: int = 0            # of the solve budget (C: P_BUDGET's unit; reference: IPOPT iterations)
+
+    def __repr__(self) -> str:
+        u = np.array2string(np.asarray(self.u), precision=6, separator=", ")
+        return (f"SolveResult(u={u}, status={self.status}, iterations={self.iterations}, "
+                f"cost={self.cost:.6g}, solve_time_s={self.solve_time_s:.3g})")
+
+    @property
+    def ok(self) -> bool:
+        """Whether the status is not negative: the input is the solver's, not a fallback."""
+        return self.status >= 0
+
+    def check(self) -> SolveResult:
+        """This result when its status is not negative.
+
+        Returns
+        -------
+        SolveResult
+            ``self``, so that ``u = controller.solve(x, mu, Sigma).check().u`` reads as one call.
+
+        Raises
+        ------
+        StatusError
+            With ``status``, the status text and this result (whose ``u`` is the safe fallback input).
+        """
+        if self.status < 0:
+            raise StatusError("solve", self.status, f"{st.message(self.status)} ({self.detail_message})", self)
+        return self
 
     @property
     def detail_message(self) -> str:

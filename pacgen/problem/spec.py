@@ -243,6 +243,7 @@ def from_dict(data: dict) -> Problem:
     nx = _Size(A.shape[0], "nx", "system.A")
     if B.shape[0] != nx:
         raise SpecError("system.B", f"must have {nx} rows, got shape {B.shape} ({nx.origin})")
+    _check_input_columns(B, sys_, cost, ref)
     nu = _Size(B.shape[1], "nu", "system.B")
     Ae = _matrix(env, "A", "environment.A")
     _square(Ae, "environment.A", "ne", _matrix(env, "B", "environment.B") if "B" in env else None, "environment.B")
@@ -544,8 +545,15 @@ def _sensing(table, key, field) -> Sensing:
     value = table[key]
     if callable(value):
         return value
+    if isinstance(value, np.ndarray):   # numbers, or an object array of numbers and expression strings
+        value = value.tolist()
+    if isinstance(value, tuple):
+        value = list(value)
+    if isinstance(value, list):
+        value = [list(r) if isinstance(r, (tuple, np.ndarray)) else r for r in value]
     if not isinstance(value, list) or not value or not all(isinstance(r, list) for r in value):
-        raise SpecError(field, "must be a matrix whose entries are numbers or expression strings")
+        raise SpecError(field, "must be a matrix (a list of rows or a 2-D array) whose entries are numbers or "
+                        f"expression strings, or a Python callable; got {_shown(value)}")
     if len(value) > MAX_ENTRIES or any(len(r) > MAX_ENTRIES for r in value):
         raise SpecError(field, f"at most {MAX_ENTRIES} rows and columns")
     rows = []
@@ -561,6 +569,34 @@ def _sensing(table, key, field) -> Sensing:
     if len({len(r) for r in rows}) != 1:
         raise SpecError(field, "rows must have equal length")
     return tuple(rows)
+
+
+def _check_input_columns(B, sys_, cost, ref) -> None:
+    """nu is read from the columns of system.B; when cost.R and reference.u both say otherwise, the
+    error is system.B's, not that of the first field checked against it.
+
+    Raises
+    ------
+    SpecError
+        Naming system.B, its shape and the fields that agree on another nu.
+    """
+    others = {}
+    try:
+        R = np.asarray(cost.get("R"), dtype=float)
+        if R.ndim == 2 and R.shape[0] == R.shape[1]:
+            others["cost.R"] = R.shape[0]
+        u = np.asarray(ref.get("u"), dtype=float)
+        if u.ndim == 1:
+            others["reference.u"] = u.size
+        for key in ("u_min", "u_max"):
+            if key in sys_ and np.ndim(sys_[key]) == 1:
+                others[f"system.{key}"] = len(sys_[key])
+    except (TypeError, ValueError):
+        return   # those fields report their own errors
+    if len(others) >= 2 and len(set(others.values())) == 1 and (nu := next(iter(others.values()))) != B.shape[1]:
+        agree = ", ".join(f"{f} ({n})" for f, n in others.items())
+        raise SpecError("system.B", f"must have shape ({B.shape[0]}, {nu}) (nx x nu), got {B.shape}: its {B.shape[1]} "
+                        f"columns are nu = {B.shape[1]} inputs, but {agree} all have nu = {nu}")
 
 
 def _sensing_shape(s, field):

@@ -59,7 +59,7 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, o
     wcet = solve_bound.bound(b.dims, stages.functions, b.funcs, real, budget,
                              max_qps(iterations, startup, int(opts["rti_max_qps"])), max_iter, plans=3,
                              memsize_bytes=b.qpmem)
-    values = cg.common_values(problem, prefix, "rti", real)
+    values = cg.common_values(problem, prefix, "rti", "riccati", real)
     values.update(
         thread_note=stage_qp.THREAD_NOTE,
         backend_defines=_backend_defines(prefix, stages.nxs, stages.nc, stages.nc_N, b.qpmem, iterations, startup,

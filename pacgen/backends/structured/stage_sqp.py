@@ -84,7 +84,7 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, r
     wcet = solve_bound.bound(b.dims, st.functions, b.funcs, real, budget, ATTEMPTS * (max_iter + 1), QP_MAX_ITER,
                              plans=2 * ATTEMPTS + 1, sqp_evaluations=solve_bound.LINE_SEARCH_TRIALS + 2,
                              memsize_bytes=b.qpmem)
-    values = cg.common_values(problem, prefix, "nlp", real)
+    values = cg.common_values(problem, prefix, "nlp", "stage", real)
     values.update(
         thread_note=stage_qp.THREAD_NOTE,
         backend_defines=f"#define {prefix}_NW {b.ocp.nw}   /* NLP decision variables */\n"

@@ -100,3 +100,7 @@ ${detail_cases}
     default: return "unknown detail";
     }
 }
+
+API const char *${prefix}_problem_digest(void) { return "${digest}"; }
+
+API const char *${prefix}_variant(void) { return "${label}"; }

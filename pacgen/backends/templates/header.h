@@ -131,6 +131,12 @@ const char *${prefix}_status_message(int status);
 /* A static, human-readable description of a ${prefix}_DETAIL_* code (never NULL). */
 const char *${prefix}_detail_message(int detail);
 
+/* What this library was built for: the SHA-256 (hex) of the problem it solves, as problem.json's
+ * "digest" (pacgen.problem.identity: every field but the name and the closed-loop scenario), and
+ * its backend and solver stack ("${label}"). pacgen refuses to run a library with another problem. */
+const char *${prefix}_problem_digest(void);
+const char *${prefix}_variant(void);
+
 ${sim_api}#ifdef __cplusplus
 }
 #endif

@@ -381,7 +381,7 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, o
 
     sizes = {k: max(1, max(int(getattr(f, f"sz_{k}")()) for f in funcs.values())) for k in ("arg", "res", "iw", "w")}
     nav = len(qp.var_idx)
-    values = cg.common_values(problem, prefix, "rti", real)
+    values = cg.common_values(problem, prefix, "rti", "osqp", real)
     values.update(
         thread_note="one workspace per thread is enough: every mutable byte, OSQP's solver state (iterates, KKT matrix and factor) included, "
                     "is in the workspace and the library's data is const, so workspaces of one library may be "

@@ -219,7 +219,7 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, r
     sizes = {k: max(1, max(int(getattr(f, f"sz_{k}")()) for f in funcs.values()))
              for k in ("arg", "res", "iw", "w")}
     p = problem
-    values = common_values(problem, prefix, "nlp", real)
+    values = common_values(problem, prefix, "nlp", "sqpmethod", real)
     values.update(
         thread_note="one workspace per thread is not enough: the CasADi-generated SQP keeps per-library "
                     "solver memory, so call the functions of one library from one thread at a time.",
