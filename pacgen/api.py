@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 from pacgen.errors import SpecError
 
 if TYPE_CHECKING:
-    from collections.abc import Callable, Sequence
+    from collections.abc import Callable, Iterator, Sequence
 
     from pacgen.analysis.simulate import Trajectory
     from pacgen.analysis.statistics import Summary
@@ -182,7 +182,7 @@ class Certificate:
 
         return {**to_json(self.design, self.conditions, self.notes), "passed": self.passed}
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[Any]:
         """``design, conditions, notes = pacgen.certify(problem)`` keeps working."""
         return iter((self.design, self.conditions, self.notes))
 
