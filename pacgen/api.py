@@ -521,15 +521,19 @@ class BenchResult:
     results : list of dict
         One row per (horizon, controller variant): ``label``, ``N``, median and spread of the solve
         time, memory.
+    growth : dict or None
+        With two horizons or more: the fitted exponent of the solve time in N per controller.
     """
 
     machine: dict
     settings: dict
     results: list
+    growth: dict | None = None
 
     def to_dict(self) -> dict:
         """The ``--json`` record."""
-        return {"machine": self.machine, "settings": self.settings, "results": self.results}
+        out = {"machine": self.machine, "settings": self.settings, "results": self.results}
+        return out if self.growth is None else {**out, "growth": self.growth}
 
     def table(self) -> str:
         """The text table ``pacgen bench`` prints."""
@@ -592,7 +596,7 @@ def bench(problem: Problem, backends: str | Sequence[str] = "all", **kwargs: Any
     report = _bench.run(problem, choice, steps=own.get("steps"), repeat=own.get("repeat", 5),
                         horizons=own.get("horizons"), cores=own.get("cores", "default"), warmup=warmup,
                         log=own.get("log"), loop=own.get("loop", "python"), options=options)
-    return BenchResult(report["machine"], report["settings"], report["results"])
+    return BenchResult(report["machine"], report["settings"], report["results"], report.get("growth"))
 
 
 @dataclasses.dataclass

@@ -315,3 +315,19 @@ def test_estimate_and_sensing_agree_with_the_model(paper_input, ctrl):
         status, mu_next, Sigma_next = ctrl.estimate(x, u, y, mu, Sigma)
         mu_ref, Sigma_ref = m.estimate(x, u, y, mu, Sigma)
         assert status == 0 and np.allclose(mu_next, mu_ref, atol=1e-10) and np.allclose(Sigma_next, Sigma_ref, atol=1e-10)
+
+
+def test_build_takes_the_cache_and_the_registry_keywords(paper_input, tmp_path):
+    first = pacgen.build(paper_input, "rti", tmp_path / "a", cache=tmp_path / "cache", qp="riccati", budget=60)
+    again = pacgen.build(paper_input, "rti", tmp_path / "b", cache=tmp_path / "cache", qp="riccati", budget=60)
+    assert not first.cached and again.cached and again.cache_key == first.cache_key
+    ctrl = pacgen.load_controller(again.directory, problem=paper_input, backend="rti", variant="riccati")
+    assert ctrl.label == backends.label("rti", {"qp": "riccati"})
+    assert len(repr(again)) < 200 and "cache" in repr(again)
+
+
+def test_bench_returns_its_record_as_an_object(paper_input):
+    b = pacgen.bench(paper_input, "reference", steps=3, repeat=1, warmup=0, cores=None)
+    assert [r["backend"] for r in b.results] == ["reference"]
+    assert set(b.to_dict()) == {"machine", "settings", "results"} and b.growth is None and len(repr(b)) < 200
+    assert "reference" in b.table()
