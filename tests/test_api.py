@@ -331,3 +331,20 @@ def test_bench_returns_its_record_as_an_object(paper_input):
     assert [r["backend"] for r in b.results] == ["reference"]
     assert set(b.to_dict()) == {"machine", "settings", "results"} and b.growth is None and len(repr(b)) < 200
     assert "reference" in b.table()
+
+
+def test_what_the_digest_leaves_out_does_not_enter_the_library(paper_input, tmp_path):
+    """The scenario (x0, mu0, Sigma0, xe, steps, seed) and dt change no source of the library: only
+    the example closed loop main.c, problem.json and the comment on dt in the header."""
+    moved = paper_input.replace(x0=np.array([1.0, -1.0]), mu0=np.array([2.0, 2.5]), Sigma0=2.0 * np.eye(2),
+                                xe=np.array([1.0, 1.5]), steps=7, seed=3, dt=0.05)
+    assert identity.digest(moved) == identity.digest(paper_input)
+    a = pacgen.build(paper_input, "rti", tmp_path / "a", compile=False)
+    b = pacgen.build(moved, "rti", tmp_path / "b", compile=False)
+    assert a.files == b.files
+
+    def text(build, name):
+        return [line for line in (build.directory / name).read_text().splitlines() if "Sampling time" not in line]
+
+    differ = [f for f in a.files if text(a, f) != text(b, f)]
+    assert differ == ["main.c", "problem.json"]

@@ -38,8 +38,8 @@ def rich_xe(tmp_path_factory):
     return p, str(backends.build(p, "rti", tmp_path_factory.mktemp("batch_rich")).directory)
 
 
-def both_chunks(problem, directory, runs=6, keep=3, seed=5):
-    recipe = mc.ControllerRecipe("rti", problem, directory)
+def both_chunks(problem, directory, runs=6, keep=3, seed=5, backend="rti"):
+    recipe = mc.ControllerRecipe(backend, problem, directory)
     fast = mc.Worker(recipe, STEPS, seed, keep, batch=True).run_chunk(0, runs)
     slow = mc.Worker(recipe, STEPS, seed, keep, batch=False).run_chunk(0, runs)
     return fast, slow
@@ -62,7 +62,7 @@ def test_batch_is_bit_identical_to_the_python_loop_rti(paper_input, rti_input):
 
 
 def test_batch_is_bit_identical_to_the_python_loop_nlp(paper_input, built_input):
-    fast, slow = both_chunks(paper_input, str(built_input.directory), runs=3, keep=2)
+    fast, slow = both_chunks(paper_input, str(built_input.directory), runs=3, keep=2, backend="nlp")
     assert_bit_identical(fast, slow)
 
 

@@ -211,7 +211,25 @@ def _read_source(source: str) -> tuple[str, str]:
 
 
 def from_dict(data: dict) -> Problem:
-    """Build a ``Problem`` from the TOML schema (also usable from Python; C/D may be callables)."""
+    """Build a ``Problem`` from the TOML schema (docs/spec.md), as a Python dict.
+
+    Parameters
+    ----------
+    data : dict
+        The tables of a spec. Every matrix may be a nested list or a numpy array; the sensing
+        matrices C^e, D^e of (19b) may also hold expression strings (an object array or lists) or
+        be Python callables ``f(x, u, xe)``.
+
+    Returns
+    -------
+    Problem
+        Frozen and checked.
+
+    Raises
+    ------
+    SpecError
+        Naming the field that is wrong (``system.B``, ``environment.C[0][1]``, ...).
+    """
     _check_keys(data, "")
     for table in ("system", "environment", "estimator", "cost", "reference", "options",
                   "simulation", "terminal", "parameters"):
