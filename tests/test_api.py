@@ -348,3 +348,10 @@ def test_what_the_digest_leaves_out_does_not_enter_the_library(paper_input, tmp_
 
     differ = [f for f in a.files if text(a, f) != text(b, f)]
     assert differ == ["main.c", "problem.json"]
+
+
+def test_conformance_takes_the_registry_keywords_and_returns_its_record(tmp_path):
+    r = pacgen.conformance(1, steps=3, scale="small", backends="rti", qp="riccati", cache=tmp_path / "cache")
+    assert r.problems == 1 and [b["label"] for b in r.backends] == [backends.label("rti", {"qp": "riccati"})]
+    assert r.passed is not any(b["fallback_where_reference_solved"] or b["problems_passed"] < 1 for b in r.backends)
+    assert r.to_dict()["backends"] == r.backends and len(repr(r)) < 200 and "rti" in r.text()

@@ -28,7 +28,7 @@ from pacgen.stages import Stages
 
 GENERATED = pgbuild.REPO / "generated" / "paper_input_nlp"
 API = ("workspace_size", "init", "set_reference", "set_budget", "solve", "estimate", "sensing", "get_info",
-       "get_plan", "status_message", "detail_message", "simulate")
+       "get_plan", "status_message", "detail_message", "problem_digest", "variant", "simulate")
 STALE_HINT = ("if only generated/ is stale (pacgen/design.py or a template changed), regenerate it with "
               "`pacgen build --out generated --no-validate` and commit the sources")
 

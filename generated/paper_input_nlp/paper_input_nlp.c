@@ -984,3 +984,7 @@ API const char *paper_input_nlp_detail_message(int detail) {
     default: return "unknown detail";
     }
 }
+
+API const char *paper_input_nlp_problem_digest(void) { return "b77cd34892676f7016ff7706179f20f4068e6e74a8d608bbe25cb75067a2b3b1"; }
+
+API const char *paper_input_nlp_variant(void) { return "nlp (stage)"; }

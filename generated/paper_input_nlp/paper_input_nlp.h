@@ -194,6 +194,14 @@ const char *paper_input_nlp_status_message(int status);
 /* A static, human-readable description of a paper_input_nlp_DETAIL_* code (never NULL). */
 const char *paper_input_nlp_detail_message(int detail);
 
+/* What this library was built for: the SHA-256 (hex) of the problem it solves, as problem.json's
+ * "digest" (pacgen.problem.identity: every field but the name, dt and the closed-loop scenario);
+ * pacgen refuses to run a library with another problem. A static string, never NULL. */
+const char *paper_input_nlp_problem_digest(void);
+
+/* The backend and solver stack of this library ("nlp (stage)"), as problem.json's "label". */
+const char *paper_input_nlp_variant(void);
+
 /* Batch closed-loop simulation (paper_input_nlp_sim.c): runs x steps of plant (11a), environment (19),
  * estimator (20) and this controller, each run from x0, mu0, Sigma0 and its own draws, after
  * paper_input_nlp_set_reference(r_x, r_u) (which forgets the previous run's plan). Arrays are row-major,

@@ -132,9 +132,11 @@ const char *${prefix}_status_message(int status);
 const char *${prefix}_detail_message(int detail);
 
 /* What this library was built for: the SHA-256 (hex) of the problem it solves, as problem.json's
- * "digest" (pacgen.problem.identity: every field but the name and the closed-loop scenario), and
- * its backend and solver stack ("${label}"). pacgen refuses to run a library with another problem. */
+ * "digest" (pacgen.problem.identity: every field but the name, dt and the closed-loop scenario);
+ * pacgen refuses to run a library with another problem. A static string, never NULL. */
 const char *${prefix}_problem_digest(void);
+
+/* The backend and solver stack of this library ("${label}"), as problem.json's "label". */
 const char *${prefix}_variant(void);
 
 ${sim_api}#ifdef __cplusplus
