@@ -43,6 +43,6 @@ class StatusError(PacgenError):
 
     exit_code = 1
 
-    def __init__(self, what: str, status: int, message: str, result=None):
+    def __init__(self, what: str, status: int, message: str, result: object = None) -> None:
         self.status, self.result = status, result
         super().__init__(f"{what} returned status {status}: {message}")

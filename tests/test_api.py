@@ -143,7 +143,7 @@ def test_a_wrong_input_matrix_is_reported_as_system_B():
     assert exc.value.field == "system.B" and "(2, 2)" in str(exc.value) and "(2, 3)" in str(exc.value)
 
 
-def _controllers(paper_input, ctrl, ctrl_input):
+def _controllers(ctrl, ctrl_input):
     return {"C": ctrl, "reference": ctrl_input}
 
 
@@ -154,7 +154,7 @@ def _controllers(paper_input, ctrl, ctrl_input):
 ])
 def test_solve_with_a_wrong_argument_raises_a_spec_error_naming_it(paper_input, ctrl, ctrl_input, which, argument,
                                                                  bad, shape):
-    c = _controllers(paper_input, ctrl, ctrl_input)[which]
+    c = _controllers(ctrl, ctrl_input)[which]
     args = {"x": paper_input.x0, "mu_e": paper_input.mu0, "Sigma_e": paper_input.Sigma0, argument: bad}
     with pytest.raises(SpecError) as exc:
         c.solve(args["x"], args["mu_e"], args["Sigma_e"])
@@ -191,7 +191,7 @@ def test_a_negative_status_raises_on_request(paper_input, ctrl, ctrl_input, whic
         x[0] = np.nan
     else:
         Sigma = -np.eye(paper_input.ne)
-    c = _controllers(paper_input, ctrl, ctrl_input)[which]
+    c = _controllers(ctrl, ctrl_input)[which]
     res = c.solve(x, paper_input.mu0, Sigma)
     assert res.status < 0 and not res.ok
     with pytest.raises(StatusError) as exc:
