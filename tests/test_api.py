@@ -288,6 +288,13 @@ def test_the_command_line_refuses_a_library_of_another_problem_or_backend(ctrl, 
         assert "Traceback" not in err
 
 
+@pytest.mark.parametrize("command", ["montecarlo", "validate"])
+def test_dir_that_is_no_build_exits_2_naming_it(command, tmp_path, capsys):
+    assert cli.main([command, "paper_input", "--dir", tmp_path]) == 2
+    err = capsys.readouterr().err
+    assert "--dir" in err and "problem.json" in err and "Traceback" not in err
+
+
 def test_a_folder_that_mixes_two_builds_is_refused(tmp_path, ctrl):
     mixed = tmp_path / "mixed"
     shutil.copytree(ctrl.directory, mixed)

@@ -202,6 +202,19 @@ def check_writable(path: Path, option: str, kind: str) -> None:
         raise SpecError(option, f"cannot write '{path}': {exc.strerror or exc}") from None
 
 
+def check_build_dir(directory) -> None:
+    """``--dir DIR``: a ``pacgen build`` output (its problem.json), checked before any work.
+
+    Raises
+    ------
+    SpecError
+        Naming --dir.
+    """
+    if directory is not None and not (Path(directory) / "problem.json").is_file():
+        raise SpecError("--dir", f"'{directory}' holds no problem.json: give the folder `pacgen build` wrote "
+                        "(out/<prefix>/)")
+
+
 def log(msg: str) -> None:
     """One progress message on stderr."""
     print(msg, file=sys.stderr, flush=True)

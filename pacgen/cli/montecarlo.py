@@ -9,7 +9,15 @@ from pacgen import backends
 from pacgen.analysis import deadline, engines, mc_report
 from pacgen.analysis import statistics as mc_stats
 from pacgen.cli.commands import help_of
-from pacgen.cli.common import add_backend, add_backend_options, add_output, add_spec, log, selected_options
+from pacgen.cli.common import (
+    add_backend,
+    add_backend_options,
+    add_output,
+    add_spec,
+    check_build_dir,
+    log,
+    selected_options,
+)
 from pacgen.errors import SpecError
 from pacgen.problem import spec
 
@@ -91,6 +99,7 @@ def check_arguments(args) -> None:
         raise SpecError("--fan", f"must be >= 0, got {args.fan}")
     if args.prove is not None and not (math.isfinite(args.prove) and args.prove >= 0):
         raise SpecError("--prove", f"MARGIN must be a finite number >= 0, got {args.prove}")
+    check_build_dir(args.dir)
     if not (math.isfinite(args.max_fallback) and 0 <= args.max_fallback <= 1):
         raise SpecError("--max-fallback", f"RATE must be a fraction of the steps in [0, 1], got {args.max_fallback}")
 

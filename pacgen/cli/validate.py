@@ -9,7 +9,15 @@ from pathlib import Path
 
 from pacgen import backends
 from pacgen.cli.commands import help_of
-from pacgen.cli.common import add_backend, add_backend_options, add_cache, add_spec, cache_dir, selected_options
+from pacgen.cli.common import (
+    add_backend,
+    add_backend_options,
+    add_cache,
+    add_spec,
+    cache_dir,
+    check_build_dir,
+    selected_options,
+)
 from pacgen.controllers import status as st
 from pacgen.errors import SpecError
 from pacgen.problem import spec
@@ -23,6 +31,7 @@ def cmd_validate(args) -> int:
     names = backends.select(args.backend)
     if args.dir and len(names) != 1:
         raise SpecError("--dir", "holds one controller: give its --backend")
+    check_build_dir(args.dir)
     if args.steps is not None and args.steps < 1:
         raise SpecError("--steps", "must be a positive integer")
     if args.seeds < 1:
