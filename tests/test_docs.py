@@ -119,3 +119,22 @@ def test_the_readme_test_command_is_what_ci_runs_and_the_subset_is_a_marker():
     assert any(m.startswith(f"{subset}:") for m in pytest_options["markers"])
     marked = [p.name for p in (ROOT / "tests").glob("test_*.py") if f"mark.{subset}" in p.read_text()]
     assert len(marked) >= 3, marked
+
+
+def guide_blocks(path: Path) -> list:
+    """The ```python blocks of a guide, in order."""
+    return re.findall(r"^```python\n(.*?)^```", path.read_text(), flags=re.S | re.M)
+
+
+def test_the_python_guide_runs_as_written(tmp_path, monkeypatch):
+    """docs/python.md: from_dict -> certify -> build -> load -> closed loop -> validate -> montecarlo ->
+    plot, every block in order in one namespace (its files go to a fresh folder)."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    blocks = guide_blocks(ROOT / "docs" / "python.md")
+    assert len(blocks) >= 8
+    namespace: dict = {}
+    for i, code in enumerate(blocks):
+        exec(compile(code, f"docs/python.md block {i + 1}", "exec"), namespace)
+    assert (tmp_path / "robot.png").stat().st_size > 0
+    assert namespace["summary"].runs == 100 and namespace["cert"].passed
