@@ -163,7 +163,11 @@ def test_solve_with_a_wrong_argument_raises_a_spec_error_naming_it(paper_input, 
 
 
 def test_nested_lists_and_arrays_give_the_same_input(paper_input, ctrl):
+    """The same numbers as arrays or nested lists give the same input (each solve from a reset
+    controller: a warm start from an earlier solve of the shared controller moves the last digits)."""
+    ctrl.reset()
     a = ctrl.solve(np.asarray(paper_input.x0), paper_input.mu0, np.asarray(paper_input.Sigma0)).u
+    ctrl.reset()
     b = ctrl.solve(list(paper_input.x0), list(paper_input.mu0), np.asarray(paper_input.Sigma0).tolist()).u
     assert np.array_equal(a, b)
 
