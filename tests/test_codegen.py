@@ -67,7 +67,10 @@ def test_build_cli_summary_deterministic_and_matches_generated(built_input, tmp_
     header = (d / "paper_input_nlp.h").read_text()
     assert "sizeof(paper_input_nlp_workspace)" in header and "paper_input_nlp_workspace_size()" in header
     assert not re.search(r"\d\s*(KiB|kB|bytes|B\b)", header.split("#ifndef")[0]), "no size figure in the header"
-    assert re.search(r"quick validation of paper_input_nlp.*max \|du\| = \S+.*PASS", out), out
+    line = next(x for x in out.splitlines() if x.startswith("quick validation of paper_input_nlp"))
+    assert re.search(r"closed-loop max \|dx\| = \S+\): PASS: .*max \|du\| = \S+ <= ", line), line
+    # one max |du| figure (steps excused on (8) are named apart: "differ by up to")
+    assert line.count("max |du|") == 1, line
     try:
         from pacgen.design import certificate  # noqa: F401
     except ImportError:

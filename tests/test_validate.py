@@ -107,6 +107,10 @@ def test_a_worse_reference_is_reported_and_does_not_fail_the_c(judged):
     rep = validate.validate_backend(p, _Replayer(p, ref, {}), [(noise, short_ref)], judge=judge)
     assert rep.passed and rep.extra["judged"]["reference worse"] == 1 and rep.max_abs_du > rep.extra["tolerance_du"]
     assert rep.verdict_text.startswith("PASS") and "1 reference worse" in rep.verdict_text
+    # one figure per set of steps, each labelled: the raw max |du| is the excused step's
+    counted = f"max |du| = {rep.extra['max_abs_du_counted']:.2e} <= "
+    assert counted in rep.verdict_text and f"on the {rep.steps - 1} other step(s)" in rep.verdict_text
+    assert f"1 step(s) differ by up to {rep.max_abs_du:.2e}" in rep.verdict_text, rep.verdict_text
     step = next(j for j in rep.to_dict()["judged_steps"] if j["step"] == STEP)
     assert step["verdict"] == "reference worse" and step["c"]["objective"] < step["reference"]["objective"]
 

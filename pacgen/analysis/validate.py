@@ -229,16 +229,19 @@ def decisive_criteria(extra: dict, replay: list) -> list:
     v, tol = extra["max_abs_du_counted"], extra["tolerance_du"]
     judged = extra["judged"]
     worse = judged[candidates.C_WORSE]
+    excused = judged[candidates.REFERENCE_WORSE] + judged[candidates.EQUIVALENT]
+    # one max |du| per set of steps, each named: the steps that count, and those excused on (8)
+    where = f" on the {len(replay) - excused} other step(s)" if excused else ""
     if not checked:
-        text = f"per-step |du| not checked (< {extra['du_iterations']} iterations per step)"
+        text = (f"per-step |du| not checked (< {extra['du_iterations']} iterations per step; max |du| over all "
+                f"steps = {max(v, extra['max_abs_du_excused']):.2e})")
     elif v <= tol:
-        text = f"max |du| = {v:.2e} <= {tol:.0e}"
+        text = f"max |du| = {v:.2e} <= {tol:.0e}{where}"
     else:
         over = sum(1 for r in replay if r.judgement in ("", candidates.C_WORSE) and r.abs_du > tol)
         text = f"max |du| = {v:.2e} > {tol:.0e} at {over} step(s)" + (
             f", {worse} where the C's plan is worse on the OCP (8)" if worse else "")
-    excused = judged[candidates.REFERENCE_WORSE] + judged[candidates.EQUIVALENT]
-    if excused:
+    if excused and checked:
         text += (f"; {excused} step(s) differ by up to {extra['max_abs_du_excused']:.2e} where the C's plan is "
                  f"as good or better on (8) ({judged[candidates.REFERENCE_WORSE]} reference worse, "
                  f"{judged[candidates.EQUIVALENT]} equivalent)")

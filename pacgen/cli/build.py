@@ -57,9 +57,9 @@ def cmd_build(args) -> int:
         for backend, r in zip(names, results):
             ctrl = load_controller(r.directory)
             rep = validate_backend(problem, ctrl, runs)
-            print(f"quick validation of {r.prefix}, {ctrl.label} ({rep.steps} steps vs IPOPT): max |du| = "
-                  f"{rep.max_abs_du:.2e}, closed-loop max |dx| = {rep.max_abs_dx_closed_loop:.2e}: "
-                  f"{rep.verdict_text}")
+            # the verdict states max |du| (of the steps that count, and of those excused on (8))
+            print(f"quick validation of {r.prefix}, {ctrl.label} ({rep.steps} steps vs IPOPT, closed-loop max "
+                  f"|dx| = {rep.max_abs_dx_closed_loop:.2e}): {rep.verdict_text}")
             if not rep.passed:
                 failed.append((backend, r))
         for backend, r in failed:
