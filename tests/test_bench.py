@@ -250,6 +250,18 @@ def test_deadline_count_counts_the_solves_slower_than_dt():
     assert "2 of 5 solves" in deadline.line(both) and "dt = 2 ms" in deadline.line(both)
 
 
+def test_deadline_line_ties_its_counts_to_the_table():
+    """The deadline counts the start-ups, the table's samples and max do not: the sentence says
+    how its count splits, and names a slowest solve that is a start-up as one."""
+    row = {"samples": 295, "startup_samples": 5, "max_us": 1095.0,
+           "deadline": deadline.count([1.68e-3] + [1e-3] * 299, 0.05)}
+    text = bench.deadline_line(row)
+    assert "0 of 300 timed solves (295 steady-state + 5 start-up)" in text
+    assert "slowest 1.68 ms (a start-up; steady-state max 1,095 us)" in text, text
+    row["max_us"] = 1680.0
+    assert "start-up;" not in bench.deadline_line(row)
+
+
 def test_bench_counts_deadline_misses_only_with_dt(tmp_path, capsys):
     """Every solve takes more than a nanosecond and less than a day: with dt = 1 ns all steps
     miss, with dt = 1 day none; without dt the report says nothing of deadlines."""

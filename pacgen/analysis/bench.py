@@ -509,12 +509,12 @@ def table(report: dict) -> str:
                      f"{('%.1f' % r['compile_s']) if r.get('compile_s') is not None else '-':>9s}")
     for r in report["results"]:
         if r.get("deadline"):
-            lines.append(f"{r['backend']} N = {r['horizon']}: " + deadline.line(r["deadline"], "timed solves"))
+            lines.append(f"{r['backend']} N = {r['horizon']}: " + deadline_line(r))
     rt = next((r["realtime"] for r in report["results"] if r.get("realtime")), None)
     if rt:
         lines.append(f"C loop scheduling: {rt['policy']}" + (f" ({rt['reason']})" if rt.get("reason") else
                                                               f" priority {rt.get('priority')}"))
-    lines.append("start-up: first solve after init (median over the runs); median..max: the other steps; "
+    lines.append("start-up: first solve after init (median over the runs); median..max, samples: the other steps; "
                  "x ref: median / reference median of the same run; RAM B: data + bss of lib<prefix>.a + "
                  "sizeof the workspace (the stack apart: not measured here); text B: text of lib<prefix>.a")
     if report.get("growth"):
@@ -522,6 +522,17 @@ def table(report: dict) -> str:
         for b, g in report["growth"].items():
             lines.append(f"  {b:16s} " + ", ".join(f"{k} {_fmt_exp(v)}" for k, v in g.items()))
     return "\n".join(lines)
+
+
+def deadline_line(row: dict) -> str:
+    """The deadline sentence of a result row, its counts tied to the table's: the deadline counts
+    every timed solve, the start-ups with them (a controller must meet dt from its first step),
+    while the table's samples and max are the steady state's."""
+    d = row["deadline"]
+    text = deadline.line(d, f"timed solves ({row['samples']:,} steady-state + {row['startup_samples']:,} start-up)")
+    if d["worst_s"] is not None and row.get("max_us") is not None and 1e6 * d["worst_s"] > row["max_us"]:
+        text += f" (a start-up; steady-state max {_fmt_us(row['max_us'])} us)"
+    return text
 
 
 def _fmt_int(v) -> str:
