@@ -63,7 +63,9 @@ def test_the_page_has_every_section_its_commands_and_inlined_figures(page):
     assert "On the Stability Properties of Perception-aware" in text
     # the eps and the verdict of the Monte Carlo run are on the page
     assert re.search(r"Verdict: <span class=\"(pass|fail)\">(VIOLATED|NOT SHOWN VIOLATED)</span>", text)
-    assert "The data prove P[violation] &lt;= eps + " in text and "Fallbacks: " in text
+    # a proof sentence only where the verdict is not VIOLATED
+    assert ("The data prove P[violation] &lt;= eps" in text) == ("NOT SHOWN VIOLATED</span>" in text)
+    assert "Fallbacks: " in text
     assert [m for m in messages if m.startswith("report [")][-1].startswith("report [6/6]")
 
 

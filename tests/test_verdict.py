@@ -170,6 +170,28 @@ def test_three_outcomes_of_the_verdict():
     assert low.to_dict(per_step=False)["verdict"] == "not shown violated"
 
 
+def test_the_proof_sentence_agrees_with_the_verdict():
+    """Beside VIOLATED no bound is claimed; beside NOT SHOWN VIOLATED the bound the data prove,
+    rounded up (so it still holds), and why the verdict is not PROVED; with a --prove margin
+    that holds, the bound, and with one that fails, what fails."""
+    v = S.summarize(crafted("violated"), 0.1)
+    assert mc_report.proof_text(v) == "" and not any("prove" in x for x in mc_report.verdict_lines(v))
+    zero = S.summarize(crafted("low"), 0.1)            # every bound within eps
+    assert zero.verdict.proved_margin == 0 and "P[violation] <= eps at every cell" in mc_report.proof_text(zero)
+    low = S.summarize(crafted("borderline"), 0.1)      # not shown violated, bounds above eps
+    text = mc_report.proof_text(low)
+    assert low.outcome == "not shown violated", text
+    margin = float(text.split("<= eps + ")[1].split()[0])
+    assert low.verdict.proved_margin <= margin <= 1.1 * low.verdict.proved_margin, text
+    assert "0.0000" not in text and f"--prove {margin:g} would make it PROVED" in text
+    low.prove = margin
+    assert low.outcome == "proved" and mc_report.proof_text(low).endswith("Clopper-Pearson bounds).")
+    low.prove = margin / 10
+    assert "NOT PROVED within eps + " in mc_report.proof_text(low)
+    assert mc_report.round_up(0.0) == 0.0 and mc_report.round_up(0.012) >= 0.012
+    assert mc_report.round_up(0.01231) == pytest.approx(0.013)
+
+
 def test_a_cell_whose_interval_lies_above_eps_is_never_ok_and_gets_a_warning():
     s = S.summarize(crafted("borderline"), 0.1)
     lo, _ = S.clopper_pearson(44, 300)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from pacgen.analysis.statistics import METHODS, PROVED, VIOLATED, Summary, clopper_pearson
@@ -115,14 +117,9 @@ def verdict_lines(s: Summary) -> list:
     else:
         head = f"VERDICT: NOT SHOWN VIOLATED. No cell of {cells} is significantly above eps ({test})."
     lines = [head]
-    proof = (f"The data prove P[violation] <= eps + {v.proved_margin:.4f} at every cell (simultaneous one-sided "
-             f"{100 * (1 - v.alpha):.0f}% Clopper-Pearson bounds).")
-    if s.prove is not None and not v.proved:
-        worst = max(s.failing, key=lambda f: f[3] - s.epsilon[f[0]])
-        proof += (f" That is NOT PROVED within eps + {s.prove:g}: {len(s.failing)} cell(s) have an upper bound "
-                  f"above it, the worst constraint {worst[0]} at step {worst[1]} (rate {worst[2]:.4f}, "
-                  f"upper bound {worst[3]:.4f}).")
-    lines.append(proof)
+    proof = proof_text(s)
+    if proof:
+        lines.append(proof)
     w = s.warning()
     if w is not None:
         worst = w["worst"]
@@ -133,6 +130,37 @@ def verdict_lines(s: Summary) -> list:
                      f"{100 * w['alpha']:g}% by {runs_text(w['runs_needed'])}, its observed rate taken as true.")
     lines.append(fallback_text(s))
     return lines
+
+
+def round_up(x: float, digits: int = 2) -> float:
+    """``x`` > 0 rounded up to ``digits`` significant digits (0 for x <= 0)."""
+    if x <= 0:
+        return 0.0
+    scale = 10.0 ** (math.floor(math.log10(x)) - digits + 1)
+    return math.ceil(x / scale) * scale
+
+
+def proof_text(s: Summary) -> str:
+    """What the simultaneous upper bounds prove, in words that agree with the verdict: nothing
+    beside VIOLATED (a cell significantly above eps has no bound within it, so "" then), the bound
+    itself beside NOT SHOWN VIOLATED (not the verdict PROVED, which only a ``--prove`` margin asks
+    for), and what a ``--prove`` margin failed on."""
+    v = s.verdict
+    if v.above:
+        return ""
+    margin = round_up(v.proved_margin)      # rounded up, so that the bound printed still holds
+    bound = "eps" if margin <= 0 else f"eps + {margin:g}"
+    text = (f"The data prove P[violation] <= {bound} at every cell (simultaneous one-sided "
+            f"{100 * (1 - v.alpha):.0f}% Clopper-Pearson bounds)")
+    if s.prove is None:
+        return text + (f"; the verdict claims no bound, as no --prove margin was asked (--prove "
+                       f"{margin:g} would make it PROVED).")
+    if v.proved:
+        return text + "."
+    worst = max(s.failing, key=lambda f: f[3] - s.epsilon[f[0]])
+    return text + (f". That is NOT PROVED within eps + {s.prove:g}: {len(s.failing)} cell(s) have an upper bound "
+                   f"above it, the worst constraint {worst[0]} at step {worst[1]} (rate {worst[2]:.4f}, "
+                   f"upper bound {worst[3]:.4f}).")
 
 
 def runs_text(runs: int | None) -> str:
