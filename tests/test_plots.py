@@ -65,6 +65,21 @@ def test_every_closed_loop_panel_has_a_legend_and_the_axes_fit_the_data(name):
     assert "feasible" in region_texts and "reference r^x" in region_texts and "seed 1" in region_texts
 
 
+@pytest.mark.parametrize("name", ["paper_input", "quadrotor"])
+def test_the_input_legend_lies_outside_the_input_panel(name):
+    """The input panel's legend stands above it, over none of its curves (either axis)."""
+    p = spec.load(name)
+    fig = plots.closed_loop_figure(p, [trajectory(p, 0), trajectory(p, 1)])
+    fig.tight_layout()
+    fig.canvas.draw()
+    ax = next(a for a in fig.axes if a.get_ylabel() == p.label("input", 0))
+    leg, box = ax.get_legend().get_window_extent(), ax.get_window_extent()
+    assert leg.y0 >= box.y1 - 1.0, (leg, box)
+    others = [a for a in fig.axes if a.get_window_extent().y1 <= box.y0 or a.get_window_extent().y0 >= box.y1]
+    assert len(others) == len(fig.axes) - 1 - (p.nu > 1)      # every panel but the input one and its twin
+    assert not any(a.get_window_extent().overlaps(leg) for a in others), "the legend covers the panel above"
+
+
 def test_the_panels_carry_the_spec_names_units_and_dt():
     p = spec.load("quadrotor")
     fig = plots.closed_loop_figure(p, [trajectory(p, 0)])
@@ -95,6 +110,8 @@ def test_terminal_set_and_monte_carlo_panels_have_legends():
     for ax in fig.axes:
         assert legend_texts(ax), ax.get_title()
     assert "significantly above eps" in legend_texts(fig.axes[0]) and "violated" in fig.axes[0].get_title()
+    # each constraint's title is its own state; the overall verdict stands once, above them
+    assert fig.axes[1].get_title() == "constraint 1: ok" and "violated" in fig._suptitle.get_text()
     assert any("constraint boundary" in t for t in legend_texts(fig.axes[2]))
 
 

@@ -207,6 +207,8 @@ def figure(problem: Problem, s: Summary):
     p = problem
     k = np.arange(s.steps + 1)
     fig, axes = plt.subplots(2, p.nc, figsize=(5.5 * p.nc, 6.5), squeeze=False)
+    rows = s.constraint_rows()
+    fig.suptitle(f"{s.runs} runs, {s.label or s.backend}, verdict: {s.outcome}", fontsize=10)
     for i in range(p.nc):
         ax = axes[0, i]
         ax.fill_between(k, s.lower[:, i], s.upper[:, i], color="tab:blue", alpha=0.25, step="mid",
@@ -217,7 +219,7 @@ def figure(problem: Problem, s: Summary):
         if above:
             ax.plot(above, s.rate[above, i], "o", mfc="none", mec="red", ms=7, label="significantly above eps")
         ax.axvspan(-0.5, 0.5, color="0.85", zorder=0, label="step 0: x0 and prior only")
-        ax.set_title(f"constraint {i}: {s.runs} runs, {s.label or s.backend}, verdict: {s.outcome}", fontsize=9)
+        ax.set_title(f"constraint {i}: {rows[i]['state']}", fontsize=9)     # its own, the overall verdict above
         ax.set_xlabel("time step k")
         ax.set_ylabel("P[violation]")
         ax.set_xlim(-0.5, s.steps + 0.5)

@@ -141,7 +141,9 @@ def input_panel(p: Problem, ax, trajectories, labels, k) -> None:
         twin.set_ylabel(f"{p.label('input', 1)} (right axis, dashed)")
         handles.append(Line2D([], [], color="0.3", ls="--", label=f"{p.input_names[1]} (right axis)"))
         names.append(f"{p.input_names[1]} (right axis)")
-    ax.legend(handles, names, fontsize=6.5, loc="best", ncol=2)
+    # above the panel, outside it: "best" sees only the left axis, so it would cover the dashed input
+    ax.legend(handles, names, fontsize=6.5, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=3,
+              borderaxespad=0.2)
 
 
 def region_panel(p: Problem, ax, trajectories, labels, region) -> None:
