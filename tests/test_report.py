@@ -4,6 +4,7 @@ Chromium): every figure decodes, no script or console error, and the screenshot 
 from __future__ import annotations
 
 import base64
+import dataclasses
 import io
 import re
 import shutil
@@ -115,6 +116,22 @@ def test_without_dt_the_page_says_nothing_of_deadlines():
     bench_report = {"machine": {"cpu_model": "cpu", "pinned_cores": [1], "date_utc": "today"},
                     "settings": {"dt_s": None}, "results": [row]}
     assert "deadline" not in report.bench_section(bench_report, "paper_input", TINY).lower()
+
+
+def test_the_problem_section_names_each_bound_and_says_when_there_is_no_process_noise():
+    """The boxes (2) per variable, by name and unit; B^e = 0 reads "process noise: none", not
+    the npsi and Sigma^psi that then do not enter (19a)."""
+    p = spec.load("quadrotor")
+    text = html_text(report.problem_section(p, "quadrotor"))
+    assert "-10 &lt;= p_x &lt;= 10 [m]" in text and f"{p.input_names[0]} &lt;= {p.u_max[0]:g}" in text
+    assert not np.any(p.Be) and "process noise: none (B^e = 0)" in text and "<td>npsi</td><td>none (B^e = 0)" in text
+    driven = dataclasses.replace(p, Be=np.eye(p.ne, p.npsi))
+    text = html_text(report.problem_section(driven, "quadrotor"))
+    assert "process noise: none" not in text and f"<td>npsi</td><td>{p.npsi}</td>" in text
+
+
+def html_text(page: str) -> str:
+    return page.replace(' class="num"', "")
 
 
 def test_table_and_text_are_escaped():

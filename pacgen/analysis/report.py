@@ -140,6 +140,19 @@ def _cores(cores) -> str:
                                                           ", ".join(names[:-1]) + " and " + names[-1])
 
 
+def _box(lo, hi, names, units) -> str:
+    """A box (2) per variable, by name: "-1 <= p_x <= 1 [m]; u[1] unbounded"."""
+    out = []
+    for a, b, name, unit in zip(lo, hi, names, units):
+        unit = f" [{unit}]" if unit else ""
+        if np.isinf(a) and np.isinf(b):
+            out.append(f"{name} unbounded")
+        else:
+            out.append(("" if np.isinf(a) else f"{a:.4g} <= ") + name + ("" if np.isinf(b) else f" <= {b:.4g}")
+                       + unit)
+    return "; ".join(out)
+
+
 def _matrix(a) -> str:
     a = np.atleast_2d(np.asarray(a, float))
     return "[" + "; ".join(" ".join(f"{v:.4g}" for v in row) for row in a) + "]"
@@ -158,10 +171,12 @@ def problem_section(problem: Problem, spec_arg: str) -> str:
              f"The MPC (8) with horizon N = {p.horizon} keeps each chance constraint (4) h_s x + h_e xe <= h_b "
              f"with probability at least 1 - eps, tightened by (9) ({html.esc(p.options['tightening'])} "
              f"tightening). It steers x to the reference r^x = {html.esc(_matrix(p.r_x))}.</p>")
+    driven = bool(np.any(p.Be))       # B^e = 0: psi does not enter (19a), whatever npsi and Sigma^psi say
     dims = html.table(["quantity", "symbol", "value"], [
         ["states", "nx", p.nx], ["inputs", "nu", p.nu], ["environment states", "ne", p.ne],
         ["environment measurements", "nye", p.nye], ["measurement noise", "nzeta", p.nzeta],
-        ["process noise of the environment", "npsi", p.npsi], ["chance constraints", "nc", p.nc],
+        ["process noise of the environment", "npsi", p.npsi if driven else "none (B^e = 0)"],
+        ["chance constraints", "nc", p.nc],
         ["horizon", "N", p.horizon], ["closed-loop steps", "steps", p.steps],
         ["sampling time [s]", "dt", "not given" if p.dt is None else f"{p.dt:g}"]], numeric={2})
     coordinates = html.table(["coordinate", "name", "unit"], [
@@ -169,12 +184,12 @@ def problem_section(problem: Problem, spec_arg: str) -> str:
         for kind, stem, n in (("state", "x", p.nx), ("input", "u", p.nu), ("env", "xe", p.ne)) for i in range(n)])
     sensing = html.table(["matrix", "entries (expressions of x, u, xe and the parameters)"], [
         ["C^e", _entries(d["C"])], ["D^e", _entries(d["D"])], ["A^e", _matrix(p.Ae)], ["B^e", _matrix(p.Be)],
-        ["Sigma^zeta", _matrix(p.Sigma_zeta)], ["Sigma^psi", _matrix(p.Sigma_psi)]])
+        ["Sigma^zeta", _matrix(p.Sigma_zeta)], ["Sigma^psi", _matrix(p.Sigma_psi) if driven else "process noise: none (B^e = 0)"]])
     params = ", ".join(f"{k} = {v:g}" for k, v in p.parameters.items()) if p.parameters else "none"
     rows = [[f"chance constraint {i} (4)", f"{_matrix(p.h_s[i])} x + {_matrix(p.h_e[i])} xe <= {p.h_b[i]:g}",
              f"{p.epsilon[i]:g}"] for i in range(p.nc)]
-    rows += [["state box (2)", f"{_matrix(p.x_min)} <= x <= {_matrix(p.x_max)}", "hard"],
-             ["input box (2)", f"{_matrix(p.u_min)} <= u <= {_matrix(p.u_max)}", "hard"]]
+    rows += [["state box (2)", _box(p.x_min, p.x_max, p.state_names, p.state_units), "hard"],
+             ["input box (2)", _box(p.u_min, p.u_max, p.input_names, p.input_units), "hard"]]
     if p.Hx.size:
         rows.append(["state polytope (12)", f"Hx x <= Kx, {p.Hx.shape[0]} rows", "hard"])
     if p.Hu.size:
