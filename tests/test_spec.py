@@ -161,6 +161,10 @@ BAD = [
      "environment.C[0][1]", "unknown function '__import__'"),
     ("expr-index-range", _set(("environment", "D", 0, 0), "u[2]"), "environment.D[0][0]", "out of range"),
     ("expr-syntax", _set(("environment", "D", 0, 0), "0.5*(1 - "), "environment.D[0][0]", "cannot parse"),
+    # a diagonal D^e holds standard deviations (19b): none negative
+    ("D-negative-expression", _set(("environment", "D", 1, 1), "-0.5*(1 - beta*u[1])"),
+     "environment.D[1][1]", "standard deviation"),
+    ("D-negative-number", _set(("environment", "D", 0, 0), -0.3), "environment.D[0][0]", "must not be negative"),
     # names that are not C identifiers ([a-z][a-z0-9_]*, the C symbol prefix)
     ("name-upper", _set(("name",), "Paper"), "name", "C identifier"),
     ("name-digit", _set(("name",), "1paper"), "name", "C identifier"),
@@ -260,6 +264,24 @@ def test_init_template_loads_with_and_without_every_optional_key():
               if not (line.startswith("gain = ") or line.startswith("L = "))]
     k = spec.from_dict(tomllib.loads(_uncommented("\n".join(kalman), spec.KALMAN_MARK)))
     assert k.gain == "kalman" and k.L is None
+
+
+def test_a_negative_standard_deviation_exits_2_naming_the_field(tmp_path, capsys):
+    """`pacgen design` on a spec whose diagonal D^e goes negative: exit 2, the entry named, no
+    traceback; a full D^e (mixing the noises) may have negative entries."""
+    from pacgen import cli
+
+    text = spec.builtin_text("paper_input")
+    path = tmp_path / "negative.toml"
+    path.write_text(text.replace('[0.0, "0.5*(1 - beta*u[1])"]', '[0.0, "-0.5*(1 - beta*u[1])"]', 1))
+    assert path.read_text() != text
+    assert cli.main(["design", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "environment.D[1][1]" in err and "standard deviation" in err and "Traceback" not in err
+    d = base_dict()
+    d["environment"]["D"][0][1] = -0.1
+    d["environment"]["D"][1][0] = "-0.1*u[1]"
+    spec.from_dict(d)
 
 
 def test_bad_spec_from_toml_file(tmp_path):

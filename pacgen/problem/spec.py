@@ -367,7 +367,7 @@ def _checked(d: dict) -> Problem:
     if not callable(d["D"]):
         _shape_of_sensing(d["D"], ("nye", "nzeta"), "environment.D", dims)
     _covariance(d["Sigma_y"], nye, "estimator.Sigma_y")
-    _parse_sensing(d, nx, nu, ne)
+    sensing = _parse_sensing(d, nx, nu, ne)
     if d["gain"] not in ("luenberger", "kalman"):
         raise SpecError("estimator.gain", f"must be 'luenberger' or 'kalman', got {d['gain']!r}")
     if d["gain"] == "luenberger":
@@ -406,6 +406,8 @@ def _checked(d: dict) -> Problem:
     dims.check(d["x0"], ("nx",), "simulation.x0")
     dims.check(d["mu0"], ("ne",), "simulation.mu0")
     _covariance(d["Sigma0"], ne, "simulation.Sigma0", dims, "ne")
+    if not callable(d["D"]):
+        _standard_deviations(d, *sensing)
     for key, value in list(d.items()):
         if isinstance(value, np.ndarray):
             if not np.all(np.isfinite(value)) and key not in ("x_min", "x_max", "u_min", "u_max"):
@@ -439,13 +441,41 @@ def _parse_sensing(d, nx, nu, ne):
     from pacgen.problem import expr
 
     symbols = {"x": ca.SX.sym("x", nx), "u": ca.SX.sym("u", nu), "xe": ca.SX.sym("xe", ne)}
+    parsed = {}
     for key in ("C", "D"):
         if callable(d[key]):
             continue
         for i, row in enumerate(d[key]):
             for j, entry in enumerate(row):
                 if isinstance(entry, str):
-                    expr.parse(entry, f"environment.{key}[{i}][{j}]", symbols, d["parameters"])
+                    parsed[key, i, j] = expr.parse(entry, f"environment.{key}[{i}][{j}]", symbols, d["parameters"])
+    return parsed, symbols
+
+
+def _standard_deviations(d, parsed, symbols):
+    """A diagonal D^e of (19b) is each measurement's noise standard deviation (per unit
+    Sigma^zeta): a negative one, at the reference (x = r^x, u = r^u, xe = mu0) or at the start
+    (x0), is a sign slip that D^e Sigma^zeta D^e^T would hide, so it is refused."""
+    import casadi as ca
+
+    D = d["D"]
+    if any(i != j and (isinstance(v, str) or v != 0) for i, row in enumerate(D) for j, v in enumerate(row)):
+        return      # a full D^e mixes the noises: its entries are no standard deviations
+    points = (("the reference (x = r^x, u = r^u, xe = mu0)", d["r_x"]), ("the start (x = x0, u = r^u, xe = mu0)",
+                                                                         d["x0"]))
+    for i in range(min(len(D), len(D[0]) if D else 0)):
+        entry = parsed.get(("D", i, i))
+        for where, x in points:
+            if entry is None:
+                value = float(D[i][i])
+            else:
+                f = ca.Function("d", [symbols["x"], symbols["u"], symbols["xe"]], [entry])
+                value = float(f(x, d["r_u"], d["mu0"]))
+            if value < 0:
+                raise SpecError(f"environment.D[{i}][{i}]", f"is the standard deviation of the noise of measurement "
+                                f"{i} (a diagonal D^e, (19b)) and must not be negative: {value:.4g} at {where}")
+            if entry is None:
+                break
 
 
 def _check_options(opts):
