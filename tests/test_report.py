@@ -181,11 +181,35 @@ def _png_bytes() -> bytes:
     return buf.getvalue()
 
 
-@pytest.mark.parametrize("args, option", [(["--runs", "0"], "--runs"), (["--out", "/proc/pacgen-report"], "--out")])
+@pytest.mark.parametrize("args, option", [(["--runs", "0"], "--runs"), (["--out", "/proc/pacgen-report"], "--out"),
+                                          (["--jobs", "0"], "--jobs")])
 def test_bad_input_exits_2_naming_the_option(capsys, args, option):
     assert cli.main(["report", "paper_input", "--quick", "--quiet", *args]) == 2
     err = capsys.readouterr().err
     assert option in err and "Traceback" not in err
+
+
+def test_report_jobs_reach_the_monte_carlo_check_with_montecarlos_default(monkeypatch, capsys):
+    """`pacgen report --jobs J` runs its Monte Carlo check on J processes; without it on every
+    core, as `pacgen montecarlo` (both helps say so)."""
+    from pacgen.analysis import montecarlo as mc
+
+    seen = []
+
+    def stop(*a, **kw):
+        seen.append(kw["jobs"])
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(mc, "run", stop)
+    p = spec.load("paper_input")
+    for jobs in (1, None):
+        with pytest.raises(KeyboardInterrupt):
+            report.montecarlo_section(p, "paper_input", "nlp", None, report.Settings.make(p, True, None, jobs), print)
+        assert seen[-1] == jobs
+    for command in ("report", "montecarlo"):
+        with pytest.raises(SystemExit):
+            cli.main([command, "--help"])
+        assert re.search(r"--jobs JOBS\s+worker processes[^(]*\(default:\s+all\s+cores", capsys.readouterr().out), command
 
 
 def test_out_below_a_file_is_named(tmp_path, capsys):

@@ -77,15 +77,18 @@ class Settings:
     validate_steps: int
     region_grid: int       # points per axis of the Fig. 2 region
     trajectories: int      # closed loops (noise seeds) in the Figs. 1-4 panels
+    jobs: int | None = None   # Monte Carlo worker processes (None: every core, as pacgen montecarlo)
 
     @staticmethod
-    def make(problem: Problem, quick: bool, runs: int | None) -> "Settings":
+    def make(problem: Problem, quick: bool, runs: int | None, jobs: int | None = None) -> "Settings":
         n = problem.horizon
         if runs is not None and runs < 1:
             raise SpecError("--runs", f"must be a positive integer, got {runs}")
+        if jobs is not None and jobs < 1:
+            raise SpecError("--jobs", f"must be a positive integer, got {jobs}")
         if quick:
-            return Settings(runs or QUICK_RUNS, 20, 2, (n,), 10, 9, 2)   # one horizon: the builds dominate
-        return Settings(runs or RUNS, 40, 5, tuple(sorted({max(2, n // 2), n, 2 * n})), 40, 17, 3)
+            return Settings(runs or QUICK_RUNS, 20, 2, (n,), 10, 9, 2, jobs)   # one horizon: the builds dominate
+        return Settings(runs or RUNS, 40, 5, tuple(sorted({max(2, n // 2), n, 2 * n})), 40, 17, 3, jobs)
 
 
 def writable_dir(out: str | Path) -> Path:
@@ -378,7 +381,7 @@ def montecarlo_section(problem: Problem, spec_arg: str, backend: str, directory,
     from pacgen.analysis import montecarlo as mc
 
     summary = mc.run(problem, backend, runs=s.runs, directory=directory, keep=60, progress=False,
-                     options=options, max_fallback=max_fallback)
+                     options=options, max_fallback=max_fallback, jobs=s.jobs)
     log(f"  {s.runs} runs in {summary.wall_s:.1f} s")
     rows = [[r["index"], f"{r['epsilon']:g}", f"{r['max_rate']:.4f} (step {r['max_rate_step']})",
              f"{r['max_upper_bound']:.4f}", f"{r['proved_margin']:.4f}",

@@ -210,3 +210,9 @@ def log(msg: str) -> None:
 def progress(label: str, unit: str = "steps"):
     """A ``progress(done, total)`` callback drawing the shared progress bar on stderr."""
     return ProgressBar(0, label, unit).callback()
+
+
+def add_jobs(p, what: str = "") -> None:
+    """``--jobs`` of the commands that run Monte Carlo campaigns, with montecarlo's default: every core."""
+    p.add_argument("--jobs", type=int, help=f"worker processes of the local process pool{' ' + what if what else ''} "
+                   "(default: all cores, as pacgen montecarlo)")

@@ -6,7 +6,7 @@ import math
 
 from pacgen import backends
 from pacgen.cli.commands import help_of
-from pacgen.cli.common import add_backend_options, add_output, add_spec, log, selected_options
+from pacgen.cli.common import add_backend_options, add_jobs, add_output, add_spec, log, selected_options
 from pacgen.errors import SpecError
 from pacgen.problem import spec
 
@@ -15,12 +15,12 @@ def cmd_report(args):
     from pacgen.analysis import report
 
     problem = spec.load(args.spec)
-    settings = report.Settings.make(problem, args.quick, args.runs)  # bad numbers fail before any work
+    settings = report.Settings.make(problem, args.quick, args.runs, args.jobs)  # bad numbers fail before any work
     options = selected_options(backends.NAMES, args)
     if not (math.isfinite(args.max_fallback) and 0 <= args.max_fallback <= 1):
         raise SpecError("--max-fallback", f"RATE must be a fraction of the steps in [0, 1], got {args.max_fallback}")
     path, checks = report.write_checked(problem, args.spec, args.out, runs=args.runs, quick=args.quick,
-                                        log=None if args.quiet else log, options=options,
+                                        log=None if args.quiet else log, settings=settings, options=options,
                                         max_fallback=args.max_fallback)
     failed = [c for c in checks if c.passed is False]
     ruled = [c for c in checks if c.passed is not None]
@@ -41,6 +41,7 @@ def register(sub) -> None:
     add_spec(p)
     add_output(p, "--out", "dir", default="report", metavar="DIR", help="folder for report.html (default report)")
     p.add_argument("--runs", type=int, help=f"Monte Carlo runs (default {RUNS}; {QUICK_RUNS} with --quick)")
+    add_jobs(p, "of the Monte Carlo check")
     p.add_argument("--quick", action="store_true",
                    help="fewer steps, runs, horizons and grid points (under 2 minutes on a shared 2-core VM)")
     p.add_argument("--max-fallback", type=float, metavar="RATE", default=MAX_FALLBACK,

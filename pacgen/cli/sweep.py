@@ -6,7 +6,7 @@ import json
 
 from pacgen import backends
 from pacgen.cli.commands import help_of
-from pacgen.cli.common import add_backend, add_backend_options, add_output, add_spec, log, selected_options
+from pacgen.cli.common import add_backend, add_backend_options, add_jobs, add_output, add_spec, log, selected_options
 
 
 def sweep_controllers(args) -> list:
@@ -44,7 +44,7 @@ def register(sub) -> None:
     add_backend(p, "rti", with_reference=True)
     p.add_argument("--steps", type=int, help="steps per run (default simulation.steps)")
     p.add_argument("--seed", type=int, help="master seed of every campaign (default simulation.seed)")
-    p.add_argument("--jobs", type=int, help="worker processes of the local process pool (default: all cores)")
+    add_jobs(p)
     p.add_argument("--scheduler", metavar="ADDRESS", help="Dask: local:N or tcp://host:8786 (docs/scale.md)")
     p.add_argument("--repeat", type=int, default=3, help="timed closed loops per backend and point (default 3)")
     add_output(p, "--plot", metavar="FILE.png", help="worst violation rate and solve times per grid point")
