@@ -172,6 +172,26 @@ def test_reference_fallback_is_projected_after_a_failed_solve(setup):
     assert "projected" not in st.message(bad.status)
 
 
+@pytest.mark.parametrize("offset", [-5.0, -8.0])
+def test_a_fallback_with_no_admissible_input_sits_at_the_input_bounds(setup, offset):
+    """docs/robustness.md: where no input keeps x_1 admissible (the estimate moved onto the
+    state), the projected fallback input leaves a plan input near 0.1 for a bound of the box
+    (every input that acts on a violated row), and that input does the most against the violation: its largest row violation is the
+    smallest over a grid of the whole box (an independent search)."""
+    p, ocp, m, f, x, mu, S, prm = setup
+    prm = ocp.pack_params(p.x0, p.mu0 + offset, p.Sigma0, p.r_x, p.r_u, m.sigma_ref(p.r_x, p.r_u, p.mu0))
+    planned = np.array([0.1, 0.5])
+    G, h = (np.asarray(a) for a in f(planned, prm))
+    h = h.ravel()
+    grid = np.stack(np.meshgrid(*(np.linspace(lo, hi, 41) for lo, hi in zip(p.u_min, p.u_max))), -1).reshape(-1, p.nu)
+    least = np.min(np.max(grid @ G.T - h, axis=1))
+    assert least > 0                                  # no input of the box keeps x_1 admissible
+    u = fallback.project_input(f, planned, prm, p.u_min, p.u_max)
+    acting = np.any(np.abs(G[G @ u - h > 0]) > 1e-9, axis=0)     # the inputs that move a violated row
+    assert acting.any() and np.all(np.minimum(np.abs(u - p.u_min), np.abs(u - p.u_max))[acting] < 1e-12), u
+    assert np.max(G @ u - h) <= least + 1e-9
+
+
 def test_rti_fallbacks_in_closed_loop_keep_the_first_step_admissible(tmp_path):
     """Every failed solve of the OSQP rti controller in 40 Monte Carlo runs (causal tightening, where the
     first-stage rows are exactly linear in u): wherever some input keeps x_1 admissible (an LP
