@@ -66,6 +66,7 @@ def test_build_cli_summary_deterministic_and_matches_generated(built_input, tmp_
     # the header cannot know sizeof (the compiler and target decide it): it names it, states no number
     header = (d / "paper_input_nlp.h").read_text()
     assert "sizeof(paper_input_nlp_workspace)" in header and "paper_input_nlp_workspace_size()" in header
+    assert "#define paper_input_nlp_CERTIFIED 1 " in header     # the design's certificate (pacgen design)
     assert not re.search(r"\d\s*(KiB|kB|bytes|B\b)", header.split("#ifndef")[0]), "no size figure in the header"
     line = next(x for x in out.splitlines() if x.startswith("quick validation of paper_input_nlp"))
     assert re.search(r"closed-loop max \|dx\| = \S+\): PASS: .*max \|du\| = \S+ <= ", line), line
@@ -88,7 +89,13 @@ def test_build_cli_summary_deterministic_and_matches_generated(built_input, tmp_
     assert meta.pop("certified") is True
     first_meta = json.loads(first["problem.json"])
     assert "certified" not in first_meta and meta == first_meta
-    second_cli, second = second, {**second, "problem.json": first["problem.json"]}
+    # ... and its #define <PREFIX>_CERTIFIED to the header, after the dimensions
+    header_cli = second["paper_input_nlp.h"]
+    marked = b"#define paper_input_nlp_CERTIFIED 1    /* 1: the design passes every condition of Corollary 3 " \
+             b"(pacgen design) */\n"
+    assert header_cli.count(marked) == 1
+    unmarked = header_cli.replace(marked, b"")
+    second_cli, second = second, {**second, "problem.json": first["problem.json"], "paper_input_nlp.h": unmarked}
     assert sorted(first) == sorted(built_input.files)
     assert first.keys() == second.keys()
     differ = [n for n in first if first[n] != second[n]]

@@ -458,6 +458,7 @@ def test_uncertified_build_exits_1(tmp_path, monkeypatch, capsys):
     lib = tmp_path / "lib"
     lib.mkdir()
     (lib / "problem.json").write_text(json.dumps({"prefix": "paper_kalman_nlp"}))
+    (lib / "paper_kalman_nlp.h").write_text("#define paper_kalman_nlp_NC 2    /* chance constraints (4) */\n")
     monkeypatch.setattr(backends, "build", lambda *a, **k: BuildResult(lib, "paper_kalman_nlp", ["problem.json"],
                                                                        0.0, 0, 0))
     args = ["build", "paper_kalman", "--no-validate", "--out", str(tmp_path), "--no-cache"]
@@ -468,17 +469,21 @@ def test_uncertified_build_exits_1(tmp_path, monkeypatch, capsys):
     assert json.loads((lib / "problem.json").read_text())["certified"] is False
     assert cli.main(args + ["--allow-uncertified"]) == 0
     assert "remedy" in capsys.readouterr().out and (lib / "problem.json").is_file()
+    header = (lib / "paper_kalman_nlp.h").read_text()          # marked once, however often built
+    assert header.count("_CERTIFIED") == 1 and "#define paper_kalman_nlp_CERTIFIED 0 " in header, header
 
 
-def test_certified_build_marks_problem_json(tmp_path, monkeypatch, capsys):
+def test_certified_build_marks_problem_json_and_the_header(tmp_path, monkeypatch, capsys):
     from pacgen import backends
     from pacgen.backends.result import BuildResult
 
     (tmp_path / "problem.json").write_text("{}")
+    (tmp_path / "paper_input_nlp.h").write_text("#define paper_input_nlp_NC 2\n")
     monkeypatch.setattr(backends, "build", lambda *a, **k: BuildResult(tmp_path, "paper_input_nlp",
                                                                        ["problem.json"], 0.0, 0, 0))
     assert cli.main(["build", "paper_input", "--no-validate", "--out", str(tmp_path), "--no-cache"]) == 0
     assert json.loads((tmp_path / "problem.json").read_text())["certified"] is True
+    assert "#define paper_input_nlp_CERTIFIED 1 " in (tmp_path / "paper_input_nlp.h").read_text()
     assert "remedy" not in capsys.readouterr().out
 
 

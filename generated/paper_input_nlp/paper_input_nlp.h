@@ -35,6 +35,7 @@ extern "C" {
 #define paper_input_nlp_NYE 2   /* environment measurements y_e (19b) */
 #define paper_input_nlp_N 10    /* prediction horizon N */
 #define paper_input_nlp_NC 2    /* chance constraints (4) */
+#define paper_input_nlp_CERTIFIED 1    /* 1: the design passes every condition of Corollary 3 (pacgen design) */
 
 /* The arithmetic of the controller and of its API: double precision. */
 typedef double paper_input_nlp_real;

@@ -106,6 +106,7 @@ def _print_certificate(problem, results, cache) -> bool:
     certified = bool(outcome["certified"])
     for r in results:
         _mark_certified(Path(r.directory) / "problem.json", certified)
+        _define_certified(Path(r.directory) / f"{r.prefix}.h", r.prefix, certified)
     if "error" in outcome:
         print(f"design certificate: no stabilizing design ({outcome['error']})")
         return False
@@ -129,6 +130,27 @@ def _mark_certified(path: Path, certified: bool) -> None:
         meta = json.loads(path.read_text())
         meta["certified"] = certified
         path.write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
+
+
+def _define_certified(header: Path, prefix: str, certified: bool) -> None:
+    """``#define <PREFIX>_CERTIFIED 0|1`` in a build's header, after its dimensions, so that firmware
+    can refuse (``#if !P_CERTIFIED``) a controller without a stability certificate. The library does
+    not read it: marking the header after the build leaves the compiled code as it is."""
+    import re
+
+    if not header.is_file():
+        return
+    text = header.read_text()
+    line = (f"#define {prefix}_CERTIFIED {int(certified)}    /* 1: the design passes every condition of "
+            "Corollary 3 (pacgen design) */")
+    if re.search(rf"^#define {prefix}_CERTIFIED .*$", text, flags=re.M):
+        text = re.sub(rf"^#define {prefix}_CERTIFIED .*$", line, text, count=1, flags=re.M)
+    else:
+        text, n = re.subn(rf"^(#define {prefix}_NC .*)$", lambda m: m.group(1) + "\n" + line, text, count=1,
+                          flags=re.M)
+        if n == 0:
+            return
+    header.write_text(text)
 
 
 def register(sub) -> None:
