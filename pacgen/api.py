@@ -638,7 +638,7 @@ class ReportResult:
                 + (f"; failed: {', '.join(c.section for c in self.failed)}" if self.failed else "") + ")")
 
 
-REPORT_KEYWORDS = ("runs", "quick", "max_fallback", "log", "spec", "options")
+REPORT_KEYWORDS = ("runs", "quick", "jobs", "max_fallback", "log", "spec", "options")
 
 
 def report(problem: Problem, out: PathLike = "report", **kwargs: Any) -> ReportResult:
@@ -653,6 +653,8 @@ def report(problem: Problem, out: PathLike = "report", **kwargs: Any) -> ReportR
         Monte Carlo runs (default 1000, 200 with ``quick``).
     quick : bool
         Fewer steps, runs, horizons and grid points.
+    jobs : int, optional
+        Worker processes of the Monte Carlo run (default: every core).
     max_fallback : float
         The Monte Carlo check fails above this share of fallback steps (default 0.01).
     log : callable, optional
@@ -678,12 +680,13 @@ def report(problem: Problem, out: PathLike = "report", **kwargs: Any) -> ReportR
 
     own = _own(kwargs, REPORT_KEYWORDS)
     quick, runs = bool(own.get("quick", False)), own.get("runs")
-    _positive(runs=runs)
-    settings = _report.Settings.make(problem, quick, runs)
+    _positive(runs=runs, jobs=own.get("jobs"))
+    settings = _report.Settings.make(problem, quick, runs, own.get("jobs"))
     max_fallback = _max_fallback(own.get("max_fallback"))
     options = own.get("options") or _selected(backends.NAMES, kwargs)
     path, checks = _report.write_checked(problem, own.get("spec") or problem.name, out, runs=runs, quick=quick,
-                                         log=own.get("log"), options=options, max_fallback=max_fallback)
+                                         log=own.get("log"), settings=settings, options=options,
+                                         max_fallback=max_fallback)
     return ReportResult(Path(path), list(checks), settings.runs)
 
 

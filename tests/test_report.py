@@ -4,6 +4,7 @@ Chromium): every figure decodes, no script or console error, and the screenshot 
 from __future__ import annotations
 
 import base64
+import dataclasses
 import io
 import re
 import shutil
@@ -63,7 +64,9 @@ def test_the_page_has_every_section_its_commands_and_inlined_figures(page):
     assert "On the Stability Properties of Perception-aware" in text
     # the eps and the verdict of the Monte Carlo run are on the page
     assert re.search(r"Verdict: <span class=\"(pass|fail)\">(VIOLATED|NOT SHOWN VIOLATED)</span>", text)
-    assert "The data prove P[violation] &lt;= eps + " in text and "Fallbacks: " in text
+    # a proof sentence only where the verdict is not VIOLATED
+    assert ("The data prove P[violation] &lt;= eps" in text) == ("NOT SHOWN VIOLATED</span>" in text)
+    assert "Fallbacks: " in text
     assert [m for m in messages if m.startswith("report [")][-1].startswith("report [6/6]")
 
 
@@ -115,6 +118,22 @@ def test_without_dt_the_page_says_nothing_of_deadlines():
     assert "deadline" not in report.bench_section(bench_report, "paper_input", TINY).lower()
 
 
+def test_the_problem_section_names_each_bound_and_says_when_there_is_no_process_noise():
+    """The boxes (2) per variable, by name and unit; B^e = 0 reads "process noise: none", not
+    the npsi and Sigma^psi that then do not enter (19a)."""
+    p = spec.load("quadrotor")
+    text = html_text(report.problem_section(p, "quadrotor"))
+    assert "-10 &lt;= p_x &lt;= 10 [m]" in text and f"{p.input_names[0]} &lt;= {p.u_max[0]:g}" in text
+    assert not np.any(p.Be) and "process noise: none (B^e = 0)" in text and "<td>npsi</td><td>none (B^e = 0)" in text
+    driven = dataclasses.replace(p, Be=np.eye(p.ne, p.npsi))
+    text = html_text(report.problem_section(driven, "quadrotor"))
+    assert "process noise: none" not in text and f"<td>npsi</td><td>{p.npsi}</td>" in text
+
+
+def html_text(page: str) -> str:
+    return page.replace(' class="num"', "")
+
+
 def test_table_and_text_are_escaped():
     t = html.table(["a<b", "verdict"], [["<script>x</script>", html.verdict(False)]])
     assert "<script>" not in t and "&lt;script&gt;" in t and "a&lt;b" in t
@@ -162,11 +181,35 @@ def _png_bytes() -> bytes:
     return buf.getvalue()
 
 
-@pytest.mark.parametrize("args, option", [(["--runs", "0"], "--runs"), (["--out", "/proc/pacgen-report"], "--out")])
+@pytest.mark.parametrize("args, option", [(["--runs", "0"], "--runs"), (["--out", "/proc/pacgen-report"], "--out"),
+                                          (["--jobs", "0"], "--jobs")])
 def test_bad_input_exits_2_naming_the_option(capsys, args, option):
     assert cli.main(["report", "paper_input", "--quick", "--quiet", *args]) == 2
     err = capsys.readouterr().err
     assert option in err and "Traceback" not in err
+
+
+def test_report_jobs_reach_the_monte_carlo_check_with_montecarlos_default(monkeypatch, capsys):
+    """`pacgen report --jobs J` runs its Monte Carlo check on J processes; without it on every
+    core, as `pacgen montecarlo` (both helps say so)."""
+    from pacgen.analysis import montecarlo as mc
+
+    seen = []
+
+    def stop(*a, **kw):
+        seen.append(kw["jobs"])
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(mc, "run", stop)
+    p = spec.load("paper_input")
+    for jobs in (1, None):
+        with pytest.raises(KeyboardInterrupt):
+            report.montecarlo_section(p, "paper_input", "nlp", None, report.Settings.make(p, True, None, jobs), print)
+        assert seen[-1] == jobs
+    for command in ("report", "montecarlo"):
+        with pytest.raises(SystemExit):
+            cli.main([command, "--help"])
+        assert re.search(r"--jobs JOBS\s+worker processes[^(]*\(default:\s+all\s+cores", capsys.readouterr().out), command
 
 
 def test_out_below_a_file_is_named(tmp_path, capsys):

@@ -57,9 +57,9 @@ def cmd_build(args) -> int:
         for backend, r in zip(names, results):
             ctrl = load_controller(r.directory)
             rep = validate_backend(problem, ctrl, runs)
-            print(f"quick validation of {r.prefix}, {ctrl.label} ({rep.steps} steps vs IPOPT): max |du| = "
-                  f"{rep.max_abs_du:.2e}, closed-loop max |dx| = {rep.max_abs_dx_closed_loop:.2e}: "
-                  f"{rep.verdict_text}")
+            # the verdict states max |du| (of the steps that count, and of those excused on (8))
+            print(f"quick validation of {r.prefix}, {ctrl.label} ({rep.steps} steps vs IPOPT, closed-loop max "
+                  f"|dx| = {rep.max_abs_dx_closed_loop:.2e}): {rep.verdict_text}")
             if not rep.passed:
                 failed.append((backend, r))
         for backend, r in failed:
@@ -106,6 +106,7 @@ def _print_certificate(problem, results, cache) -> bool:
     certified = bool(outcome["certified"])
     for r in results:
         _mark_certified(Path(r.directory) / "problem.json", certified)
+        _define_certified(Path(r.directory) / f"{r.prefix}.h", r.prefix, certified)
     if "error" in outcome:
         print(f"design certificate: no stabilizing design ({outcome['error']})")
         return False
@@ -129,6 +130,27 @@ def _mark_certified(path: Path, certified: bool) -> None:
         meta = json.loads(path.read_text())
         meta["certified"] = certified
         path.write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
+
+
+def _define_certified(header: Path, prefix: str, certified: bool) -> None:
+    """``#define <PREFIX>_CERTIFIED 0|1`` in a build's header, after its dimensions, so that firmware
+    can refuse (``#if !P_CERTIFIED``) a controller without a stability certificate. The library does
+    not read it: marking the header after the build leaves the compiled code as it is."""
+    import re
+
+    if not header.is_file():
+        return
+    text = header.read_text()
+    line = (f"#define {prefix}_CERTIFIED {int(certified)}    /* 1: the design passes every condition of "
+            "Corollary 3 (pacgen design) */")
+    if re.search(rf"^#define {prefix}_CERTIFIED .*$", text, flags=re.M):
+        text = re.sub(rf"^#define {prefix}_CERTIFIED .*$", line, text, count=1, flags=re.M)
+    else:
+        text, n = re.subn(rf"^(#define {prefix}_NC .*)$", lambda m: m.group(1) + "\n" + line, text, count=1,
+                          flags=re.M)
+        if n == 0:
+            return
+    header.write_text(text)
 
 
 def register(sub) -> None:
