@@ -136,7 +136,8 @@ def check(name: str, work: Path, kernels=KERNELS, steps: int = 20, base: Path | 
     problem = spec.load(name)
     if base is None:
         base = backends.build(problem, "nlp", work / "plain").directory
-    plain = pgbuild.source_files(base)
+    # compared without the certificate's verdict, which the CLI writes after a build and Python does not
+    plain = pgbuild.without_certificate(pgbuild.source_files(base))
     visits, u0 = closed_loop_inputs(problem, base, steps=steps)
     variants = [(f"OPENBLAS_CORETYPE={k}", lambda k=k: kernel_build(name, k, work / f"kernel_{k}"))
                 for k in (kernels if kernel_available() else ())]
@@ -144,12 +145,12 @@ def check(name: str, work: Path, kernels=KERNELS, steps: int = 20, base: Path | 
     rows = []
     committed = GENERATED / f"{name}_nlp"
     if committed.is_dir():
-        files = pgbuild.source_files(committed)
+        files = pgbuild.without_certificate(pgbuild.source_files(committed))
         differ = pgbuild.source_differences(files, plain) or ({} if files == plain else None)
         rows.append((name, "committed generated/", differ, 0.0, not differ))
     for label, make in variants:
         directory = make()
-        files = pgbuild.source_files(directory)
+        files = pgbuild.without_certificate(pgbuild.source_files(directory))
         differ = pgbuild.source_differences(plain, files) or ({} if files == plain else None)
         _, u = closed_loop_inputs(problem, directory, visits)
         du = float(np.max(np.abs(u - u0)))

@@ -48,6 +48,8 @@ def rti_build(tmp_path_factory, name: str, qp: str | None = None) -> Built:
     if key not in _builds:
         out = tmp_path_factory.mktemp(f"rti_{name}_{qp or 'default'}")
         flags = [] if qp is None else ["--qp", qp]
+        # the Kalman examples have no Corollary 3 certificate (their gain depends on Sigma)
+        flags += ["--allow-uncertified"] if name.endswith("kalman") else []
         assert cli.main(["build", name, "--backend", "rti", *flags, "--out", str(out), "--no-validate"]) == 0
         _builds[key] = Built(out / f"{name}_rti", f"{name}_rti")
     return _builds[key]

@@ -100,6 +100,21 @@ def source_files(directory: Path) -> dict:
     return out
 
 
+def without_certificate(files: dict) -> dict:
+    """``files`` (:func:`source_files`) without what ``pacgen build`` writes after the build, the design
+    certificate's verdict ("certified" in problem.json, ``#define <PREFIX>_CERTIFIED`` in the header),
+    so that a CLI build compares with one made from Python (which computes no certificate)."""
+    out = {}
+    for name, data in files.items():
+        text = data.decode()
+        if name == "problem.json":
+            text = re.sub(r'^\s*"certified": (true|false),?\n', "", text, flags=re.M)
+        elif name.endswith(".h"):
+            text = re.sub(r"^#define \w+_CERTIFIED .*\n", "", text, flags=re.M)
+        out[name] = text.encode()
+    return out
+
+
 # a decimal literal that is not part of a name (a183, casadi_s0) or of another literal
 _NUMBER = re.compile(r"(?<![\w.])[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?(?![\w.])")
 NUMBER_RTOL, NUMBER_ATOL = 1e-9, 1e-12
