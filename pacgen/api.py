@@ -341,7 +341,9 @@ def validate(problem: Problem, controller: CController, *, steps: int | None = N
     ----------
     problem : Problem
     controller : CController
-        From ``load_controller``; it must have been built for ``problem``.
+        From ``load_controller``; it must have been built for ``problem``. A float build (``build(...,
+        precision="float")``) is validated as such: its |du| tolerance is the float one, and an
+        exact controller at its iteration limit where IPOPT converged fails in either precision.
     steps : int, optional
         Closed-loop steps (default the spec's ``simulation.steps``).
     seeds : int
@@ -546,7 +548,7 @@ class BenchResult:
         return f"BenchResult({len(self.results)} rows: {rows}{', ...' if len(self.results) > 6 else ''})"
 
 
-BENCH_KEYWORDS = ("steps", "repeat", "horizons", "cores", "warmup", "loop", "log", "options")
+BENCH_KEYWORDS = ("steps", "repeat", "horizons", "cores", "warmup", "loop", "log", "options", "precision")
 
 
 def bench(problem: Problem, backends: str | Sequence[str] = "all", **kwargs: Any) -> BenchResult:
@@ -569,6 +571,9 @@ def bench(problem: Problem, backends: str | Sequence[str] = "all", **kwargs: Any
         Unmeasured runs per controller first (default 1).
     loop : {"python", "c"}
         "c" times the C backends in their generated main.c.
+    precision : {"double", "float"}
+        Arithmetic of the C backends, as in ``build`` (``pacgen bench --float``); the IPOPT
+        reference stays double.
     log : callable, optional
         Receives progress messages.
     options : dict, optional
@@ -595,7 +600,8 @@ def bench(problem: Problem, backends: str | Sequence[str] = "all", **kwargs: Any
     options = own.get("options") or _selected(names, kwargs, several=True)
     report = _bench.run(problem, choice, steps=own.get("steps"), repeat=own.get("repeat", 5),
                         horizons=own.get("horizons"), cores=own.get("cores", "default"), warmup=warmup,
-                        log=own.get("log"), loop=own.get("loop", "python"), options=options)
+                        log=own.get("log"), loop=own.get("loop", "python"), options=options,
+                        precision=own.get("precision", "double"))
     return BenchResult(report["machine"], report["settings"], report["results"], report.get("growth"))
 
 

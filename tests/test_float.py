@@ -1,11 +1,19 @@
-"""`pacgen build --float`: both backends computing in single precision, the API included."""
+"""`pacgen build --float`: both backends computing in single precision, the API included;
+`validate` and `bench` take the same --float, and an exact controller at its iteration limit
+where IPOPT converged fails validation in double and float alike."""
+
+import dataclasses
+import json
+import re
 
 import pytest
 
 import pacgen
-from pacgen import backends
+from pacgen import backends, cli
 from pacgen.analysis import validate
 from pacgen.backends import precision
+from pacgen.controllers import cffi_loader
+from pacgen.controllers import status as st
 
 
 @pytest.fixture(scope="module")
@@ -25,14 +33,27 @@ def test_float_changes_the_generated_code(float_build, built_input):
     assert pacgen.load_controller(built.directory).meta["real"] == "float"
 
 
-def test_float_controller_agrees_with_ipopt(float_build):
+@pytest.fixture(scope="module")
+def float_report(float_build):
+    """validate of the float nlp build of paper_input over 40 steps."""
     problem, built = float_build
     controller = pacgen.load_controller(built.directory)
-    report = validate.validate_backend(problem, controller, validate.reference_runs(problem, 40, 1))
+    return validate.validate_backend(problem, controller, validate.reference_runs(problem, 40, 1))
+
+
+def test_float_controller_agrees_with_ipopt(float_report):
+    report = float_report
     assert report.extra["tolerance_du"] == validate.FLOAT_DU_TOLERANCE
-    assert report.passed
+    assert report.extra["fallback_where_reference_solved"] == 0
     assert report.max_abs_du < 5e-4          # float keeps about 7 digits, the stage QP's float tolerances fewer
     assert report.max_abs_dx_closed_loop < 1e-4
+
+
+@pytest.mark.xfail(strict=True, reason="the float stage SQP stops at its iteration limit on some steps of "
+                   "paper_input where IPOPT converges (its termination is not reachable in single precision)")
+def test_float_controller_converges_where_ipopt_does(float_report):
+    assert float_report.extra["iteration_limit_where_reference_converged"] == 0
+    assert float_report.passed
 
 
 def test_float_workspace_is_smaller(float_build, built_input):
@@ -98,3 +119,112 @@ def test_float_runtime_clip_and_admissible_reference(tmp_path):
                                                                "-Wno-unused-function"], includes=[pgbuild.RUNTIME])
     proc = pgbuild.run([exe])
     assert proc.returncode == 0, f"failed checks (bit mask): {proc.returncode}"
+
+
+# ----------------------------------------------------------------------------- the iteration limit
+
+LIMITED_STEP = 1     # the replayed step at which LimitAt reports the iteration limit
+
+
+class LimitAt:
+    """A C controller that reports ITERATION_LIMIT (its input unchanged) at step ``step`` after each
+    reset where it solved: what an exact controller that stops short of (8)'s tolerance returns."""
+
+    def __init__(self, controller, step: int = LIMITED_STEP):
+        self.controller, self.step, self.k = controller, step, 0
+
+    def reset(self):
+        self.k = 0
+        self.controller.reset()
+
+    def solve(self, x, mu, Sigma):
+        res = self.controller.solve(x, mu, Sigma)
+        self.k += 1
+        if self.k - 1 == self.step and res.status == st.OK:
+            res = dataclasses.replace(res, status=st.ITERATION_LIMIT, detail=st.DETAIL_ITERATION_LIMIT)
+        return res
+
+    def __getattr__(self, name):
+        return getattr(self.controller, name)
+
+
+@pytest.fixture
+def limited(monkeypatch):
+    """Every controller the CLI loads reports the iteration limit at LIMITED_STEP."""
+    load = cffi_loader.load_controller
+    monkeypatch.setattr(cffi_loader, "load_controller", lambda *a, **k: LimitAt(load(*a, **k)))
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_an_iteration_limit_where_ipopt_converged_fails_validation(real, float_build, built_input):
+    """The same controller passes as built and fails once it reports ITERATION_LIMIT at a step where
+    IPOPT converged (the reference's statuses, counted independently), in either precision; its
+    |du| is unchanged, so the iteration-limit criterion decides."""
+    problem, built = float_build if real == "float" else (float_build[0], built_input)
+    runs = validate.reference_runs(problem, 4, 1)
+    (_, ref), = runs
+    controller = pacgen.load_controller(built.directory)
+    assert validate.validate_backend(problem, controller, runs).passed
+    report = validate.validate_backend(problem, LimitAt(controller), runs)
+    expected = int(ref.status[LIMITED_STEP] in (st.OK, st.TERMINAL_RELAXED))
+    assert expected == 1
+    assert report.extra["iteration_limit_where_reference_converged"] == expected
+    assert report.extra["precision"] == real
+    assert not report.passed and report.extra["decided_by"] == "iteration_limit_where_reference_converged"
+    assert report.verdict_text == "FAIL: 1 step(s) at the iteration limit where IPOPT converged"
+
+
+def test_validate_cli_fails_on_the_iteration_limit_in_double_and_float(limited, float_build, built_input, capsys):
+    """`pacgen validate --dir`: exit 1 and a first line naming the criterion, in the text and the
+    JSON, for the double and the float build; the float one is named as such."""
+    for built, name in ((built_input, "nlp (stage)"), (float_build[1], "nlp (stage), float")):
+        args = ["validate", "paper_input", "--steps", "3", "--dir", built.directory]
+        assert cli.main(args) == 1
+        first = capsys.readouterr().out.splitlines()[0]
+        assert first == f"{name}: FAIL: 1 step(s) at the iteration limit where IPOPT converged", first
+        assert cli.main(args + ["--json"]) == 1
+        rep, = json.loads(capsys.readouterr().out)["backends"]
+        assert rep["decided_by"] == "iteration_limit_where_reference_converged"
+        assert rep["precision"] == ("float" if "float" in name else "double")
+
+
+def test_validate_float_builds_a_float_controller_that_passes(capsys):
+    """`pacgen validate --float` on paper_input: a float build (its tolerance the float one) that passes."""
+    assert cli.main(["validate", "paper_input", "--float", "--steps", "3", "--json"]) == 0
+    rep, = json.loads(capsys.readouterr().out)["backends"]
+    assert rep["precision"] == "float" and rep["tolerance_du"] == backends.FLOAT_DU_TOLERANCE and rep["passed"]
+    assert rep["iteration_limit_where_reference_converged"] == 0
+
+
+def test_validate_float_with_dir_is_refused(built_input, capsys):
+    assert cli.main(["validate", "paper_input", "--float", "--dir", built_input.directory]) == 2
+    assert "--float" in capsys.readouterr().err
+
+
+def test_build_float_quick_check_fails_on_the_iteration_limit(limited, tmp_path, capsys):
+    """`pacgen build --float`: its quick validation fails (exit 1) when the float controller stops at
+    its iteration limit where IPOPT converged, and names the criterion and the rerun with --float."""
+    assert cli.main(["build", "paper_input", "--float", "--out", tmp_path]) == 1
+    out, err = capsys.readouterr()
+    assert re.search(r"quick validation of paper_input_nlp, nlp \(stage\) .*: FAIL: 1 step\(s\) at the "
+                     r"iteration limit where IPOPT converged", out), out
+    assert "FAILED (exit 1)" in err and "--float" in err
+
+
+# ----------------------------------------------------------------------------- bench --float
+
+def test_bench_float_times_a_float_build(built_input, capsys):
+    """`pacgen bench --float` and ``pacgen.bench(precision="float")``: the C controller is the
+    float build (its workspace is smaller than the double build's), the settings say so."""
+    assert cli.main(["bench", "--backend", "nlp", "--float", "--steps", "3", "--repeat", "1", "--warmup", "0",
+                     "--cores", "all", "--json", "--quiet"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    row, = out["results"]
+    assert out["settings"]["precision"] == "float"
+    assert row["workspace_bytes"] < built_input.workspace_bytes
+    assert set(row["statuses"]) <= {"0", "1", "2"}
+
+
+def test_bench_precision_is_checked(paper_input):
+    with pytest.raises(pacgen.SpecError, match="precision"):
+        pacgen.bench(paper_input, "nlp", precision="half", steps=3, repeat=1, warmup=0, cores=None)

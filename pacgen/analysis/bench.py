@@ -45,7 +45,9 @@ from pacgen import backends as backends_registry  # ``run``'s argument shadows t
 from pacgen.analysis import deadline
 from pacgen.analysis.simulate import Noise, simulate
 from pacgen.backends import targets
+from pacgen.backends.precision import check as check_precision
 from pacgen.backends.result import default_prefix
+from pacgen.controllers import status
 from pacgen.errors import SolverError, SpecError
 from pacgen.problem.spec import Problem
 
@@ -282,10 +284,12 @@ def memory(workspace_bytes, sizes, compile_s, largest_frame) -> dict:
 
 
 def make_entry(problem: Problem, backend: str, build_dir: Path, cache: dict | None = None,
-               options: dict | None = None, loop: str = "python", prefix: str | None = None) -> Entry:
+               options: dict | None = None, loop: str = "python", prefix: str | None = None,
+               precision: str = "double") -> Entry:
     """The controller for one (backend, its variant's ``options``, horizon), built and compiled into
-    ``build_dir`` once (as ``prefix``, the default prefix when None); with ``loop = "c"`` also its
-    example ``main.c`` (``make main``), looping ``problem.steps``."""
+    ``build_dir`` once (as ``prefix``, the default prefix when None) in ``precision`` (the IPOPT
+    reference is double); with ``loop = "c"`` also its example ``main.c`` (``make main``), looping
+    ``problem.steps``."""
     named = {"variant": backends.variant(backend, options), "label": backends.label(backend, options)}
     key = (backend, tuple(sorted(dict(options or {}).items())), problem.horizon)
     if cache is not None and key in cache:
@@ -295,7 +299,8 @@ def make_entry(problem: Problem, backend: str, build_dir: Path, cache: dict | No
     else:
         from pacgen.controllers.cffi_loader import load_controller
 
-        built = backends.build(problem, backend, build_dir / f"N{problem.horizon}", prefix, options=options)
+        built = backends.build(problem, backend, build_dir / f"N{problem.horizon}", prefix, options=options,
+                               precision=precision)
         lib_a = built.directory / f"lib{built.prefix}.a"
         ctrl = load_controller(built.directory)
 
@@ -359,7 +364,7 @@ def run_main(executable: Path, prefix: list, steps: int) -> tuple[np.ndarray, np
 
 def run(problem: Problem, backends, steps: int | None = None, repeat: int = 5, horizons=None,
         cores="default", warmup: int = 1, build_dir: str | Path | None = None, log=None,
-        options: dict | None = None, loop: str = "python") -> dict:
+        options: dict | None = None, loop: str = "python", precision: str = "double") -> dict:
     """Build every (backend, horizon), pin, warm up, then time interleaved closed loops.
 
     Parameters
@@ -372,6 +377,8 @@ def run(problem: Problem, backends, steps: int | None = None, repeat: int = 5, h
         built under the prefix ``<name>_<backend>_<variant>`` and named by its ``label``).
     loop : "python" or "c"
         "c" times the C backends in their generated ``main.c`` (no Python between the steps).
+    precision : {"double", "float"}
+        The arithmetic of the C backends (``pacgen bench --float``); the reference stays double.
 
     Returns
     -------
@@ -379,6 +386,7 @@ def run(problem: Problem, backends, steps: int | None = None, repeat: int = 5, h
         ``{"machine", "settings", "results"}`` with one result row per (horizon, backend variant).
     """
     backends = select_backends(backends)
+    precision = check_precision(precision)
     variants = [(b, o) for b in backends for o in _variant_list((options or {}).get(b))]
     labels = [backends_registry.label(b, o) for b, o in variants]
     twice = sorted({x for x in labels if labels.count(x) > 1})
@@ -412,7 +420,7 @@ def run(problem: Problem, backends, steps: int | None = None, repeat: int = 5, h
                 several = sum(v[0] == b for v in variants) > 1
                 prefix = f"{default_prefix(prob_n, b)}_{backends_registry.variant(b, o)}" if several else None
                 log(f"preparing {backends_registry.label(b, o)} at N = {n} ...")
-                entries.append(make_entry(prob_n, b, root, cache, o, loop, prefix))
+                entries.append(make_entry(prob_n, b, root, cache, o, loop, prefix, precision))
             groups.append((prob_n, entries))
         before = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
         try:
@@ -432,6 +440,7 @@ def run(problem: Problem, backends, steps: int | None = None, repeat: int = 5, h
         "machine": machine_info(pinned),
         "settings": {"spec": problem.name, "steps": steps, "repeat": repeat, "warmup": warmup,
                      "horizons": horizons, "backends": backends, "loop": loop, "dt_s": problem.dt,
+                     "precision": precision,
                      "options": {b: dict(o) for b, o in sorted((options or {}).items())
                                  if o and not isinstance(o, list) and b in backends},
                      "variants": [{"backend": b, "variant": backends_registry.variant(b, o),
@@ -491,7 +500,8 @@ def table(report: dict) -> str:
     lines = [f"machine: {m['cpu_model']}, {m['cores']} cores; pinned to {pinned if pinned else 'no core'}; "
              f"{m['date_utc']}",
              f"scenario: {st['spec']}, {st['steps']} steps x {st['repeat']} repeats (interleaved, after "
-             f"{st['warmup']} warm-up); C backends timed in the {'generated main.c' if st.get('loop') == 'c' else 'Python'} loop",
+             f"{st['warmup']} warm-up); C backends in {st.get('precision', 'double')}, timed in the "
+             f"{'generated main.c' if st.get('loop') == 'c' else 'Python'} loop",
              "",
              f"{'controller':16s} {'N':>4s} {'start-up us':>11s} {'median us':>10s} {'p90 us':>9s} {'p99 us':>9s} "
              f"{'max us':>9s} {'samples':>7s} {'iters':>5s} {'x ref':>8s} {'workspace B':>11s} {'RAM B':>10s} "
@@ -507,6 +517,10 @@ def table(report: dict) -> str:
                      f"{_fmt_int(r['workspace_bytes']):>11s} {_fmt_int(r.get('ram_bytes')):>10s} "
                      f"{_fmt_int(r.get('text_bytes')):>10s} "
                      f"{('%.1f' % r['compile_s']) if r.get('compile_s') is not None else '-':>9s}")
+    for r in report["results"]:
+        if set(r.get("statuses") or {}) - {"0"}:   # a timed step that did not solve to the tolerance
+            lines.append(f"{r.get('label', r['backend'])} N = {r['horizon']}: statuses "
+                         f"{status.counts_text(r['statuses'])}")
     for r in report["results"]:
         if r.get("deadline"):
             lines.append(f"{r['backend']} N = {r['horizon']}: " + deadline.line(r["deadline"], "timed solves"))

@@ -32,6 +32,7 @@ TIGHT_IPOPT = {"ipopt.tol": 1e-12, "ipopt.bound_relax_factor": 0.0}
 RETRY_IPOPT = {**TIGHT_IPOPT, "ipopt.acceptable_tol": 1e-9, "ipopt.acceptable_iter": 3}
 DU_TOLERANCE = {name: b.du_tolerance for name, b in backends.REGISTRY.items()}
 FLOAT_DU_TOLERANCE = backends.FLOAT_DU_TOLERANCE
+CONVERGED = (st.OK, st.TERMINAL_RELAXED)   # reference statuses at which IPOPT met its tolerance
 
 
 @dataclasses.dataclass
@@ -178,12 +179,16 @@ def validate_backend(problem: Problem, controller, runs, tolerance: float | None
         dx = max(dx, float(np.max(np.abs(own.x - ref.x))))
         pairs.append((ref, own, reference_failed))
         cost_increase.append(relative_increase(float(own.stage_cost.sum()), float(ref.stage_cost.sum())))
-    extra = {"tolerance_du": tol, "details": dict(sorted(details.items()))}  # replayed steps with a detail
+    extra = {"tolerance_du": tol, "details": dict(sorted(details.items())),  # replayed steps with a detail
+             "precision": getattr(controller, "meta", {}).get("real", "double")}
     if getattr(controller, "label", None):
         extra["label"] = controller.label
     # a fallback fails only where the reference solved: where IPOPT fails too, the backend must
     # apply the same fallback, which the |du| bound checks
     extra["fallback_where_reference_solved"] = sum(1 for r in replay if r.reference_status >= 0 > r.status)
+    if rule is None:   # an exact controller solves (8) to its tolerance wherever IPOPT does
+        extra["iteration_limit_where_reference_converged"] = sum(
+            1 for r in replay if r.status == st.ITERATION_LIMIT and r.reference_status in CONVERGED)
     judged = Counter(r.judgement for r in replay if r.judgement)
     extra["judged"] = {v: judged.get(v, 0) for v in candidates.VERDICTS}
     # |du| that counts against the C: agreeing steps, unjudged ones, and those where the C is worse
@@ -210,7 +215,10 @@ def _criterion(name: str, passed: bool, text: str, value, limit, checked: bool =
 def decisive_criteria(extra: dict, replay: list) -> list:
     """validate's criteria in the order they decide, each with its value, limit and its text.
 
-    ``fallback_where_reference_solved``: no fallback where IPOPT solved; for a backend with a
+    ``fallback_where_reference_solved``: no fallback where IPOPT solved; for an exact backend
+    (no ``ClosedLoopRule``), ``iteration_limit_where_reference_converged``: no step stopped at its
+    iteration limit (status ITERATION_LIMIT: a plan that satisfies the constraints but not (8)'s
+    optimality conditions) where IPOPT converged, in double and float alike; for a backend with a
     ``ClosedLoopRule``: ``chance_constraints`` (4), ``final_state``, ``final_sigma``,
     ``cost_increase``; and ``du``: the per-step |du| where the C's plan is not better or as good
     on (8) (not checked for a closed-loop rule below its iteration count).
@@ -219,6 +227,11 @@ def decisive_criteria(extra: dict, replay: list) -> list:
     n = extra["fallback_where_reference_solved"]
     out.append(_criterion("fallback_where_reference_solved", n == 0,
                           f"{n} fallback(s) where IPOPT solved" if n else "no fallback where IPOPT solved", n, 0))
+    if "iteration_limit_where_reference_converged" in extra:
+        n = extra["iteration_limit_where_reference_converged"]
+        out.append(_criterion("iteration_limit_where_reference_converged", n == 0,
+                              f"{n} step(s) at the iteration limit where IPOPT converged" if n else
+                              "no iteration limit where IPOPT converged", n, 0))
     if "chance_constraints_satisfied" in extra:
         e = extra
         out.append(_criterion("chance_constraints", e["chance_constraints_satisfied"],

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 from pacgen.analysis.bench import LOOPS
+from pacgen.cli import common
 from pacgen.cli.commands import help_of
 from pacgen.cli.common import add_backend, add_backend_options, add_output, add_spec, log, selected_options
 from pacgen.errors import SpecError
@@ -40,6 +41,7 @@ def cmd_bench(args):
         raise SpecError("--warmup", f"must be >= 0, got {args.warmup}")
     report = api.bench(problem, args.backend, steps=args.steps, repeat=args.repeat, horizons=args.horizon,
                        cores=_cores(args.cores), warmup=args.warmup, log=None if args.quiet else log, loop=args.loop,
+                       precision=common.precision(args),
                        options=selected_options(bench.select_backends(args.backend), args, several=True)).to_dict()
     if args.plot:
         bench.plot(report, args.plot)
@@ -57,6 +59,7 @@ def register(sub) -> None:
     add_spec(p)
     add_backend(p, "all", with_reference=True, multiple=True)
     add_backend_options(p, several=True)
+    common.add_float(p)
     p.add_argument("--steps", type=int, help="closed-loop steps per run (default simulation.steps)")
     p.add_argument("--repeat", type=int, default=5, help="interleaved runs per controller (default 5)")
     p.add_argument("--horizon", type=int, nargs="+", metavar="N", help="horizon sweep, e.g. 10 20 40 80")

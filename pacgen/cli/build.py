@@ -12,9 +12,11 @@ from pacgen.cli.common import (
     add_backend,
     add_backend_options,
     add_cache,
+    add_float,
     add_output,
     add_spec,
     cache_dir,
+    precision,
     selected_options,
 )
 from pacgen.errors import SpecError
@@ -28,14 +30,13 @@ def cmd_build(args) -> int:
     names = backends.select(args.backend)
     if args.name and len(names) > 1:
         raise SpecError("--name", "give --name only with a single --backend")
-    precision = "float" if args.float else "double"
     target = targets.get(args.target)
     out = Path(args.out)
     options = selected_options(names, args)   # checked before any work
     results, cache = [], cache_dir(args)
     for backend in names:
         print(f"building {backend} backend of {problem.name} for {target.name} ...", file=sys.stderr, flush=True)
-        results.append(backends.build(problem, backend, out, args.name, precision=precision,
+        results.append(backends.build(problem, backend, out, args.name, precision=precision(args),
                                       options=options[backend], target=target.name,
                                       cache=cache))
     for r in results:
@@ -65,7 +66,8 @@ def cmd_build(args) -> int:
         for backend, r in failed:
             flags = backends.get(backend).flags(options[backend])
             print(f"pacgen build: the quick validation of {r.prefix} FAILED (exit 1); the library stays in "
-                  f"{r.directory}/. Details: pacgen validate {args.spec} --backend {backend}{flags}; "
+                  f"{r.directory}/. Details: pacgen validate {args.spec} --backend {backend}{flags}"
+                  f"{' --float' if args.float else ''}; "
                   "--no-validate skips the check.", file=sys.stderr)
         if failed:
             return 1
@@ -138,8 +140,7 @@ def register(sub) -> None:
     add_output(p, "--out", "dir", default=DEFAULT_OUT, metavar="DIR",
                help=f"output folder; the controller goes to DIR/<prefix>/ (default {DEFAULT_OUT}/)")
     p.add_argument("--name", help="C symbol prefix (default <name>_<backend>)")
-    p.add_argument("--float", action="store_true",
-                   help="compute in single precision, the API included (float arrays)")
+    add_float(p, "compute in single precision, the API included (float arrays)")
     p.add_argument("--target", default=targets.HOST, choices=targets.NAMES,
                    help=f"where the library runs: {'; '.join(f'{t.name}: {t.summary}' for t in targets.REGISTRY.values())} "
                         f"(default {targets.HOST})")

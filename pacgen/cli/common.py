@@ -76,6 +76,18 @@ def add_backend_options(parser, several: bool = False) -> None:
                                      f"{default if isinstance(default, str) else format(default, 'g')}){more}")
 
 
+def add_float(parser, help: str = "the controllers in single precision (float arithmetic and API; "
+              "the IPOPT reference stays double)") -> None:
+    """``--float``: the precision of the C controllers a command builds (read back with
+    ``precision``), the one flag of ``pacgen.backends.precision.PRECISIONS``."""
+    parser.add_argument("--float", action="store_true", help=help)
+
+
+def precision(args) -> str:
+    """The precision of the command line's builds: ``"float"`` with ``--float``, else ``"double"``."""
+    return "float" if getattr(args, "float", False) else "double"
+
+
 def _given(backend: str, args) -> list:
     """(CliOption, value or list of values) of every build option of ``backend`` on the command line."""
     given = [(backends.CliOption("--budget", "budget", "N", ""), getattr(args, "budget", None))]

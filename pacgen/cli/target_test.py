@@ -7,7 +7,16 @@ import json
 from pacgen import backends
 from pacgen.backends import targets
 from pacgen.cli.commands import help_of
-from pacgen.cli.common import add_backend, add_backend_options, add_output, add_spec, log, selected_options
+from pacgen.cli.common import (
+    add_backend,
+    add_backend_options,
+    add_float,
+    add_output,
+    add_spec,
+    log,
+    precision,
+    selected_options,
+)
 from pacgen.controllers import status as st
 from pacgen.errors import SpecError
 from pacgen.problem import spec
@@ -46,10 +55,9 @@ def cmd_target_test(args) -> int:
         raise SpecError("--tolerance", "must be a positive number")
     options = selected_options(names, args)   # checked before any work
     targets.check_emulator(targets.get(args.target))
-    precision = "float" if args.float else "double"
     reports = []
     for backend in names:
-        r = target_test.run(problem, backend, args.target, precision, args.steps, options[backend],
+        r = target_test.run(problem, backend, args.target, precision(args), args.steps, options[backend],
                             args.keep, args.tolerance, log)
         reports.append(r)
         if not args.json:
@@ -76,7 +84,7 @@ def register(sub) -> None:
     with_board = [t.name for t in targets.REGISTRY.values() if t.board]
     p.add_argument("--target", default=with_board[0], choices=targets.NAMES,
                    help=f"the target (one with a QEMU board: {', '.join(with_board)}; default {with_board[0]})")
-    p.add_argument("--float", action="store_true", help="the target build in single precision (the host build is double)")
+    add_float(p, "the target build in single precision (the host build is double)")
     p.add_argument("--steps", type=int, default=40, help="closed-loop steps (default 40)")
     p.add_argument("--tolerance", type=float, default=backends.FLOAT_DU_TOLERANCE,
                    help=f"largest max |du| vs host double that passes (default {backends.FLOAT_DU_TOLERANCE}; exit 1 above it)")

@@ -13,9 +13,11 @@ from pacgen.cli.common import (
     add_backend,
     add_backend_options,
     add_cache,
+    add_float,
     add_spec,
     cache_dir,
     check_build_dir,
+    precision,
     selected_options,
 )
 from pacgen.controllers import status as st
@@ -32,6 +34,8 @@ def cmd_validate(args) -> int:
     if args.dir and len(names) != 1:
         raise SpecError("--dir", "holds one controller: give its --backend")
     check_build_dir(args.dir)
+    if args.dir and args.float:
+        raise SpecError("--float", "builds a controller; the one in --dir keeps the precision it was built with")
     if args.steps is not None and args.steps < 1:
         raise SpecError("--steps", "must be a positive integer")
     if args.seeds < 1:
@@ -49,7 +53,7 @@ def cmd_validate(args) -> int:
             else:
                 print(f"building and validating {backend} ...", file=sys.stderr, flush=True)
                 built = backends.build(problem, backend, Path(tmp), None, options=options[backend],
-                                       cache=cache_dir(args))
+                                       precision=precision(args), cache=cache_dir(args))
                 ctrl = load_controller(built.directory)
             reports.append(validate_backend(problem, ctrl, runs))
             named.append({"variant": ctrl.variant, "label": ctrl.label})
@@ -57,7 +61,7 @@ def cmd_validate(args) -> int:
         print(json.dumps({"backends": [{**r.to_dict(), **n} for r, n in zip(reports, named)]}))
     else:
         for r, n in zip(reports, named):
-            print(f"{n['label']}: {r.verdict_text}")
+            print(f"{n['label']}{', float' if r.extra['precision'] == 'float' else ''}: {r.verdict_text}")
             print(f"  replayed: max |du| = {r.max_abs_du:.3e} over all {r.steps} steps (tolerance "
                   f"{r.extra['tolerance_du']:.0e}), statuses {st.counts_text(r.statuses)}; own closed loop: "
                   f"max |dx| = {r.max_abs_dx_closed_loop:.3e}")
@@ -86,6 +90,7 @@ def register(sub) -> None:
     p.add_argument("--steps", type=int, help="closed-loop steps per seed (default simulation.steps)")
     p.add_argument("--seeds", type=int, default=1, help="reference closed loops, one noise seed each (default 1)")
     p.add_argument("--json", action="store_true")
+    add_float(p)
     add_backend_options(p)
     add_cache(p)
     p.add_argument("--dir", metavar="DIR", help="validate the controller built in DIR (a `pacgen build` output) "
