@@ -175,8 +175,9 @@ def test_max_fallback_fails_a_campaign_the_chance_constraints_pass():
         assert s.verdict.outcome == S.NOT_SHOWN                  # the per-cell verdict is untouched
         assert s.passed is passed and s.fallback_passed is passed, limit
         d = s.to_dict(per_step=False)
-        assert d["passed"] is passed and d["fallback_check"] == {"max_fallback": limit, "steps_share": share,
-                                                                 "passed": passed}
+        assert d["passed"] is passed and d["fallback_check"] == {   # not classified: every fallback step held
+            "max_fallback": limit, "steps_share": share, "held_steps": 30, "held_share": share,
+            "no_feasible_point_steps": 0, "passed": passed}
     text = mc_report.text_report(spec.load("paper_input"), _campaign(0.01))
     assert "FALLBACK CHECK FAILED: 3.00 % of the steps fell back" in text
     assert "does NOT cover 30 fallback steps in 20 runs" in text and "60 steps in 30 runs that dropped" in text

@@ -41,7 +41,8 @@ def text_report(problem: Problem, s: Summary) -> str:
             f"(step {row['max_rate_step']}); step 0 (x0 and prior only): {s.rate[0, i]:.4f} "
             f"[{row['step0_interval'][0]:.4f}, {row['step0_interval'][1]:.4f}]  " + cell_state(row))
     lines.append(f"  runs: {s.feasible_runs} stayed feasible, {s.fallback_runs} fell back at least once "
-                 f"({s.fallback_steps} steps), {s.iteration_limit_runs} hit an iteration limit, "
+                 f"({s.fallback_steps} steps; (8) had a feasible point at {s.fallback_feasible_steps}, none at "
+                 f"{s.fallback_infeasible_steps}), {s.iteration_limit_runs} hit an iteration limit, "
                  f"{s.status_runs.get(st.TERMINAL_RELAXED, 0)} dropped the terminal set at some step; "
                  f"mean closed-loop cost {s.mean_cost:.4f} (sd {s.std_cost:.4f})")
     af = s.after_fallback
@@ -72,12 +73,14 @@ def coverage_text(s: Summary) -> str:
 def fallback_check_text(s: Summary) -> str:
     """The share of fallback steps against ``--max-fallback``."""
     f = s.fallback_check
+    apart = (f" ({f['no_feasible_point_steps']:,} fallback steps where (8) had no feasible point counted apart)"
+             if f["no_feasible_point_steps"] else "")
     if f["passed"]:
-        return (f"Fallback check: {100 * f['steps_share']:.2f} % of the steps fell back, at most --max-fallback "
-                f"{100 * f['max_fallback']:g} %: passed.")
-    return (f"FALLBACK CHECK FAILED: {100 * f['steps_share']:.2f} % of the steps fell back, more than --max-fallback "
-            f"{100 * f['max_fallback']:g} %: the campaign measured the fallback inputs as much as the controller "
-            "(exit 1; a larger --max-fallback accepts it).")
+        return (f"Fallback check: {100 * f['held_share']:.2f} % of the steps fell back where (8) had a feasible "
+                f"point{apart}, at most --max-fallback {100 * f['max_fallback']:g} %: passed.")
+    return (f"FALLBACK CHECK FAILED: {100 * f['held_share']:.2f} % of the steps fell back where (8) had a feasible "
+            f"point{apart}, more than --max-fallback {100 * f['max_fallback']:g} %: the campaign measured the "
+            "fallback inputs as much as the controller (exit 1; a larger --max-fallback accepts it).")
 
 
 def cell_state(row: dict) -> str:
@@ -148,6 +151,9 @@ def fallback_text(s: Summary) -> str:
         text += "; by detail code: " + ", ".join(
             f"{name} {d['steps']:,} steps ({100 * d['steps_share']:.1f} %) in {d['runs']:,} runs "
             f"({100 * d['runs_share']:.1f} %)" for name, d in f["by_detail"].items())
+    if f["steps"]:
+        text += (f"; (8) had a feasible point at {f['feasible_point_steps']:,} of the fallback steps, none at "
+                 f"{f['no_feasible_point_steps']:,}")
     return text + "."
 
 

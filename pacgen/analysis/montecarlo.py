@@ -37,6 +37,7 @@ from pacgen import backends
 from pacgen.analysis import deadline, engines
 from pacgen.analysis import resume as resume_file
 from pacgen.analysis.batch import BatchLoop, OrderedCost, affine, violation_flags
+from pacgen.analysis.fallback_points import FallbackPoints
 from pacgen.analysis.progress import ProgressBar
 from pacgen.analysis.simulate import Noise, simulate
 from pacgen.analysis.statistics import Summary, Tally
@@ -221,6 +222,7 @@ class Worker:
         self.r_u = getattr(self.controller, "r_u", p.r_u)
         self.sigma_r = None if self.model.sensing_uses_xe else self.model.sigma_ref(self.r_x, self.r_u, p.mu0)
         self.cost = OrderedCost(p, self.r_x, self.r_u)
+        self.points = FallbackPoints(p, self.r_x, self.r_u)   # its OCP is built at the first fallback
 
     def run_chunk(self, start: int, stop: int) -> dict:
         """Runs start..stop-1: per-run flags, statuses, details, iterations and costs (and the
@@ -230,11 +232,13 @@ class Worker:
                   for i in range(start, stop)]
         out = self._batch_chunk(start, noises) if self.batch is not None else self._loop_chunk(start, noises)
         stage = out.pop("stage_cost")
+        points = out["fallback_points"] if "fallback_points" in out else self._rerun_points(noises, out)
         return {"start": start, "violated": out["violated"], "status": out["status"].astype(np.int8),
                 "detail": out["detail"].astype(np.int8), "iterations": out["iterations"].astype(np.int32),
                 "cost": np.sum(stage, axis=1),
                 "solve_time_s": float(np.sum(out["solve_time_s"])), "kept": out["kept"],
                 "deadline": deadline.count(out["solve_time_s"], self.problem.dt),
+                "fallback_points": np.asarray(points, np.int64),
                 "pid": os.getpid(), "maxrss_kb": peak_rss_kb()}
 
     def _batch_chunk(self, start: int, noises: list) -> dict:
@@ -247,15 +251,33 @@ class Worker:
                                                          out["Sigma"][j], None) for j in range(n)])
         out["kept"] = {start + j: {"x": out["x"][j], "xe": out["xe"][j], "u": out["u"][j]}
                        for j in range(n) if start + j < self.keep}
+        if trajectories:   # the beliefs are at hand
+            out["fallback_points"] = np.zeros(2, np.int64)
+            for j in np.flatnonzero(np.any(out["status"] < 0, axis=1)):
+                out["fallback_points"] += self.points.count(out["status"][j], out["x"][j], out["mu"][j],
+                                                            out["Sigma"][j], out["u"][j])
         return out
+
+    def _rerun_points(self, noises: list, out: dict) -> tuple:
+        """(fallback steps with a feasible point of (8), without) of a chunk that ran without its
+        beliefs: each run with a fallback runs again step by step (``CLoop``: the same bits as
+        ``P_simulate``), the other runs are not touched."""
+        total = np.zeros(2, np.int64)
+        for j in np.flatnonzero(np.any(out["status"] < 0, axis=1)):
+            data = self.loop.run(noises[j], self.steps)
+            total += self.points.count(data.status, data.x, data.mu, data.Sigma, data.u)
+        return total
 
     def _loop_chunk(self, start: int, noises: list) -> dict:
         p, steps, n = self.problem, self.steps, len(noises)
         out = {"violated": np.empty((n, steps + 1, p.nc), bool), "stage_cost": np.empty((n, steps)),
                **{k: np.empty((n, steps), int) for k in ("status", "detail", "iterations")},
                "solve_time_s": np.empty((n, steps)), "kept": {}}
+        out["fallback_points"] = np.zeros(2, np.int64)
         for j, noise in enumerate(noises):
             data = self.loop.run(noise, steps)
+            if np.any(data.status < 0):
+                out["fallback_points"] += self.points.count(data.status, data.x, data.mu, data.Sigma, data.u)
             out["violated"][j] = violation_flags(p, data.x, data.xe)
             out["stage_cost"][j] = self.cost.path(self.model, data.x, data.u, data.mu, data.Sigma, self.sigma_r)
             for key in ("status", "detail", "iterations", "solve_time_s"):
@@ -476,7 +498,8 @@ def run(problem: Problem, backend: str = "nlp", runs: int = 1000, steps: int | N
             def on_part(part):  # merged into the tally; nothing else of the chunk's runs is kept
                 if stop["signals"] > 1:   # a second signal may have hit a solve of this chunk
                     raise KeyboardInterrupt("signal")
-                tally.add(part["start"], part["violated"], part["status"], part["detail"], part["cost"])
+                tally.add(part["start"], part["violated"], part["status"], part["detail"], part["cost"],
+                          part.get("fallback_points"))
                 fan.update(part["kept"])
                 session["solve_time_s"] += part["solve_time_s"]
                 session["deadline"] = deadline.merged([session.get("deadline"), part.get("deadline")], problem.dt)

@@ -28,7 +28,7 @@ from pacgen.backends.cache import controller_digest
 from pacgen.errors import SpecError
 from pacgen.version import __version__
 
-FORMAT = 1
+FORMAT = 2
 FAN_KEYS = ("x", "xe", "u")
 
 

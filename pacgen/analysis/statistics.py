@@ -397,6 +397,8 @@ class Summary:
     label: str = ""
     max_fallback: float | None = None     # the largest share of fallback steps that passes (None: not checked)
     uncovered_runs: int = 0               # runs with a fallback or a dropped terminal set at some step
+    fallback_feasible_steps: int = 0      # fallback steps where (8) had a feasible point (fallback_points)
+    fallback_infeasible_steps: int = 0    # fallback steps where it had none: not held against the controller
     _verdicts: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
 
     def __repr__(self) -> str:
@@ -437,8 +439,10 @@ class Summary:
 
     @property
     def fallback_passed(self) -> bool:
-        """The share of fallback steps is at most ``max_fallback`` (True when not checked)."""
-        return self.max_fallback is None or self.fallback_share["steps_share"] <= self.max_fallback
+        """The share of held fallback steps is at most ``max_fallback`` (True when not checked): the
+        fallback steps where (8) had a feasible point, or was not classified; those where it had
+        none are counted apart."""
+        return self.max_fallback is None or self.fallback_share["held_share"] <= self.max_fallback
 
     @property
     def coverage(self) -> dict:
@@ -459,7 +463,9 @@ class Summary:
     @property
     def fallback_check(self) -> dict:
         """The share of fallback steps against ``max_fallback`` (the ``--json`` record)."""
-        return {"max_fallback": self.max_fallback, "steps_share": self.fallback_share["steps_share"],
+        f = self.fallback_share
+        return {"max_fallback": self.max_fallback, "steps_share": f["steps_share"], "held_steps": f["held_steps"],
+                "held_share": f["held_share"], "no_feasible_point_steps": f["no_feasible_point_steps"],
                 "passed": self.fallback_passed}
 
     @property
@@ -577,18 +583,26 @@ class Summary:
 
     @property
     def fallback_share(self) -> dict:
-        """The share of runs and of steps that fell back (status < 0), in all and by detail code."""
+        """The share of runs and of steps that fell back (status < 0), in all and by detail code, and
+        of the fallback steps: where (8) had a feasible point (``feasible_point_steps``), had none
+        (``no_feasible_point_steps``), and the ones held against the controller (``held_steps``: all
+        but those without a feasible point, so a step not classified counts against it)."""
         steps = self.runs * self.steps
         share = lambda n, of: n / of if of else 0.0  # noqa: E731
+        held = self.fallback_steps - self.fallback_infeasible_steps
         return {"runs": self.fallback_runs, "runs_share": share(self.fallback_runs, self.runs),
                 "steps": self.fallback_steps, "steps_share": share(self.fallback_steps, steps),
+                "feasible_point_steps": self.fallback_feasible_steps,
+                "no_feasible_point_steps": self.fallback_infeasible_steps,
+                "held_steps": held, "held_share": share(held, steps),
                 "by_detail": {name: {"steps": n, "steps_share": share(n, steps),
                                      "runs": self.fallback_detail_runs.get(name, 0),
                                      "runs_share": share(self.fallback_detail_runs.get(name, 0), self.runs)}
                               for name, n in sorted(self.fallback_details.items(), key=lambda kv: -kv[1])}}
 
 
-INTS = ("fallback_runs", "iteration_limit_runs", "feasible_runs", "fallback_steps", "uncovered_runs")
+INTS = ("fallback_runs", "iteration_limit_runs", "feasible_runs", "fallback_steps", "uncovered_runs",
+        "fallback_feasible_steps", "fallback_infeasible_steps")
 
 
 class Tally:
@@ -611,9 +625,10 @@ class Tally:
         self.moments = {}         # first run of a chunk -> (runs, cost mean, cost M2) of the chunk
         self.bits = {}            # first run of a chunk -> its runs' packed records
 
-    def add(self, start: int, violated, status=None, detail=None, cost=None) -> None:
+    def add(self, start: int, violated, status=None, detail=None, cost=None, points=None) -> None:
         """The runs start.. of one chunk: ``violated`` runs x (steps+1) x nc bool, ``status`` and
-        ``detail`` runs x steps, ``cost`` per run."""
+        ``detail`` runs x steps, ``cost`` per run, ``points`` (fallback steps where (8) had a
+        feasible point, without; ``pacgen.analysis.fallback_points``; None: not classified)."""
         v = np.asarray(violated, bool)
         n = v.shape[0]
         if int(start) in self.bits:
@@ -626,6 +641,9 @@ class Tally:
         self.ints["iteration_limit_runs"] += int(np.sum(np.any(status == st.ITERATION_LIMIT, axis=1)))
         self.ints["feasible_runs"] += int(np.sum(np.all(status >= 0, axis=1)))
         self.ints["fallback_steps"] += int(np.sum(fell))
+        if points is not None:
+            self.ints["fallback_feasible_steps"] += int(points[0])
+            self.ints["fallback_infeasible_steps"] += int(points[1])
         self.ints["uncovered_runs"] += int(np.sum(np.any(fell | (status == st.TERMINAL_RELAXED), axis=1)))
         for c in np.unique(status):
             self.status_runs[int(c)] = self.status_runs.get(int(c), 0) + int(np.sum(np.any(status == c, axis=1)))
@@ -704,7 +722,9 @@ class Tally:
             mean_cost=self.cost()[0] if runs else float("nan"),
             std_cost=float(np.sqrt(self.cost()[1] / runs)) if runs else float("nan"),
             wall_s=wall_s, seed=seed, jobs=jobs, after_fallback=after, bits=bits,
-            uncovered_runs=self.ints["uncovered_runs"])
+            uncovered_runs=self.ints["uncovered_runs"],
+            fallback_feasible_steps=self.ints["fallback_feasible_steps"],
+            fallback_infeasible_steps=self.ints["fallback_infeasible_steps"])
 
     def state(self) -> dict:
         """Arrays and JSON text that ``from_state`` turns back into this tally (``numpy.savez``): the
