@@ -113,3 +113,21 @@ def test_the_counts_survive_a_resume_file(tmp_path):
     t = Tally.from_state(tally_with(5, 3).state())
     assert (t.ints["fallback_feasible_steps"], t.ints["fallback_infeasible_steps"]) == (2, 3)
     assert resume.FORMAT >= 2
+
+
+def test_validate_classifies_the_fallback_steps_where_ipopt_solved(paper_input, tmp_path):
+    """rti with a budget too small to solve falls back where IPOPT solved: IPOPT's plan is a
+    feasible point of (8) there, so every such step is classified as having one."""
+    from pacgen import backends
+    from pacgen.analysis import validate
+    from pacgen.controllers.cffi_loader import load_controller
+
+    built = backends.build(paper_input, "rti", tmp_path, options={"qp": "riccati", "budget": 1})
+    runs = validate.reference_runs(paper_input, 3, 1)
+    rep = validate.validate_backend(paper_input, load_controller(built.directory), runs)
+    fp = rep.extra["fallback_points"]
+    fell = [r.step for r in rep.replay if r.status < 0]
+    solved = [r.step for r in rep.replay if r.status < 0 <= r.reference_status]
+    assert solved and fp["feasible_point_steps"] + fp["no_feasible_point_steps"] == len(fell)
+    assert set(solved) <= set(fp["feasible_point_at"])
+    assert json.loads(json.dumps(rep.to_dict()))["fallback_points"] == fp

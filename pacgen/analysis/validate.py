@@ -186,6 +186,7 @@ def validate_backend(problem: Problem, controller, runs, tolerance: float | None
     # a fallback fails only where the reference solved: where IPOPT fails too, the backend must
     # apply the same fallback, which the |du| bound checks
     extra["fallback_where_reference_solved"] = sum(1 for r in replay if r.reference_status >= 0 > r.status)
+    extra["fallback_points"] = fallback_points(problem, controller, runs, replay)
     if rule is None:   # an exact controller solves (8) to its tolerance wherever IPOPT does
         extra["iteration_limit_where_reference_converged"] = sum(
             1 for r in replay if r.status == st.ITERATION_LIMIT and r.reference_status in CONVERGED)
@@ -205,6 +206,23 @@ def validate_backend(problem: Problem, controller, runs, tolerance: float | None
     extra["decided_by"], extra["verdict"] = decide(criteria)
     return BackendReport(controller.backend, du, dx, steps, {str(k): v for k, v in sorted(statuses.items())},
                          bool(passed), extra, replay, cost_increase)
+
+
+def fallback_points(problem: Problem, controller, runs, replay: list) -> dict:
+    """Whether (8) had a feasible point at each replayed step where the C fell back, at the
+    reference's belief (``pacgen.analysis.fallback_points``): the counts and the steps of each
+    kind (the step of its run, as in ``judged_steps``)."""
+    from pacgen.analysis.fallback_points import FEASIBLE, FallbackPoints
+
+    points = FallbackPoints(problem, getattr(controller, "r_x", None), getattr(controller, "r_u", None))
+    beliefs = [(ref.x[k], ref.mu[k], ref.Sigma[k], ref.u[k]) for _, ref in runs for k in range(ref.u.shape[0])]
+    out = {"feasible_point": [], "no_feasible_point": []}
+    for i, r in enumerate(replay):
+        if r.status < 0:
+            kind = points.classify(*beliefs[i]) == FEASIBLE
+            out["feasible_point" if kind else "no_feasible_point"].append(r.step)
+    return {"feasible_point_steps": len(out["feasible_point"]), "no_feasible_point_steps": len(out["no_feasible_point"]),
+            **{f"{k}_at": v for k, v in out.items()}}
 
 
 def _criterion(name: str, passed: bool, text: str, value, limit, checked: bool = True) -> dict:

@@ -68,6 +68,11 @@ def cmd_validate(args) -> int:
             for j in r.to_dict()["judged_steps"]:
                 print(f"  step {j['step']}: |du| = {j['abs_du']:.2e}, {j['verdict']} on the OCP (8): {j['reason']}"
                       + resolve_text(j))
+            fp = r.extra["fallback_points"]
+            if fp["feasible_point_steps"] or fp["no_feasible_point_steps"]:
+                print(f"  fallback steps: (8) had a feasible point at {fp['feasible_point_steps']} "
+                      f"(steps {', '.join(map(str, fp['feasible_point_at'])) or '-'}), none at "
+                      f"{fp['no_feasible_point_steps']} (steps {', '.join(map(str, fp['no_feasible_point_at'])) or '-'})")
             if r.extra.get("details"):
                 print("  details of the replayed steps: " + ", ".join(
                     f"{n} x {name} ({st.detail_message(getattr(st, 'DETAIL_' + name))})"
