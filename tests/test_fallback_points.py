@@ -131,3 +131,18 @@ def test_validate_classifies_the_fallback_steps_where_ipopt_solved(paper_input, 
     assert solved and fp["feasible_point_steps"] + fp["no_feasible_point_steps"] == len(fell)
     assert set(solved) <= set(fp["feasible_point_at"])
     assert json.loads(json.dumps(rep.to_dict()))["fallback_points"] == fp
+
+
+def test_batch_and_step_by_step_campaigns_classify_alike(paper_input, tmp_path):
+    """A C controller that falls back (rti at a budget too small to solve): the batch campaign
+    without trajectories (its fallback runs run again step by step) and the step-by-step one count
+    the same fallback steps with and without a feasible point, every fallback step classified."""
+    from pacgen import backends
+
+    directory = backends.build(paper_input, "rti", tmp_path, options={"qp": "riccati", "budget": 2}).directory
+    kw = dict(runs=12, steps=6, jobs=1, seed=2, directory=directory, keep=0)
+    a, b = mc.run(paper_input, "rti", **kw), mc.run(paper_input, "rti", batch=False, **kw)
+    assert a.fallback_steps == b.fallback_steps > 0
+    assert (a.fallback_feasible_steps, a.fallback_infeasible_steps) == (b.fallback_feasible_steps,
+                                                                        b.fallback_infeasible_steps)
+    assert a.fallback_feasible_steps + a.fallback_infeasible_steps == a.fallback_steps
