@@ -41,10 +41,9 @@ def text_report(problem: Problem, s: Summary) -> str:
             f"(step {row['max_rate_step']}); step 0 (x0 and prior only): {s.rate[0, i]:.4f} "
             f"[{row['step0_interval'][0]:.4f}, {row['step0_interval'][1]:.4f}]  " + cell_state(row))
     lines.append(f"  runs: {s.feasible_runs} stayed feasible, {s.fallback_runs} fell back at least once "
-                 f"({s.fallback_steps} steps; (8) had a feasible point at {s.fallback_feasible_steps}, none at "
-                 f"{s.fallback_infeasible_steps}), {s.iteration_limit_runs} hit an iteration limit, "
+                 f"({s.fallback_steps} steps), {s.iteration_limit_runs} hit an iteration limit, "
                  f"{s.status_runs.get(st.TERMINAL_RELAXED, 0)} dropped the terminal set at some step; "
-                 f"mean closed-loop cost {s.mean_cost:.4f} (sd {s.std_cost:.4f})")
+                 f"mean closed-loop cost {s.mean_cost:.4f} (sd {s.std_cost:.4f}).{points_text(s)}")
     af = s.after_fallback
     if af.get("steps"):
         lines.append("  after a fallback step, the next step was violated: " + ", ".join(
@@ -151,10 +150,17 @@ def fallback_text(s: Summary) -> str:
         text += "; by detail code: " + ", ".join(
             f"{name} {d['steps']:,} steps ({100 * d['steps_share']:.1f} %) in {d['runs']:,} runs "
             f"({100 * d['runs_share']:.1f} %)" for name, d in f["by_detail"].items())
-    if f["steps"]:
-        text += (f"; (8) had a feasible point at {f['feasible_point_steps']:,} of the fallback steps, none at "
-                 f"{f['no_feasible_point_steps']:,}")
-    return text + "."
+    return text + "." + points_text(s)
+
+
+def points_text(s: Summary) -> str:
+    """Whether (8) had a feasible point at the fallback steps, as a sentence ("" when none was classified)."""
+    f, g = s.fallback_share, s.fallback_share["feasible_point_steps"] + s.fallback_share["no_feasible_point_steps"]
+    if not g:
+        return ""
+    return (f" (8) had a feasible point at {f['feasible_point_steps']:,} of the fallback steps and none at "
+            f"{f['no_feasible_point_steps']:,}" + (f"; {f['steps'] - g:,} were not classified." if g < f["steps"]
+                                                   else "."))
 
 
 def step_ranges(steps: list) -> str:

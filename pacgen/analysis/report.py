@@ -374,10 +374,12 @@ def montecarlo_section(problem: Problem, spec_arg: str, backend: str, directory,
     lines += [mc_report.coverage_text(summary)] + ([mc_report.fallback_check_text(summary)]
                                                   if max_fallback is not None else [])
     outcome = html.verdict(summary.consistent, summary.outcome.upper(), summary.outcome.upper())
-    share = summary.fallback_share["steps_share"]
+    share, held = summary.fallback_share["steps_share"], summary.fallback_share["held_share"]
     check = Check("montecarlo", "Monte Carlo", f"chance constraints (4) of {summary.label}"
-                  + (f", at most {100 * max_fallback:g} % fallback steps" if max_fallback is not None else ""),
-                  bool(summary.passed), f"{summary.outcome}, {100 * share:.2f} % of the steps fell back")
+                  + (f", at most {100 * max_fallback:g} % fallback steps where (8) had a feasible point"
+                     if max_fallback is not None else ""),
+                  bool(summary.passed), f"{summary.outcome}, {100 * share:.2f} % of the steps fell back, "
+                  f"{100 * held:.2f} % where (8) had a feasible point")
     if summary.deadline is not None:
         lines.append(deadline.line(summary.deadline) + ".")
     more = f" --max-fallback {max_fallback:g}" if max_fallback is not None else ""
