@@ -441,7 +441,8 @@ def montecarlo(problem: Problem, backend: str = "nlp", **kwargs: Any) -> Summary
     keep : int
         Runs kept with their trajectories (the fan plot; default 100).
     max_fallback : float
-        The largest share of fallback steps that passes (default 0.01; 1 turns the check off).
+        The largest share of steps that may fall back where (8) had a feasible point (the fallback
+        steps where it had none are counted apart; default 0.01; 1 turns the check off).
     prove : float, optional
         The margin of the one-sided proof (``Summary.outcome`` ``proved``).
     tightening : str, optional
@@ -660,7 +661,8 @@ def report(problem: Problem, out: PathLike = "report", **kwargs: Any) -> ReportR
     quick : bool
         Fewer steps, runs, horizons and grid points.
     max_fallback : float
-        The Monte Carlo check fails above this share of fallback steps (default 0.01).
+        The Monte Carlo check fails above this share of fallback steps where (8) had a feasible
+        point (default 0.01).
     log : callable, optional
         Receives one progress message per stage.
     spec : str, optional

@@ -165,7 +165,7 @@ def test_an_iteration_limit_where_ipopt_converged_fails_validation(real, float_b
     (_, ref), = runs
     controller = pacgen.load_controller(built.directory)
     assert validate.validate_backend(problem, controller, runs).passed
-    report = validate.validate_backend(problem, LimitAt(controller), runs)
+    report = pacgen.validate(problem, LimitAt(controller), steps=4)   # the public API, the same runs
     expected = int(ref.status[LIMITED_STEP] in (st.OK, st.TERMINAL_RELAXED))
     assert expected == 1
     assert report.extra["iteration_limit_where_reference_converged"] == expected

@@ -410,8 +410,9 @@ def run(problem: Problem, backend: str = "nlp", runs: int = 1000, steps: int | N
         The build options of the C controller (``backends.build``; its variant names the
         campaign: ``Summary.label``).
     max_fallback : float, optional
-        The largest share of steps that may fall back before the campaign fails
-        (``Summary.max_fallback``); None: the fallback share is reported, not checked.
+        The largest share of steps that may fall back where (8) had a feasible point before the
+        campaign fails (``Summary.max_fallback``; ``pacgen.analysis.fallback_points``); None: the
+        fallback share is reported, not checked.
     runs, steps, seed : int
         Runs, steps per run (default ``simulation.steps``) and master seed (default ``simulation.seed``).
     jobs : int, optional

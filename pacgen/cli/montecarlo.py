@@ -126,7 +126,8 @@ def register(sub) -> None:
                    "cell (simultaneous upper bounds), else exit 1; without it the verdict is 'violated' (exit 1) "
                    "when some cell is significantly above eps (family-wise 5%%), else 'not shown violated'")
     p.add_argument("--max-fallback", type=float, metavar="RATE", default=mc_stats.MAX_FALLBACK,
-                   help="the largest share of steps that may fall back (status < 0: the shifted plan or the "
+                   help="the largest share of steps that may fall back where the OCP (8) had a feasible point "
+                   "(status < 0: the shifted plan or the "
                    "terminal controller, not the certified controller) before the check fails with exit 1 "
                    f"(default {mc_stats.MAX_FALLBACK:g}: a fifth of the examples' eps = 0.05, so the fallback "
                    "inputs alone cannot carry a rate at eps; 1 turns the check off; docs/montecarlo.md)")

@@ -45,7 +45,8 @@ def register(sub) -> None:
     p.add_argument("--quick", action="store_true",
                    help="fewer steps, runs, horizons and grid points (under 2 minutes on a shared 2-core VM)")
     p.add_argument("--max-fallback", type=float, metavar="RATE", default=MAX_FALLBACK,
-                   help=f"the Monte Carlo check fails above this share of fallback steps (default {MAX_FALLBACK:g}, "
+                   help=f"the Monte Carlo check fails above this share of fallback steps where (8) had a feasible "
+                        f"point (default {MAX_FALLBACK:g}, "
                    "as pacgen montecarlo --max-fallback)")
     add_backend_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
