@@ -341,7 +341,9 @@ def validate(problem: Problem, controller: CController, *, steps: int | None = N
     ----------
     problem : Problem
     controller : CController
-        From ``load_controller``; it must have been built for ``problem``.
+        From ``load_controller``; it must have been built for ``problem``. A float build (``build(...,
+        precision="float")``) is validated as such: its |du| tolerance is the float one, and an
+        exact controller at its iteration limit where IPOPT converged fails in either precision.
     steps : int, optional
         Closed-loop steps (default the spec's ``simulation.steps``).
     seeds : int
@@ -439,7 +441,8 @@ def montecarlo(problem: Problem, backend: str = "nlp", **kwargs: Any) -> Summary
     keep : int
         Runs kept with their trajectories (the fan plot; default 100).
     max_fallback : float
-        The largest share of fallback steps that passes (default 0.01; 1 turns the check off).
+        The largest share of steps that may fall back where (8) had a feasible point (the fallback
+        steps where it had none are counted apart; default 0.01; 1 turns the check off).
     prove : float, optional
         The margin of the one-sided proof (``Summary.outcome`` ``proved``).
     tightening : str, optional
@@ -546,7 +549,7 @@ class BenchResult:
         return f"BenchResult({len(self.results)} rows: {rows}{', ...' if len(self.results) > 6 else ''})"
 
 
-BENCH_KEYWORDS = ("steps", "repeat", "horizons", "cores", "warmup", "loop", "log", "options")
+BENCH_KEYWORDS = ("steps", "repeat", "horizons", "cores", "warmup", "loop", "log", "options", "precision")
 
 
 def bench(problem: Problem, backends: str | Sequence[str] = "all", **kwargs: Any) -> BenchResult:
@@ -569,6 +572,9 @@ def bench(problem: Problem, backends: str | Sequence[str] = "all", **kwargs: Any
         Unmeasured runs per controller first (default 1).
     loop : {"python", "c"}
         "c" times the C backends in their generated main.c.
+    precision : {"double", "float"}
+        Arithmetic of the C backends, as in ``build`` (``pacgen bench --float``); the IPOPT
+        reference stays double.
     log : callable, optional
         Receives progress messages.
     options : dict, optional
@@ -595,7 +601,8 @@ def bench(problem: Problem, backends: str | Sequence[str] = "all", **kwargs: Any
     options = own.get("options") or _selected(names, kwargs, several=True)
     report = _bench.run(problem, choice, steps=own.get("steps"), repeat=own.get("repeat", 5),
                         horizons=own.get("horizons"), cores=own.get("cores", "default"), warmup=warmup,
-                        log=own.get("log"), loop=own.get("loop", "python"), options=options)
+                        log=own.get("log"), loop=own.get("loop", "python"), options=options,
+                        precision=own.get("precision", "double"))
     return BenchResult(report["machine"], report["settings"], report["results"], report.get("growth"))
 
 
@@ -656,7 +663,8 @@ def report(problem: Problem, out: PathLike = "report", **kwargs: Any) -> ReportR
     jobs : int, optional
         Worker processes of the Monte Carlo run (default: every core).
     max_fallback : float
-        The Monte Carlo check fails above this share of fallback steps (default 0.01).
+        The Monte Carlo check fails above this share of fallback steps where (8) had a feasible
+        point (default 0.01).
     log : callable, optional
         Receives one progress message per stage.
     spec : str, optional

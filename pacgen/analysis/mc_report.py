@@ -45,7 +45,7 @@ def text_report(problem: Problem, s: Summary) -> str:
     lines.append(f"  runs: {s.feasible_runs} stayed feasible, {s.fallback_runs} fell back at least once "
                  f"({s.fallback_steps} steps), {s.iteration_limit_runs} hit an iteration limit, "
                  f"{s.status_runs.get(st.TERMINAL_RELAXED, 0)} dropped the terminal set at some step; "
-                 f"mean closed-loop cost {s.mean_cost:.4f} (sd {s.std_cost:.4f})")
+                 f"mean closed-loop cost {s.mean_cost:.4f} (sd {s.std_cost:.4f}).{points_text(s)}")
     af = s.after_fallback
     if af.get("steps"):
         lines.append("  after a fallback step, the next step was violated: " + ", ".join(
@@ -74,12 +74,14 @@ def coverage_text(s: Summary) -> str:
 def fallback_check_text(s: Summary) -> str:
     """The share of fallback steps against ``--max-fallback``."""
     f = s.fallback_check
+    apart = (f" ({f['no_feasible_point_steps']:,} fallback steps where (8) had no feasible point counted apart)"
+             if f["no_feasible_point_steps"] else "")
     if f["passed"]:
-        return (f"Fallback check: {100 * f['steps_share']:.2f} % of the steps fell back, at most --max-fallback "
-                f"{100 * f['max_fallback']:g} %: passed.")
-    return (f"FALLBACK CHECK FAILED: {100 * f['steps_share']:.2f} % of the steps fell back, more than --max-fallback "
-            f"{100 * f['max_fallback']:g} %: the campaign measured the fallback inputs as much as the controller "
-            "(exit 1; a larger --max-fallback accepts it).")
+        return (f"Fallback check: {100 * f['held_share']:.2f} % of the steps fell back where (8) had a feasible "
+                f"point{apart}, at most --max-fallback {100 * f['max_fallback']:g} %: passed.")
+    return (f"FALLBACK CHECK FAILED: {100 * f['held_share']:.2f} % of the steps fell back where (8) had a feasible "
+            f"point{apart}, more than --max-fallback {100 * f['max_fallback']:g} %: the campaign measured the "
+            "fallback inputs as much as the controller (exit 1; a larger --max-fallback accepts it).")
 
 
 def cell_state(row: dict) -> str:
@@ -176,7 +178,17 @@ def fallback_text(s: Summary) -> str:
         text += "; by detail code: " + ", ".join(
             f"{name} {d['steps']:,} steps ({100 * d['steps_share']:.1f} %) in {d['runs']:,} runs "
             f"({100 * d['runs_share']:.1f} %)" for name, d in f["by_detail"].items())
-    return text + "."
+    return text + "." + points_text(s)
+
+
+def points_text(s: Summary) -> str:
+    """Whether (8) had a feasible point at the fallback steps, as a sentence ("" when none was classified)."""
+    f, g = s.fallback_share, s.fallback_share["feasible_point_steps"] + s.fallback_share["no_feasible_point_steps"]
+    if not g:
+        return ""
+    return (f" (8) had a feasible point at {f['feasible_point_steps']:,} of the fallback steps and none at "
+            f"{f['no_feasible_point_steps']:,}" + (f"; {f['steps'] - g:,} were not classified." if g < f["steps"]
+                                                   else "."))
 
 
 def step_ranges(steps: list) -> str:
