@@ -37,11 +37,15 @@ def far_state(p):
     return np.where(np.isfinite(p.x_max), p.x_max, 0.0) + 1e3 * (1 + span)
 
 
+@pytest.mark.parametrize("tightening", ["causal", "predicted"])
 @pytest.mark.parametrize("name", PROBLEMS)
-def test_the_classification_agrees_with_independent_answers(name):
+def test_the_classification_agrees_with_independent_answers(name, tightening):
     """At x0 with the prior belief IPOPT solves (8), so it has a feasible point; far outside the
-    state box interval arithmetic excludes every input, so it has none."""
+    state box interval arithmetic excludes every input, so it has none: the LP finds none, and with
+    the causal tightening (rows linear in u_0) that is proven and excuses the step, while with the
+    predicted one (rows linearized) it proves nothing and the step is held."""
     p = pgbuild.problem_of(name)
+    p = p.replace(options={**p.options, "tightening": tightening})
     points = FallbackPoints(p)
     res = ReferenceController(p).solve(p.x0, p.mu0, p.Sigma0)
     assert res.status in (st.OK, st.TERMINAL_RELAXED)
@@ -49,7 +53,8 @@ def test_the_classification_agrees_with_independent_answers(name):
     far = far_state(p)
     assert x1_box_excluded(p, far)
     assert points.first_step_input(far, p.mu0, p.Sigma0, np.zeros(p.nu)) is None
-    assert points.classify(far, p.mu0, p.Sigma0, np.zeros(p.nu)) == NO_FEASIBLE_POINT
+    expected = NO_FEASIBLE_POINT if tightening == "causal" else FEASIBLE
+    assert points.classify(far, p.mu0, p.Sigma0, np.zeros(p.nu)) == expected
 
 
 class Runaway:
@@ -69,15 +74,16 @@ class Runaway:
         return SolveResult(u=self.u.copy(), status=st.SOLVER_FAILED, iterations=0, cost=0.0, solve_time_s=0.0)
 
 
-def test_montecarlo_counts_the_fallback_steps_apart(paper_input):
+def test_montecarlo_counts_the_fallback_steps_apart(paper_input_causal):
     """A campaign whose every step falls back: each fallback step is classified; the steps the
     interval arithmetic excludes count as without a feasible point, step 0 (x0, the prior) with
-    one; the max-fallback check holds only the steps with a feasible point against it."""
+    one; the max-fallback check holds only the steps with a feasible point against it (the causal
+    tightening: its first-step rows are linear in u_0, so the LP's answer is a proof)."""
     runs, steps = 3, 8
-    s = mc.run(paper_input, "runaway", runs=runs, steps=steps, jobs=1, seed=5, factory=Runaway, keep=runs)
+    s = mc.run(paper_input_causal, "runaway", runs=runs, steps=steps, jobs=1, seed=5, factory=Runaway, keep=runs)
     assert s.fallback_steps == runs * steps
     assert s.fallback_feasible_steps + s.fallback_infeasible_steps == s.fallback_steps
-    excluded = sum(x1_box_excluded(paper_input, t["x"][k]) for t in s.trajectories.values() for k in range(steps))
+    excluded = sum(x1_box_excluded(paper_input_causal, t["x"][k]) for t in s.trajectories.values() for k in range(steps))
     assert 0 < excluded <= s.fallback_infeasible_steps
     assert s.fallback_feasible_steps >= runs          # step 0 of every run: x0 and the prior
     d = json.loads(json.dumps(s.to_dict(per_step=False)))

@@ -31,17 +31,15 @@ _SOLVERS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 class Phase1:
-    """The phase-1 NLP of one OCP (built once per OCP); ``ubg`` the upper bounds of its rows
-    (default ``ocp.ubg``; ``ocp.ubg_relaxed``: (8) without the terminal set (8h))."""
+    """The phase-1 NLP of one OCP (built once per OCP)."""
 
-    def __init__(self, ocp, ubg=None):
+    def __init__(self, ocp):
         p = ocp.problem
         self.ocp = ocp
         w, prm = ocp.w_sym, ocp.p_sym
         t = ca.SX.sym("t")
         g = ocp.g_sym
-        lbg, ubg = ocp.lbg, ocp.ubg if ubg is None else np.asarray(ubg, float)
-        self.ubg_rows = ubg
+        lbg, ubg = ocp.lbg, ocp.ubg
         eq = np.flatnonzero(lbg == ubg)
         up = np.flatnonzero((lbg != ubg) & np.isfinite(ubg))
         lo = np.flatnonzero((lbg != ubg) & np.isfinite(lbg))
@@ -68,7 +66,7 @@ class Phase1:
         """Largest violation of the constraints and bounds of (8) at w."""
         g = np.asarray(self.viol(w, prm)).ravel()
         o = self.ocp
-        v = np.concatenate([g - self.ubg_rows, o.lbg - g, w - o.ubw, o.lbw - w])
+        v = np.concatenate([g - o.ubg, o.lbg - g, w - o.ubw, o.lbw - w])
         return float(max(0.0, np.max(v[np.isfinite(v)])))
 
     def solve(self, prm, us_guess):

@@ -182,12 +182,14 @@ def fallback_text(s: Summary) -> str:
 
 
 def points_text(s: Summary) -> str:
-    """Whether (8) had a feasible point at the fallback steps, as a sentence ("" when none was classified)."""
+    """Whether (8) was proven to have no feasible point at the fallback steps, as a sentence ("" when
+    none was classified)."""
     f, g = s.fallback_share, s.fallback_share["feasible_point_steps"] + s.fallback_share["no_feasible_point_steps"]
     if not g:
         return ""
-    return (f" (8) had a feasible point at {f['feasible_point_steps']:,} of the fallback steps and none at "
-            f"{f['no_feasible_point_steps']:,}" + (f"; {f['steps'] - g:,} were not classified." if g < f["steps"]
+    return (f" (8) was proven to have no feasible point at {f['no_feasible_point_steps']:,} of the fallback "
+            f"steps (first-step LP); the other {f['feasible_point_steps']:,} are held against the controller"
+            + (f"; {f['steps'] - g:,} were not classified." if g < f["steps"]
                                                    else "."))
 
 

@@ -70,9 +70,10 @@ def cmd_validate(args) -> int:
                       + resolve_text(j))
             fp = r.extra["fallback_points"]
             if fp["feasible_point_steps"] or fp["no_feasible_point_steps"]:
-                print(f"  fallback steps: (8) had a feasible point at {fp['feasible_point_steps']} "
-                      f"(steps {', '.join(map(str, fp['feasible_point_at'])) or '-'}), none at "
-                      f"{fp['no_feasible_point_steps']} (steps {', '.join(map(str, fp['no_feasible_point_at'])) or '-'})")
+                print(f"  fallback steps: (8) proven to have no feasible point at {fp['no_feasible_point_steps']} "
+                      f"(steps {', '.join(map(str, fp['no_feasible_point_at'])) or '-'}; first-step LP), held "
+                      f"against the controller at {fp['feasible_point_steps']} "
+                      f"(steps {', '.join(map(str, fp['feasible_point_at'])) or '-'})")
             if r.extra.get("details"):
                 print("  details of the replayed steps: " + ", ".join(
                     f"{n} x {name} ({st.detail_message(getattr(st, 'DETAIL_' + name))})"
