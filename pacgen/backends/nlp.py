@@ -37,7 +37,7 @@ SQP_OPTIONS = {
 # The default solve budget of each solver, in its unit (BUDGET_UNITS): the work one P_solve may do,
 # which bounds its time because each unit is a fixed amount of work (docs/robustness.md, "The
 # default budgets", says how each default was chosen).
-BUDGETS = {"stage": 650, "sqpmethod": 10_000}
+BUDGETS = {"stage": stage_sqp.default_budget(SQP_OPTIONS["max_iter"]), "sqpmethod": 10_000}
 BUDGET_UNITS = {"stage": stage_sqp.BUDGET_UNIT, "sqpmethod": sqpmethod.BUDGET_UNIT}
 BUDGET_MAX = 10_000_000   # P_set_budget's range
 

@@ -131,6 +131,82 @@ static void test_scalar_closed_form(void) {
     CHECK(intact(3, size));
 }
 
+/* The elastic mode (opts.soft = rho) on the scalar problem: the l1 penalty's closed forms. */
+static void test_elastic_closed_form(void) {
+    pg_qp_dims d = {1, s_nx, s_nu, s_ng};
+    pg_qp_data q;
+    pg_qp_opts o;
+    pg_qp_info info;
+    size_t size;
+    pg_qp_ws *ws = guarded(&d, 5, &size);
+    const double a = 1.2, b = 0.5, qx = 2.0, r = 0.1, x0 = -3.0, xmax = a * x0 - 10.0;
+    double u, x1, rho;
+    pg_qp_real yg[1];
+    CHECK(ws != NULL);
+    pg_qp_default_opts(&o);
+    /* the infeasible row x_1 <= a x0 - 10 with |u| <= 1: the strict QP is infeasible, the elastic
+     * one keeps u at its bound (the penalty's pull rho b exceeds the cost's), t = x_1 - xmax and
+     * the row's multiplier is the penalty */
+    rho = 100.0;
+    scalar(&q, a, b, qx, r, x0, 1.0, xmax);
+    s_lb0[1] = -1.0;
+    CHECK(pg_qp_solve(ws, &q, &o, &info) == PG_QP_INFEASIBLE);
+    o.soft = (pg_qp_real)rho;
+    CHECK(pg_qp_solve(ws, &q, &o, &info) == PG_QP_SOLVED);
+    x1 = a * x0 - b;
+    CHECK(near(pg_qp_z(ws, 0)[1], -1.0, TOL));
+    CHECK(near(pg_qp_z(ws, 1)[0], x1, TOL));
+    CHECK(near(info.slack, x1 - xmax, TOL));
+    pg_qp_y_g(ws, 1, yg);
+    CHECK(near(yg[0], rho, TOL));
+    CHECK(near(pg_qp_pi(ws, 0)[0], qx * x1 + rho, TOL)); /* qx x1 - pi + y_g = 0 */
+    CHECK(near(info.obj, 0.5 * qx * x1 * x1 + 0.5 * r + rho * (x1 - xmax), TOL));
+    /* a small penalty and wide input bounds: the minimizer of the penalized cost,
+     * qx b (a x0 + b u) + r u + rho b = 0 */
+    rho = 1.0;
+    o.soft = (pg_qp_real)rho;
+    scalar(&q, a, b, qx, r, x0, 100.0, xmax);
+    s_lb0[1] = -100.0;
+    CHECK(pg_qp_solve(ws, &q, &o, &info) == PG_QP_SOLVED);
+    u = -(qx * a * b * x0 + rho * b) / (qx * b * b + r);
+    x1 = a * x0 + b * u;
+    CHECK(near(pg_qp_z(ws, 0)[1], u, TOL));
+    CHECK(near(info.slack, x1 - xmax, TOL));
+    /* a feasible QP whose row binds, with a penalty above its multiplier: the strict solution
+     * (an exact penalty), no slack */
+    o.soft = PGQP_R(0.0);
+    scalar(&q, a, b, qx, r, x0, 100.0, -4.0);
+    CHECK(pg_qp_solve(ws, &q, &o, &info) == PG_QP_SOLVED);
+    u = pg_qp_z(ws, 0)[1];
+    pg_qp_y_g(ws, 1, yg);
+    CHECK(near(u, (-4.0 - a * x0) / b, TOL) && yg[0] > 0);
+    o.soft = (pg_qp_real)(10.0 * yg[0]);
+    CHECK(pg_qp_solve(ws, &q, &o, &info) == PG_QP_SOLVED);
+    CHECK(near(pg_qp_z(ws, 0)[1], u, TOL));
+    CHECK(fabs(info.slack) <= TOL);
+    /* a state bound is elastic too: x_1 >= 50 cannot be reached with |u| <= 1 */
+    {
+        pg_qp_real lb1[1] = {50.0}, ub1[1] = {INFINITY};
+        const pg_qp_real *lbp[2] = {s_lb0, lb1}, *ubp[2] = {s_ub0, ub1};
+        scalar(&q, a, b, qx, r, x0, 1.0, 100.0);
+        s_lb0[1] = -1.0;
+        q.lb = lbp;
+        q.ub = ubp;
+        o.soft = PGQP_R(0.0);
+        CHECK(pg_qp_solve(ws, &q, &o, &info) == PG_QP_INFEASIBLE);
+        o.soft = PGQP_R(100.0);
+        CHECK(pg_qp_solve(ws, &q, &o, &info) == PG_QP_SOLVED);
+        CHECK(near(pg_qp_z(ws, 0)[1], 1.0, TOL));
+        CHECK(near(info.slack, 50.0 - (a * x0 + b), TOL));
+    }
+    /* a negative or non-finite penalty is bad input */
+    o.soft = PGQP_R(-1.0);
+    CHECK(pg_qp_solve(ws, &q, &o, &info) == PG_QP_BAD_INPUT);
+    o.soft = (pg_qp_real)NAN;
+    CHECK(pg_qp_solve(ws, &q, &o, &info) == PG_QP_BAD_INPUT);
+    CHECK(intact(5, size));
+}
+
 /* ---- a double integrator over N stages with input bounds, a state row per stage and a terminal box ---- */
 #define DI_N 20
 static int di_nx[DI_N + 1], di_nu[DI_N + 1], di_ng[DI_N + 1];
@@ -483,6 +559,7 @@ int main(void) {
     CHECK(o.max_iter > 0 && o.tol_stat > 0 && o.reg >= 0 && o.warm_start == 0);
     pg_qp_default_opts(NULL);
     test_scalar_closed_form();
+    test_elastic_closed_form();
     test_double_integrator();
     test_bad_input();
     test_memsize_linear();

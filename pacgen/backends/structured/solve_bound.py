@@ -72,9 +72,9 @@ def factor_ops(s: Stage) -> int:
     """pgqp_factor at one stage: M = H + the box weights, + G'WG, + T'T with T = Lxx' [A B], the
     reordering and pgqp_chol."""
     n, P, ng, nx1 = s.n, s.packed, s.ng, s.nx1
-    ops = _ops(P + 4 * n, n + 1)
+    ops = _ops(P + 12 * n, n + 1)
     if ng:
-        ops += _ops(4 * ng + P * ng, 1 + n + P)
+        ops += _ops(12 * ng + P * ng, 1 + n + P)
     if nx1:
         ops += _ops(n * (nx1 + nx1 * (nx1 + 1) // 2), n * (2 + nx1))
         ops += _ops(P * nx1, n + P)
@@ -111,25 +111,25 @@ def _jt(s: Stage) -> int:
 
 def rhs_ops(s: Stage) -> int:
     """pgqp_rhs at one stage."""
-    return _constraints(s, False) + _ops(6 * s.m + s.n, 2) + _jt(s)
+    return _constraints(s, False) + _ops(14 * s.m + s.n, 2) + _jt(s)
 
 
 def ineq_step_ops(s: Stage) -> int:
     """pgqp_ineq_step at one stage."""
-    return _ops(2 * s.n + s.ng * s.n + 2 * s.ng, 1 + s.ng) + _constraints(s, False) + _ops(10 * s.m, 1)
+    return _ops(2 * s.n + s.ng * s.n + 2 * s.ng, 1 + s.ng) + _constraints(s, False) + _ops(24 * s.m, 1)
 
 
 def residual_ops(s: Stage) -> int:
     """pgqp_residuals at one stage."""
     n, nx1 = s.n, s.nx1
     ops = _ops(n, 1) + _ops(2 * n * nx1 + 8 * nx1, 2 * n + 1) + _ops(s.nx + s.m, 2) + _jt(s)
-    ops += _ops(n + 3 * s.packed, n + 1) + _ops(10 * n, 1) + _constraints(s, True) + _ops(8 * s.m, 1)
+    ops += _ops(n + 3 * s.packed, n + 1) + _ops(10 * n, 1) + _constraints(s, True) + _ops(16 * s.m, 1)
     return ops
 
 
 def update_ops(s: Stage) -> int:
     """pgqp_update at one stage (and pgqp_comp_after, of the same loop over the sides)."""
-    return _ops(2 * s.n + 2 * s.nx1 + 4 * s.m, 3)
+    return _ops(2 * s.n + 2 * s.nx1 + 8 * s.m, 3)
 
 
 def iteration_ops(stages: list) -> int:

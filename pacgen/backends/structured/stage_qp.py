@@ -26,14 +26,20 @@ from pacgen.stages import Stages
 
 # sizeof of the QP core's structs as pg_qp_memsize counts them, bounded for every target with
 # pointers of at most 8 bytes and 4-byte int (checked by static asserts in the glue)
-QP_WS_BYTES = 64       # struct pg_qp_ws: 3 int + 6 pointers
-QP_STAGE_BYTES = 136   # pgqp_stage: 4 int + 15 pointers
+# struct pg_qp_ws: 3 int + 1 real + 6 pointers, by the size of a real (a float fits the ints' padding)
+QP_WS_BYTES = {8: 72, 4: 64}
+QP_STAGE_BYTES = 160   # pgqp_stage: 4 int + 18 pointers
 QP_ALIGN = 16
 
 # The header's thread-safety note of these controllers.
 THREAD_NOTE = ("one workspace per thread is enough: every mutable byte, the QP core's memory included, is in the "
                "workspace and the library's data is const, so workspaces of one library may be used in several "
                "threads at once.")
+
+
+def real_size(real: str) -> int:
+    """sizeof(pg_qp_real) of a build in ``real`` ("double" or "float")."""
+    return 4 if real == "float" else 8
 
 
 def _round(b: int) -> int:
@@ -51,10 +57,10 @@ def qp_memsize(nx: list, nu: list, ng: list, real_bytes: int) -> int:
         nx1 = nx[k + 1] if k < N else 0
         m = 2 * n + 2 * ng[k]
         maxn, maxm = max(maxn, n, nx1), max(maxm, m)
-        reals += 3 * n + 3 * nx1 + 4 * m + ng[k] + n * (n + 1) // 2 + nx[k] + nu[k]
+        reals += 3 * n + 3 * nx1 + 7 * m + ng[k] + n * (n + 1) // 2 + nx[k] + nu[k]
         sides += m
     reals += 2 * maxn * maxn + maxn + 2 * maxm
-    return QP_ALIGN + _round(QP_WS_BYTES) + _round((N + 1) * QP_STAGE_BYTES) + _round(reals * real_bytes) + sides
+    return QP_ALIGN + _round(QP_WS_BYTES[real_bytes]) + _round((N + 1) * QP_STAGE_BYTES) + _round(reals * real_bytes) + sides
 
 
 @dataclasses.dataclass
@@ -104,7 +110,7 @@ def setup(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, real
     sizes = {k: max(1, max(int(getattr(f, f"sz_{k}")()) for f in list(funcs.values()) + list(st_funcs.values())))
              for k in stage_code.WORK}
     dims = {"nx": [nxs] * (N + 1), "nu": [nu] * N + [0], "ng": [stages.n_first] + [stages.nc] * (N - 1) + [stages.nc_N]}
-    qpmem = qp_memsize(dims["nx"], dims["nu"], dims["ng"], 4 if real == "float" else 8)
+    qpmem = qp_memsize(dims["nx"], dims["nu"], dims["ng"], real_size(real))
     return StageBuild(problem, terminal, prefix, real, ocp, stages, funcs, cg_name, st_files, sizes, dims, qpmem)
 
 
@@ -121,7 +127,7 @@ def glue_values(b: StageBuild, values: dict, rules: cg.FallbackRules, primal_tol
                 hat=int(st.separate_hat), lbs=cg.fmt(st.lbs), ubs=cg.fmt(st.ubs), lbu=cg.fmt(st.lbu),
                 ubu=cg.fmt(st.ubu), ubc=cg.fmt(st.ubc), ubc_n=cg.fmt(st.ubc_N), primal_tol="%.17g" % primal_tol,
                 dims_nx=ints(b.dims["nx"]), dims_nu=ints(b.dims["nu"]), dims_ng=ints(b.dims["ng"]),
-                qp_ws_bytes=QP_WS_BYTES, qp_stage_bytes=QP_STAGE_BYTES)
+                qp_ws_bytes=QP_WS_BYTES[real_size(b.real)], qp_stage_bytes=QP_STAGE_BYTES)
 
 
 def workspace_members(b: StageBuild, own: list) -> str:

@@ -39,6 +39,20 @@ BUDGET_UNIT = "interior-point iterations of the QP core"
 # Interior-point iterations of one QP at most (each one Riccati factorization: a bound in time).
 QP_MAX_ITER = 50
 
+# QPs of one SQP iteration at most: the QP warm, then cold where it is not solved, then the elastic one.
+QPS_PER_ITERATION = 3
+
+
+def default_budget(max_iter: int) -> int:
+    """The default solve budget for ``max_iter`` SQP iterations per attempt: 2 max_iter QP_MAX_ITER.
+
+    The first attempt of a solve may use half of the budget (templates/nlp_stage_glue.c), so this
+    budget lets it run to its own SQP iteration limit with every QP at the QP core's iteration
+    bound: what ends an attempt is the SQP's convergence or its iteration limit, never the budget.
+    The rule follows from the solver's own limits, not from the problems it was measured on.
+    """
+    return 2 * max_iter * QP_MAX_ITER
+
 # Convergence (templates/nlp_stage_glue.c): the l1 violation of (8) below "primal" and the relative QP
 # step |d|_inf / (1 + |z|_inf) below "step" or the QP's predicted decrease of the cost below
 # "decrease" (1 + |cost|); the violation also decides whether an early stop's point is used. Float
@@ -74,14 +88,17 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, r
     """
     options = check_options(options)
     opts = {**{k: defaults[k] for k in OPTIONS}, **options}
-    convexify, budget, max_iter = opts["convexify"], int(opts["budget"]), int(opts["max_iter"])
+    convexify, max_iter = opts["convexify"], int(opts["max_iter"])
+    budget = int(options["budget"]) if "budget" in options else default_budget(max_iter)
     tol = TOLERANCES[real]
     b = stage_qp.setup(problem, out_dir, prefix, terminal, real, convexify)
     st, N = b.stages, problem.horizon
     r = f"{prefix}_real"
     # six attempts (two starts and the projected input, each with and without (8h)), each of at most
-    # max_iter SQP iterations of one QP and a line search, and its stage QPs at the start point
-    wcet = solve_bound.bound(b.dims, st.functions, b.funcs, real, budget, ATTEMPTS * (max_iter + 1), QP_MAX_ITER,
+    # max_iter SQP iterations of two QPs (strict, elastic) and a line search, and its stage QPs at the
+    # start point
+    wcet = solve_bound.bound(b.dims, st.functions, b.funcs, real, budget,
+                             ATTEMPTS * (QPS_PER_ITERATION * max_iter + 1), QP_MAX_ITER,
                              plans=2 * ATTEMPTS + 1, sqp_evaluations=solve_bound.LINE_SEARCH_TRIALS + 2,
                              memsize_bytes=b.qpmem)
     values = cg.common_values(problem, prefix, "nlp", real)
