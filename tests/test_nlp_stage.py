@@ -196,3 +196,15 @@ def test_the_solver_option_is_checked(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "--solver" in err and "ipopt" in err
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+@pytest.mark.parametrize("name", ["family_115"])
+def test_no_fallback_where_ipopt_solves(tmp_path_factory, name):
+    """A small draw on which the stage SQP without the elastic mode fell back where IPOPT solved
+    (the QP of an iteration was infeasible, its linearization without a point): over IPOPT's closed
+    loop of 40 steps, replayed, no fallback where IPOPT solved and every solve within its budget."""
+    p = problem_of(name)
+    c = runtime.load_controller(build(tmp_path_factory, name).directory)
+    rep = validate.validate_backend(p, c, validate.reference_runs(p, 40, 1))
+    assert rep.extra["fallback_where_reference_solved"] == 0, (rep.statuses, rep.extra["details"])
+    assert rep.passed, rep.extra["criteria"]
