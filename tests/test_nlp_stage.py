@@ -198,11 +198,12 @@ def test_the_solver_option_is_checked(tmp_path, capsys):
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
 
 
-@pytest.mark.parametrize("name", ["family_115"])
+@pytest.mark.parametrize("name", ["family_115", "family_119", "family_220"])
 def test_no_fallback_where_ipopt_solves(tmp_path_factory, name):
-    """A small draw on which the stage SQP without the elastic mode fell back where IPOPT solved
-    (the QP of an iteration was infeasible, its linearization without a point): over IPOPT's closed
-    loop of 40 steps, replayed, no fallback where IPOPT solved and every solve within its budget."""
+    """Small draws on which the stage SQP fell back where IPOPT solved (115, 119: the QP of an
+    iteration infeasible, its linearization without a point; 220: a QP at its iteration bound):
+    over IPOPT's closed loop of 40 steps, replayed, no fallback where IPOPT solved, and validate
+    passes."""
     p = problem_of(name)
     c = runtime.load_controller(build(tmp_path_factory, name).directory)
     rep = validate.validate_backend(p, c, validate.reference_runs(p, 40, 1))

@@ -31,6 +31,12 @@
 #define QP_MAX_ITER ${qp_max_iter}
 /* The QP core's tolerances: residuals (relative; double only) and the mean complementarity. */
 #define QP_TOL ((pg_real)1e-10)
+/* The residuals (absolute) below which a QP stopped by its iteration bound is used as solved. */
+#ifdef PACGEN_FLOAT
+#define QP_USABLE ((pg_real)1e-3)
+#else
+#define QP_USABLE ((pg_real)1e-6)
+#endif
 #ifdef PACGEN_FLOAT
 #define QP_TOL_COMP 1e-9f
 #else
@@ -223,6 +229,18 @@ static void sqp_qp_opts(const ${prefix}_workspace *ws, pg_qp_opts *opts, int war
     opts->soft = rho;
 }
 
+/* One QP (solve_stage_qp), charged to the budget: a QP stopped by its iteration bound with its
+ * residuals below QP_USABLE counts as solved (on a badly scaled QP the stationarity can stall at
+ * rounding level above QP_TOL; the SQP's own tests judge the point it leads to). */
+static int solve_sqp_qp(${prefix}_workspace *ws, const pg_qp_opts *opts, pg_qp_ws **q, pg_qp_info *info) {
+    int st = solve_stage_qp(ws, opts, q, info);
+    charge(ws, info->iter);
+    if (st == PG_QP_MAX_ITER && info->res_stat <= QP_USABLE && info->res_comp <= QP_USABLE &&
+        info->res_eq <= PRIMAL_TOL && info->res_ineq <= PRIMAL_TOL)
+        return PG_QP_SOLVED;
+    return st;
+}
+
 /* The QP of one SQP iteration at z_bar (stage_qps): in the current mode (*elastic, penalty *rho),
  * warm from the last QP's multipliers when there was one; where that QP is not solved (infeasible,
  * or stopped by its iteration bound, as an infeasible QP often is before its certificate), the same
@@ -234,13 +252,11 @@ static int step_qp(${prefix}_workspace *ws, pg_qp_ws **q, pg_qp_info *info, int 
     pg_qp_opts opts;
     int st, warm = *q != NULL && ws->qp_warm;
     sqp_qp_opts(ws, &opts, warm, *elastic ? *rho : 0);
-    st = solve_stage_qp(ws, &opts, q, info);
-    charge(ws, info->iter);
+    st = solve_sqp_qp(ws, &opts, q, info);
     if (st == PG_QP_SOLVED || st == PG_QP_BAD_INPUT || st == PG_QP_NUMERICAL) return st;
     if (warm && ws->attempt_left > 0) {
         sqp_qp_opts(ws, &opts, 0, *elastic ? *rho : 0);
-        st = solve_stage_qp(ws, &opts, q, info);
-        charge(ws, info->iter);
+        st = solve_sqp_qp(ws, &opts, q, info);
         if (st == PG_QP_SOLVED) return st;
     }
     if (*elastic || ws->attempt_left < 1) return st;
@@ -250,9 +266,7 @@ static int step_qp(${prefix}_workspace *ws, pg_qp_ws **q, pg_qp_info *info, int 
     }
     *elastic = 1;
     sqp_qp_opts(ws, &opts, 0, *rho);
-    st = solve_stage_qp(ws, &opts, q, info);
-    charge(ws, info->iter);
-    return st;
+    return solve_sqp_qp(ws, &opts, q, info);
 }
 
 /* One SQP from z_bar within ws->attempt_left interior-point iterations, from the last plan's
