@@ -202,10 +202,11 @@ def test_the_solver_option_is_checked(tmp_path, capsys):
 def test_no_fallback_where_ipopt_solves(tmp_path_factory, name):
     """Small draws on which the stage SQP fell back where IPOPT solved (115, 119: the QP of an
     iteration infeasible, its linearization without a point; 220: a QP at its iteration bound):
-    over IPOPT's closed loop of 40 steps, replayed, no fallback where IPOPT solved, and validate
-    passes."""
+    over IPOPT's closed loop of 40 steps, replayed, no fallback where IPOPT solved, no step that
+    stops at an iteration limit (the SQP converges), and validate passes."""
     p = problem_of(name)
     c = runtime.load_controller(build(tmp_path_factory, name).directory)
     rep = validate.validate_backend(p, c, validate.reference_runs(p, 40, 1))
     assert rep.extra["fallback_where_reference_solved"] == 0, (rep.statuses, rep.extra["details"])
+    assert "ITERATION_LIMIT" not in rep.extra["details"], (rep.statuses, rep.extra["details"])
     assert rep.passed, rep.extra["criteria"]

@@ -42,11 +42,12 @@
 #else
 #define QP_TOL_COMP 1e-13
 #endif
-/* Convergence, with the violation below PRIMAL_TOL: the relative QP step below STEP_TOL, or the
- * change of the cost the QP predicts, |g'd + 1/2 d'H d|, below DECREASE_TOL (1 + |cost|) (at a
- * feasible point of (8) it is of the order of the squared KKT residual: where a bound is weakly active
- * the interior point leaves a step that changes nothing; a step that restores feasibility raises
- * the cost, and is not a converged one however small the QP's objective is). */
+/* Convergence, with the violation below PRIMAL_TOL: the relative QP step below STEP_TOL, or, where
+ * the QP was made at a point that satisfies (8) to PRIMAL_TOL too, the decrease of the cost it
+ * predicts, -(g'd + 1/2 d'H d), below DECREASE_TOL (1 + |cost|) (at a feasible point of (8) it is of
+ * the order of the squared KKT residual: where a bound is weakly active the interior point leaves a
+ * step that changes nothing; from an infeasible point the QP's step restores feasibility, raising
+ * the cost, and is not a converged one). */
 #define STEP_TOL ((pg_real)${step_tol})
 #define DECREASE_TOL ((pg_real)${decrease_tol})
 /* or the KKT residual of (8) at the new point with the blended multipliers below KKT_TOL
@@ -344,7 +345,7 @@ static int run_sqp(${prefix}_workspace *ws, int warm) {
         if (r) return r;
         step = pgrt_max_abs(ws->d, (N + 1) * NZS - NU);
         if (v1 <= PRIMAL_TOL && (step <= STEP_TOL * (1 + pgrt_max_abs(ws->z_bar, NW)) ||
-                                 PGRT_FABS(info.obj) <= DECREASE_TOL * (1 + PGRT_FABS(f0)) || kkt_residual(ws) <= KKT_TOL))
+                                 (v0 <= PRIMAL_TOL && info.obj >= -DECREASE_TOL * (1 + PGRT_FABS(f0))) || kkt_residual(ws) <= KKT_TOL))
             return ${prefix}_DETAIL_NONE;
         if (elastic && v1 > PRIMAL_TOL && step <= STEP_TOL * (1 + pgrt_max_abs(ws->z_bar, NW))) {
             /* a stationary point of the elastic merit that violates (8): a larger penalty, or (8) is
