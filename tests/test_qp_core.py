@@ -218,6 +218,39 @@ def test_infeasible_qps_are_detected(libs, seed, precision):
     assert libs[precision].solve(qp).status == S["solved"]
 
 
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2**32 - 1), precision=st.sampled_from(["double", "float"]),
+       rho=st.sampled_from([0.1, 1.0, 100.0]))
+def test_elastic_mode_agrees_with_ipopt(libs, seed, precision, rho):
+    """The elastic mode on infeasible QPs (contradicting terminal rows): solved, never reported
+    infeasible, its objective (with rho times the slacks) and its l1 violation those of IPOPT on
+    the same l1-penalized QP written with explicit slacks (qpcore.elastic_ipopt)."""
+    qp = draw(seed, "infeasible")
+    sol = libs[precision].solve(qp, max_iter=200, soft=rho)
+    assert sol.status == S["solved"], (sol.status, sol.iter, sol.res)
+    obj, viol = qpcore.elastic_ipopt(qp, rho)
+    assert abs(sol.obj - obj) <= OBJ_TOL[precision] * (1 + abs(obj)), (sol.obj, obj)
+    assert sol.slack >= 1.0 - OBJ_TOL[precision]   # the two terminal rows are 1 apart
+    if rho >= 1.0:   # a unique violation (the cost does not pay for more than the contradiction)
+        assert abs(sol.slack - viol) <= 10 * OBJ_TOL[precision] * (1 + viol), (sol.slack, viol)
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2**32 - 1))
+def test_elastic_mode_is_exact_above_the_multipliers(libs, seed):
+    """On a feasible QP with a penalty above every multiplier of its solution, the elastic QP has
+    the strict QP's solution and no slack (an exact penalty)."""
+    qp = draw(seed, "feasible")
+    strict = libs["double"].solve(qp)
+    assert strict.status == S["solved"]
+    ymax = max(np.abs(np.concatenate([*strict.ybox, *strict.yg])).max(initial=0.0), 1e-3)
+    sol = libs["double"].solve(qp, soft=10 * ymax)
+    assert sol.status == S["solved"], (sol.status, sol.res)
+    assert sol.slack <= 1e-7 and abs(sol.obj - strict.obj) <= 1e-6 * (1 + abs(strict.obj))
+    dz = max(np.abs(a - b).max(initial=0.0) for a, b in zip(sol.z, strict.z))
+    assert dz <= 1e-5, dz
+
+
 def test_dropped_terminal_rows_agree_with_osqp(libs):
     """rows_off drops a stage's general rows: the same as the QP without them (qpcore.sparse honours it)."""
     for seed in range(6):

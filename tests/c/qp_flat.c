@@ -18,8 +18,12 @@ size_t qpf_memsize(int N, const int *nx, const int *nu, const int *ng) {
 
 int qpf_real_size(void) { return (int)sizeof(pg_qp_real); }
 
+/* The elastic penalty (pg_qp_opts.soft) of the next qpf_solve calls; 0: strict. */
+static pg_qp_real qpf_soft = 0;
+void qpf_set_soft(pg_qp_real soft) { qpf_soft = soft; }
+
 /* opts: max_iter, warm_start as ints; tol[5] = stat, eq, ineq, comp, reg (NULL: defaults).
- * info_out[6] = iter, res_stat, res_eq, res_ineq, res_comp, obj. Lower / upper bound arrays are
+ * info_out[7] = iter, res_stat, res_eq, res_ineq, res_comp, obj, slack. Lower / upper bound arrays are
  * always given (use +-inf for absent sides). Returns the status, or -100 when the horizon is too
  * long for this wrapper or the workspace could not be created. */
 int qpf_solve(int N, const int *nx, const int *nu, const int *ng, void *mem, size_t size, int create,
@@ -66,6 +70,7 @@ int qpf_solve(int N, const int *nx, const int *nu, const int *ng, void *mem, siz
     pg_qp_default_opts(&o);
     o.max_iter = max_iter;
     o.warm_start = warm_start;
+    o.soft = qpf_soft;
     if (tol != NULL) {
         o.tol_stat = tol[0];
         o.tol_eq = tol[1];
@@ -95,6 +100,7 @@ int qpf_solve(int N, const int *nx, const int *nu, const int *ng, void *mem, siz
     info_out[3] = info.res_ineq;
     info_out[4] = info.res_comp;
     info_out[5] = info.obj;
+    info_out[6] = info.slack;
     return status;
 }
 

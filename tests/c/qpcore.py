@@ -27,6 +27,7 @@ STATUS = {"solved": 0, "max_iter": 1, "infeasible": 2, "numerical": -1, "bad_inp
 CDEF = """
 size_t qpf_memsize(int N, const int *nx, const int *nu, const int *ng);
 int qpf_real_size(void);
+void qpf_set_soft(REAL soft);
 int qpf_solve(int N, const int *nx, const int *nu, const int *ng, void *mem, size_t size, int create,
               const REAL *H, const REAL *g, const REAL *AB, const REAL *b, const REAL *lb,
               const REAL *ub, const REAL *G, const REAL *lg, const REAL *ug, const REAL *x0,
@@ -82,6 +83,7 @@ class Solution:
         self.iter = int(info[0])
         self.res = dict(zip(("stat", "eq", "ineq", "comp"), info[1:5]))
         self.obj = info[5]
+        self.slack = info[6]
 
 
 class QPLib:
@@ -113,9 +115,10 @@ class QPLib:
     def _ptr(self, a):
         return self.ffi.cast(f"{self.real} *", self.ffi.from_buffer(a))
 
-    def solve(self, qp: StageQP, max_iter=100, tol=None, warm=False, mem=None, create=True) -> Solution:
+    def solve(self, qp: StageQP, max_iter=100, tol=None, warm=False, mem=None, create=True, soft=0.0) -> Solution:
         """tol: (stat, eq, ineq, comp, reg) or None for the defaults. mem: a numpy uint8 buffer
-        (the workspace; reused for warm starts), or None for a fresh one of memsize bytes."""
+        (the workspace; reused for warm starts), or None for a fresh one of memsize bytes. soft: the
+        elastic mode's penalty (0: strict)."""
         nx, nu, ng, N = qp.nx, qp.nu, qp.ng, qp.N
         size = self.memsize(nx, nu, ng)
         assert size > 0
@@ -125,7 +128,8 @@ class QPLib:
                 self._flat(qp.ub), self._flat(qp.G), self._flat(qp.lg), self._flat(qp.ug), self._flat([qp.x0])]
         nz, npi, nyg = sum(qp.n(k) for k in range(N + 1)), sum(nx[1:]), sum(ng)
         out = [np.zeros(max(c, 1), self.dtype) for c in (nz, npi, nz, nyg)]
-        info = np.zeros(6)
+        info = np.zeros(7)
+        self.lib.qpf_set_soft(float(soft))
         rows = self.ffi.NULL if qp.rows_off is None else self.ffi.new("unsigned char[]", [int(bool(r)) for r in qp.rows_off])
         tl = self.ffi.NULL if tol is None else self.ffi.new(f"{self.real}[]", [float(t) for t in tol])
         status = self.lib.qpf_solve(N, self._ints(nx), self._ints(nu), self._ints(ng),
@@ -330,3 +334,52 @@ def osqp_solve(qp: StageQP, eps=1e-9, max_iter=200000):
 
 def unstack(qp: StageQP, w):
     return _split(np.asarray(w, float), [qp.n(k) for k in range(qp.N + 1)])
+
+
+def elastic_ipopt(qp: StageQP, rho: float):
+    """(objective, l1 violation) of the elastic QP (docs/qp_core.md) from IPOPT on its smooth form
+    with explicit slacks: every row side and every state bound of stages k >= 1 soft at cost rho
+    per unit of violation, the dynamics, x_0 and the input bounds hard."""
+    import casadi as ca
+
+    N = qp.N
+    zs = [ca.SX.sym(f"z{k}", qp.n(k)) for k in range(N + 1)]
+    f, g, lo, hi, ts = 0, [], [], [], []
+
+    def soft(v, low, high):
+        for i in range(v.shape[0]):
+            for bound, sign in ((low[i], 1.0), (high[i], -1.0)):
+                if np.isfinite(bound):
+                    t = ca.SX.sym("t")
+                    ts.append(t)
+                    g.append(sign * (v[i] - bound) + t)
+                    lo.append(0.0)
+                    hi.append(np.inf)
+
+    for k in range(N + 1):
+        z, nx = zs[k], qp.nx[k]
+        f += 0.5 * ca.dot(z, ca.mtimes(ca.DM(qp.H[k]), z)) + ca.dot(ca.DM(qp.g[k]), z)
+        if k == 0:
+            g.append(z[:nx] - ca.DM(qp.x0))
+            lo += [0.0] * nx
+            hi += [0.0] * nx
+        else:
+            soft(z[:nx], qp.lb[k][:nx], qp.ub[k][:nx])
+        for i in range(nx, qp.n(k)):
+            g.append(z[i])
+            lo.append(qp.lb[k][i])
+            hi.append(qp.ub[k][i])
+        if qp.G[k].shape[0] and not (qp.rows_off and qp.rows_off[k]):
+            soft(ca.mtimes(ca.DM(qp.G[k]), z), qp.lg[k], qp.ug[k])
+        if k < N:
+            g.append(zs[k + 1][:qp.nx[k + 1]] - ca.mtimes(ca.DM(qp.AB[k]), z) - ca.DM(qp.b[k]))
+            lo += [0.0] * qp.nx[k + 1]
+            hi += [0.0] * qp.nx[k + 1]
+    t = ca.vertcat(*ts)
+    w = ca.vertcat(*zs, t)
+    solver = ca.nlpsol("elastic", "ipopt", {"x": w, "f": f + rho * ca.sum1(t), "g": ca.vertcat(*g)},
+                       {"print_time": False, "ipopt": {"print_level": 0, "tol": 1e-12, "sb": "yes"}})
+    nt = t.shape[0]
+    r = solver(x0=0, lbx=[-np.inf] * (w.shape[0] - nt) + [0.0] * nt, lbg=lo, ubg=hi)
+    assert solver.stats()["success"], solver.stats()["return_status"]
+    return float(r["f"]), float(np.sum(np.asarray(r["x"]).ravel()[-nt:]))
