@@ -120,6 +120,14 @@ typedef struct {
  *   reg         primal regularization added to the diagonal of the Newton matrix only (the
  *               residuals use the exact H), so that PSD and zero Hessian blocks factorize
  *   h_packed    0: every H[k] is a full n_k x n_k array; 1: its packed lower triangle (pg_qp_data)
+ *   soft        0: every side is a constraint. > 0: the elastic mode, an l1 penalty of weight soft
+ *               on the violation of every row side and of every state bound (the x part of the box
+ *               of stages k >= 1): min ... + soft sum_i t_i s.t. c_i(z) + t_i >= 0, t_i >= 0 for
+ *               those sides, the input bounds kept as constraints. The elastic QP always has a
+ *               feasible point (any inputs within their bounds, the states from the dynamics), so
+ *               it never reports PG_QP_INFEASIBLE; where the strict QP is feasible and soft exceeds
+ *               every multiplier of its solution, both have the same solution (an exact penalty).
+ *               pg_qp_info.slack is sum_i t_i at the final iterate, the linearized l1 violation.
  *   warm_start  0 (PG_QP_COLD): start from z = 0 (x_0 = x0), lambda = 1;
  *               1 (PG_QP_WARM): from the workspace's current primal-dual iterate (the last solution,
  *               or what pg_qp_set_z / pg_qp_set_pi wrote);
@@ -137,6 +145,7 @@ typedef struct {
     pg_qp_real reg;
     int warm_start;
     int h_packed;
+    pg_qp_real soft;
 } pg_qp_opts;
 
 /* What a solve did. */
@@ -148,6 +157,7 @@ typedef struct {
     pg_qp_real res_ineq;
     pg_qp_real res_comp;
     pg_qp_real obj;         /* sum_k 1/2 z_k' H_k z_k + g_k' z_k at the final iterate */
+    pg_qp_real slack;       /* elastic mode (opts.soft > 0): sum of the elastic slacks t_i; else 0 */
 } pg_qp_info;
 
 /* The workspace: a header at the start of the caller's block; the rest of the block holds every
@@ -207,7 +217,11 @@ PG_QP_FN void pg_qp_set_pi(pg_qp_ws *ws, int k, const pg_qp_real *pi);
  * Implementation. Notation of docs/qp_core.md: every inequality side i of stage k is written
  * c_i(z) = J_i z_k - d_i >= 0 with slack s_i >= 0 and multiplier lambda_i >= 0; the sides of a stage
  * are [lower box (n_k), upper box (n_k), lower rows (ng_k), upper rows (ng_k)], absent sides
- * (infinite bounds, the x_0 part of stage 0, dropped rows) are masked out.
+ * (infinite bounds, the x_0 part of stage 0, dropped rows) are masked out. In the elastic mode
+ * (opts.soft = rho > 0) a soft side reads c_i(z) + t_i - s_i = 0 with t_i >= 0 of cost rho t_i and
+ * its multiplier eta_i = rho - lambda_i >= 0 (the stationarity in t_i), complementarity t_i eta_i;
+ * eliminating (s, t) from the Newton system leaves the side's weight 1 / (s / lambda + t / eta)
+ * where a hard side has lambda / s (docs/qp_core.md, "The elastic mode").
  * ------------------------------------------------------------------------------------------- */
 
 /* Internal constants (overridable at compile time for experiments). */
@@ -264,6 +278,7 @@ typedef struct {
     pg_qp_real *z, *dz, *rd;              /* n: iterate, step, Lagrangian gradient */
     pg_qp_real *pi, *dpi, *rb;            /* nx1: dynamics multiplier, its step, dynamics residual */
     pg_qp_real *s, *lam, *ds, *dlam;      /* m = 2 n + 2 ng: slacks, multipliers, their steps */
+    pg_qp_real *t, *eta, *dt;             /* m: the elastic mode's slacks, their multipliers, the step of t */
     pg_qp_real *gz;                       /* ng: G z at the iterate (pgqp_constraints) */
     pg_qp_real *L;                        /* the stage's Riccati factor [Luu 0; Lxu Lxx], packed (PGQP_LP) */
     pg_qp_real *p, *y;                    /* nx, nu: the cost-to-go's gradient, Luu^{-1} r_u */
@@ -274,6 +289,7 @@ struct pg_qp_ws {
     int N;
     int maxn;
     int h_packed;    /* the layout of H[k] in the data of the current solve (pg_qp_opts.h_packed) */
+    pg_qp_real soft; /* the elastic penalty of the current solve (pg_qp_opts.soft; 0: strict) */
     pgqp_stage *st;  /* N + 1 */
     pg_qp_real *M;      /* maxn x maxn scratch: the stage's Newton matrix */
     pg_qp_real *T;      /* maxn x maxn scratch: P_{k+1} [A_k B_k] */
@@ -312,7 +328,7 @@ static int pgqp_count(const pg_qp_dims *d, size_t *reals, size_t *sides, int *ma
         if ((int)n > *maxn) *maxn = (int)n;
         if ((int)m > *maxm) *maxm = (int)m;
         if (k < d->N && d->nx[k + 1] > *maxn) *maxn = d->nx[k + 1];
-        *reals += 3 * n + 3 * nx1 + 4 * m + ng + n * (n + 1) / 2 + nx + nu;
+        *reals += 3 * n + 3 * nx1 + 7 * m + ng + n * (n + 1) / 2 + nx + nu;
         *sides += m;
         /* a block whose byte count would wrap size_t (a 32-bit core) is refused, not wrapped */
         if (*reals > PGQP_SIZE_LIMIT || *sides > PGQP_SIZE_LIMIT) return 0;
@@ -377,6 +393,9 @@ PG_QP_FN pg_qp_ws *pg_qp_create(const pg_qp_dims *dims, void *mem, size_t size) 
         st->lam = r; r += m;
         st->ds = r; r += m;
         st->dlam = r; r += m;
+        st->t = r; r += m;
+        st->eta = r; r += m;
+        st->dt = r; r += m;
         st->gz = r; r += st->ng;
         st->L = r; r += n * (n + 1) / 2;
         st->p = r; r += st->nx;
@@ -437,6 +456,7 @@ PG_QP_FN void pg_qp_default_opts(pg_qp_opts *opts) {
     opts->reg = (pg_qp_real)PGQP_REG_DEF;
     opts->warm_start = 0;
     opts->h_packed = 0;
+    opts->soft = PGQP_R(0.0);
 }
 
 PG_QP_FN const char *pg_qp_message(int status) {
@@ -457,6 +477,19 @@ static int pgqp_rows_on(const pg_qp_data *d, int k, int ng) {
     return ng > 0 && (d->rows_off == NULL || d->rows_off[k] == 0);
 }
 
+/* 1 when side i of stage k (m sides, n = nx + nu) is elastic in this solve: the soft mode is on, the
+ * side is present and it is a row side or a state bound (the input bounds stay constraints). */
+static int pgqp_soft(const pg_qp_ws *ws, const pgqp_stage *st, int i) {
+    int n = st->nx + st->nu, j = i < n ? i : i - n;
+    return ws->soft > PGQP_R(0.0) && st->act[i] && (i >= 2 * n || j < st->nx);
+}
+
+/* The weight of side i in the Newton matrix: lambda / s, or 1 / (s / lambda + t / eta) when elastic. */
+static pg_qp_real pgqp_weight(const pg_qp_ws *ws, const pgqp_stage *st, int i) {
+    if (pgqp_soft(ws, st, i)) return PGQP_R(1.0) / (st->s[i] / st->lam[i] + st->t[i] / st->eta[i]);
+    return st->lam[i] / st->s[i];
+}
+
 /* 1 when a lower side lo and an upper side hi are valid (NaN, lo = +inf, hi = -inf, lo > hi are not). */
 static int pgqp_sides_valid(pg_qp_real lo, pg_qp_real hi) {
     if (isnan(lo) || isnan(hi)) return 0;
@@ -472,6 +505,8 @@ static int pgqp_check(pg_qp_ws *ws, const pg_qp_data *d, const pg_qp_opts *o) {
     if (o->warm_start < PG_QP_COLD || o->warm_start > PG_QP_WARM_DUAL) return PG_QP_BAD_INPUT;
     if (o->h_packed != 0 && o->h_packed != 1) return PG_QP_BAD_INPUT;
     ws->h_packed = o->h_packed;
+    if (!isfinite(o->soft) || o->soft < 0) return PG_QP_BAD_INPUT;
+    ws->soft = o->soft;
     if (isnan(o->tol_stat) || isnan(o->tol_eq) || isnan(o->tol_ineq) || isnan(o->tol_comp)) return PG_QP_BAD_INPUT;
     if (!pgqp_all_finite(d->x0, (size_t)ws->st[0].nx)) return PG_QP_BAD_INPUT;
     for (k = 0; k <= ws->N; ++k) {
@@ -597,6 +632,7 @@ typedef struct {
     /* the scales of the residuals: the largest term of each (for the stationarity: of H z, g and
      * the multipliers), so that a tolerance is relative to the rounding error it can reach */
     pg_qp_real sc_stat, sc_eq, sc_ineq;
+    pg_qp_real slack; /* the elastic mode's sum of t */
 } pgqp_res;
 
 static pg_qp_real pgqp_maxabs(pg_qp_real m, pg_qp_real v) {
@@ -610,7 +646,7 @@ static void pgqp_residuals(pg_qp_ws *ws, const pg_qp_data *d, pgqp_res *r) {
     size_t mtot = 0;
     pg_qp_real comp = PGQP_R(0.0);
     r->stat = r->eq = r->ineq = r->obj = r->t_norm = r->phi = PGQP_R(0.0);
-    r->sc_stat = r->sc_eq = r->sc_ineq = PGQP_R(0.0);
+    r->sc_stat = r->sc_eq = r->sc_ineq = r->slack = PGQP_R(0.0);
     for (k = 0; k <= N; ++k) {
         pgqp_stage *st = &ws->st[k];
         int n = st->nx + st->nu, m = 2 * n + 2 * st->ng, first = k == 0 ? st->nx : 0;
@@ -666,7 +702,17 @@ static void pgqp_residuals(pg_qp_ws *ws, const pg_qp_data *d, pgqp_res *r) {
             r->phi -= st->lam[i] * ws->c[i];
             r->sc_stat = pgqp_maxabs(r->sc_stat, st->lam[i]);
             r->sc_ineq = pgqp_maxabs(pgqp_maxabs(r->sc_ineq, ws->c[i]), st->s[i]);
-            r->ineq = pgqp_maxabs(r->ineq, ws->c[i] - st->s[i]);
+            if (pgqp_soft(ws, st, i)) { /* c + t - s = 0, soft - lambda - eta = 0, t eta */
+                r->sc_ineq = pgqp_maxabs(r->sc_ineq, st->t[i]);
+                r->ineq = pgqp_maxabs(r->ineq, ws->c[i] + st->t[i] - st->s[i]);
+                r->stat = pgqp_maxabs(r->stat, ws->soft - st->lam[i] - st->eta[i]);
+                r->obj += ws->soft * st->t[i];
+                r->slack += st->t[i];
+                comp += st->t[i] * st->eta[i];
+                ++mtot;
+            } else {
+                r->ineq = pgqp_maxabs(r->ineq, ws->c[i] - st->s[i]);
+            }
             comp += st->s[i] * st->lam[i];
             ++mtot;
         }
@@ -720,8 +766,8 @@ static int pgqp_factor(pg_qp_ws *ws, const pg_qp_data *d, pg_qp_real reg) {
             pg_qp_real w = reg;
             const pg_qp_real *Hj = pgqp_hcol(H, n, ws->h_packed, j) - j;
             for (i = j; i < n; ++i) M[i + n * j] = Hj[i];
-            if (st->act[j]) w += st->lam[j] / st->s[j];
-            if (st->act[n + j]) w += st->lam[n + j] / st->s[n + j];
+            if (st->act[j]) w += pgqp_weight(ws, st, j);
+            if (st->act[n + j]) w += pgqp_weight(ws, st, n + j);
             M[j + n * j] += w;
         }
         if (pgqp_rows_on(d, k, ng)) { /* + G' diag(w) G, w = the rows' weights */
@@ -730,8 +776,8 @@ static int pgqp_factor(pg_qp_ws *ws, const pg_qp_data *d, pg_qp_real reg) {
             int any = 0;
             for (q = 0; q < ng; ++q) {
                 w[q] = PGQP_R(0.0);
-                if (st->act[2 * n + q]) w[q] += st->lam[2 * n + q] / st->s[2 * n + q];
-                if (st->act[2 * n + ng + q]) w[q] += st->lam[2 * n + ng + q] / st->s[2 * n + ng + q];
+                if (st->act[2 * n + q]) w[q] += pgqp_weight(ws, st, 2 * n + q);
+                if (st->act[2 * n + ng + q]) w[q] += pgqp_weight(ws, st, 2 * n + ng + q);
                 any |= w[q] != PGQP_R(0.0);
             }
             if (any) {
@@ -891,6 +937,12 @@ static void pgqp_rhs(pg_qp_ws *ws, const pg_qp_data *d, int corrector, pg_qp_rea
             }
             rc = st->s[i] * st->lam[i];
             if (corrector) rc += st->ds[i] * st->dlam[i] - sigma_mu;
+            if (pgqp_soft(ws, st, i)) {
+                pg_qp_real rt = st->t[i] * st->eta[i];
+                if (corrector) rt -= st->dt[i] * st->dlam[i] + sigma_mu; /* deta = -dlam */
+                w[i] = pgqp_weight(ws, st, i) * (ws->c[i] + st->t[i] - st->s[i] + rc / st->lam[i] - rt / st->eta[i]);
+                continue;
+            }
             w[i] = (st->lam[i] * (ws->c[i] - st->s[i]) + rc) / st->s[i];
         }
         for (i = 0; i < n; ++i) st->dz[i] = st->rd[i];
@@ -918,9 +970,25 @@ static pg_qp_real pgqp_ineq_step(pg_qp_ws *ws, const pg_qp_data *d, int correcto
             }
             rc = st->s[i] * st->lam[i];
             if (corrector) rc += st->ds[i] * st->dlam[i] - sigma_mu;
-            ds = jd[i] + (ws->c[i] - st->s[i]);
-            st->ds[i] = ds;
-            st->dlam[i] = -(rc + st->lam[i] * ds) / st->s[i];
+            if (pgqp_soft(ws, st, i)) {
+                /* dlam = -W (J dz + rp + rc / lambda - rt / eta), ds and dt from their
+                 * complementarity rows, deta = -dlam */
+                pg_qp_real rt = st->t[i] * st->eta[i], dl, dt;
+                if (corrector) rt -= st->dt[i] * st->dlam[i] + sigma_mu;
+                dl = -pgqp_weight(ws, st, i) *
+                     (jd[i] + ws->c[i] + st->t[i] - st->s[i] + rc / st->lam[i] - rt / st->eta[i]);
+                ds = -(rc + st->s[i] * dl) / st->lam[i];
+                dt = (st->t[i] * dl - rt) / st->eta[i];
+                st->ds[i] = ds;
+                st->dlam[i] = dl;
+                st->dt[i] = dt;
+                if (dt < PGQP_R(0.0) && -dt * amax > st->t[i]) amax = -st->t[i] / dt;
+                if (dl > PGQP_R(0.0) && dl * amax > st->eta[i]) amax = st->eta[i] / dl;
+            } else {
+                ds = jd[i] + (ws->c[i] - st->s[i]);
+                st->ds[i] = ds;
+                st->dlam[i] = -(rc + st->lam[i] * ds) / st->s[i];
+            }
             if (ds < PGQP_R(0.0) && -ds * amax > st->s[i]) amax = -st->s[i] / ds;
             if (st->dlam[i] < PGQP_R(0.0) && -st->dlam[i] * amax > st->lam[i]) amax = -st->lam[i] / st->dlam[i];
         }
@@ -940,6 +1008,10 @@ static pg_qp_real pgqp_comp_after(const pg_qp_ws *ws, pg_qp_real alpha) {
             if (!st->act[i]) continue;
             c += (st->s[i] + alpha * st->ds[i]) * (st->lam[i] + alpha * st->dlam[i]);
             ++mtot;
+            if (pgqp_soft(ws, st, i)) {
+                c += (st->t[i] + alpha * st->dt[i]) * (st->eta[i] - alpha * st->dlam[i]);
+                ++mtot;
+            }
         }
     }
     return mtot ? c / (pg_qp_real)mtot : PGQP_R(0.0);
@@ -977,6 +1049,13 @@ static void pgqp_start(pg_qp_ws *ws, const pg_qp_data *d, int warm) {
             }
             st->s[i] = ws->c[i] > floor_s ? ws->c[i] : floor_s;
             if (!warm || !(st->lam[i] > floor_s) || !isfinite(st->lam[i])) st->lam[i] = warm ? floor_s : PGQP_R(1.0);
+            if (pgqp_soft(ws, st, i)) {
+                /* t takes the violation of the start (c + t = s), lambda and eta share the penalty */
+                pg_qp_real half = PGQP_R(0.5) * ws->soft;
+                st->t[i] = st->s[i] - ws->c[i] > floor_s ? st->s[i] - ws->c[i] : floor_s;
+                if (st->lam[i] > half) st->lam[i] = half;
+                st->eta[i] = ws->soft - st->lam[i];
+            }
         }
     }
 }
@@ -992,6 +1071,10 @@ static void pgqp_update(pg_qp_ws *ws, pg_qp_real alpha) {
             if (!st->act[i]) continue;
             st->s[i] += alpha * st->ds[i];
             st->lam[i] += alpha * st->dlam[i];
+            if (pgqp_soft(ws, st, i)) {
+                st->t[i] += alpha * st->dt[i];
+                st->eta[i] -= alpha * st->dlam[i];
+            }
         }
     }
 }
@@ -1024,7 +1107,7 @@ static int pgqp_factor_reg(pg_qp_ws *ws, const pg_qp_data *d, pg_qp_real reg, pg
 }
 
 PG_QP_FN int pg_qp_solve(pg_qp_ws *ws, const pg_qp_data *data, const pg_qp_opts *opts, pg_qp_info *info) {
-    pgqp_res r = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0};
+    pgqp_res r = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0};
     int status = PG_QP_MAX_ITER, it = 0;
     if (ws == NULL || data == NULL || opts == NULL) {
         status = PG_QP_BAD_INPUT;
@@ -1046,8 +1129,10 @@ PG_QP_FN int pg_qp_solve(pg_qp_ws *ws, const pg_qp_data *data, const pg_qp_opts 
                 status = PG_QP_SOLVED;
                 break;
             }
-            /* Farkas: E'pi - J'lambda ~ 0 with lambda'd + pi'e > 0 certifies that no z is feasible */
-            if (!pgqp_primal_ok(&r, opts) && r.phi > PGQP_R(0.0) && r.t_norm <= PGQP_INF_RATIO * r.phi) {
+            /* Farkas: E'pi - J'lambda ~ 0 with lambda'd + pi'e > 0 certifies that no z is feasible
+             * (not in the elastic mode, which always has a feasible point) */
+            if (!(ws->soft > PGQP_R(0.0)) && !pgqp_primal_ok(&r, opts) && r.phi > PGQP_R(0.0) &&
+                r.t_norm <= PGQP_INF_RATIO * r.phi) {
                 status = PG_QP_INFEASIBLE;
                 break;
             }
@@ -1106,6 +1191,7 @@ PG_QP_FN int pg_qp_solve(pg_qp_ws *ws, const pg_qp_data *data, const pg_qp_opts 
         info->res_ineq = r.ineq;
         info->res_comp = r.comp;
         info->obj = r.obj;
+        info->slack = r.slack;
     }
     return status;
 }

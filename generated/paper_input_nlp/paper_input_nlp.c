@@ -268,7 +268,7 @@ enum { NXS = 5, NZS = 5 + paper_input_nlp_NU, NCS = 2, NC_N = 23, N_FIRST = 0,
 
 /* The QP core's structs fit the sizes its memory block was computed with (pacgen/backends/structured/stage_qp.py);
  * a negative array size stops the build otherwise. */
-typedef char qp_structs_fit[(sizeof(pgqp_stage) <= 136 && sizeof(struct pg_qp_ws) <= 64) ? 1 : -1];
+typedef char qp_structs_fit[(sizeof(pgqp_stage) <= 160 && sizeof(struct pg_qp_ws) <= 72) ? 1 : -1];
 typedef char stage_work_fits[(paper_input_nlp_st_STAGES_SZ_ARG <= sizeof(((paper_input_nlp_workspace *)0)->arg) / sizeof(void *) &&
                               paper_input_nlp_st_STAGES_SZ_RES <= sizeof(((paper_input_nlp_workspace *)0)->res) / sizeof(void *) &&
                               paper_input_nlp_st_STAGES_SZ_W <= sizeof(((paper_input_nlp_workspace *)0)->w) / sizeof(pg_real)) ? 1 : -1];
@@ -590,9 +590,19 @@ static void initial_guess(paper_input_nlp_workspace *ws, const pg_real *x, int m
  * (pacgen.stages.block_rule); the QP in the step d = z - z_bar solved by the interior point; a
  * backtracking line search on the l1 exact-penalty merit
  *     phi(z) = sum_k l_k + sigma (sum_k |F(s_k, u_k) - s_{k+1}|_1 + sum_k |max(0, c_k - ubc_k)|_1),
- * sigma >= 1.1 max |multiplier of the QP| (Armijo on the directional derivative g'd - sigma phi_v);
- * z_bar <- z_bar + alpha d, multipliers <- multipliers + alpha (QP's - multipliers), until one of the
- * convergence tests below holds.
+ * sigma >= 1.1 max |multiplier of the QP| (Powell's rule: at least that, else halfway down to it; Armijo
+ * on the directional derivative g'd - sigma (phi_v - the QP's linearized violation), nonmonotone
+ * against the last NONMONOTONE iterates); z_bar <- z_bar + alpha d, multipliers <- multipliers +
+ * alpha (QP's - multipliers), until one of the convergence tests below holds.
+ * Elastic mode: where the QP of an iteration is not solved (infeasible: its linearization has no
+ * point, e.g. far from the solution), it is solved again cold, then with an l1 penalty rho of the
+ * rows and state bounds (pg_qp_opts.soft, docs/qp_core.md), the merit's sigma raised to at least
+ * rho: the step then decreases phi (Sl1QP) unless the hard rows (dynamics, input bounds) need more.
+ * The following iterations stay elastic while the QP's linearized violation is above PRIMAL_TOL,
+ * then return to the strict QP. An elastic step that does not descend on phi, or a stationary
+ * point of the elastic merit that violates (8), raises rho tenfold, up to ELASTIC_MAX_RAISES times;
+ * then the attempt reports INFEASIBLE ((8) is locally infeasible from this start) and the next
+ * start is tried.
  * Every mutable byte, the QP core's memory included, is in the workspace.
  */
 
@@ -601,15 +611,23 @@ static void initial_guess(paper_input_nlp_workspace *ws, const pg_real *x, int m
 #define QP_MAX_ITER 50
 /* The QP core's tolerances: residuals (relative; double only) and the mean complementarity. */
 #define QP_TOL ((pg_real)1e-10)
+/* The residuals (absolute) below which a QP stopped by its iteration bound is used as solved. */
+#ifdef PACGEN_FLOAT
+#define QP_USABLE ((pg_real)1e-3)
+#else
+#define QP_USABLE ((pg_real)1e-6)
+#endif
 #ifdef PACGEN_FLOAT
 #define QP_TOL_COMP 1e-9f
 #else
 #define QP_TOL_COMP 1e-13
 #endif
-/* Convergence, with the violation below PRIMAL_TOL: the relative QP step below STEP_TOL, or the
- * decrease of the cost the QP predicts, -(g'd + 1/2 d'H d), below DECREASE_TOL (1 + |cost|) (at a
- * feasible point of (8) it is of the order of the squared KKT residual: where a bound is weakly active
- * the interior point leaves a step that changes nothing). */
+/* Convergence, with the violation below PRIMAL_TOL: the relative QP step below STEP_TOL, or, where
+ * the QP was made at a point that satisfies (8) to PRIMAL_TOL too, the decrease of the cost it
+ * predicts, -(g'd + 1/2 d'H d), below DECREASE_TOL (1 + |cost|) (at a feasible point of (8) it is of
+ * the order of the squared KKT residual: where a bound is weakly active the interior point leaves a
+ * step that changes nothing; from an infeasible point the QP's step restores feasibility, raising
+ * the cost, and is not a converged one). */
 #define STEP_TOL ((pg_real)1e-08)
 #define DECREASE_TOL ((pg_real)9.9999999999999998e-13)
 /* or the KKT residual of (8) at the new point with the blended multipliers below KKT_TOL
@@ -620,6 +638,15 @@ static void initial_guess(paper_input_nlp_workspace *ws, const pg_real *x, int m
 #define MIN_ALPHA ((pg_real)1e-8)
 /* sigma of the merit: at least this factor times the largest multiplier of the QP. */
 #define PENALTY_FACTOR ((pg_real)1.1)
+/* The elastic penalty rho: ELASTIC_FACTOR max(sigma, 1 + |gradient of the cost|_inf) at first (above
+ * every multiplier the merit has seen, in the cost's units), raised tenfold at most
+ * ELASTIC_MAX_RAISES times. */
+#define ELASTIC_FACTOR ((pg_real)10.0)
+#define ELASTIC_MAX_RAISES 2
+/* The line search is nonmonotone (Grippo, Lampariello and Lucidi): Armijo against the largest merit
+ * of the current and the last NONMONOTONE iterates, so that a full step that raises phi for a
+ * moment (the Maratos effect of the l1 merit near the solution, or a curved valley) is kept. */
+#define NONMONOTONE 3
 
 /* Hooks of the shared part. */
 static void backend_init(paper_input_nlp_workspace *ws) {
@@ -643,8 +670,9 @@ static int backend_budget_used(const paper_input_nlp_workspace *ws) { return ws-
 /* The rows of stage k < N that are rows of (8): only the first N_FIRST at stage 0 (s_0 is measured). */
 static int stage_rows(int k) { return k == 0 ? N_FIRST : NCS; }
 
-/* The l1 violation of (8b)-(8d) and of the rows (12), (8g) and, unless ws->relax, (8h), at z; NAN when
- * a stage function failed. */
+/* The l1 violation of (8b)-(8d), of the state bounds (12) with the covariance floor and of the rows
+ * (12), (8g) and, unless ws->relax, (8h), at z; NAN when a stage function failed. (The input bounds
+ * hold at every iterate: every QP keeps them.) */
 static pg_real violation(paper_input_nlp_workspace *ws, pg_real *z) {
     pg_real v = 0.0;
     int k, i, nc;
@@ -657,7 +685,11 @@ static pg_real violation(paper_input_nlp_workspace *ws, pg_real *z) {
             const pg_real *s1 = stage_s(ws, z, k + 1);
             ws->res[0] = ws->tmp;
             if (call(paper_input_nlp_st_dyn, ws)) return NAN;
-            for (i = 0; i < NXS; ++i) v += PGRT_FABS(ws->tmp[i] - s1[i]);
+            for (i = 0; i < NXS; ++i) {
+                v += PGRT_FABS(ws->tmp[i] - s1[i]);
+                if (s1[i] < lbs[i]) v += lbs[i] - s1[i];
+                if (s1[i] > ubs[i]) v += s1[i] - ubs[i];
+            }
         }
         ws->res[0] = ws->tmp;
         if (call(k < N ? paper_input_nlp_st_con : paper_input_nlp_st_con_N, ws)) return NAN;
@@ -754,14 +786,79 @@ static pg_real kkt_residual(const paper_input_nlp_workspace *ws) {
     return stat > comp ? stat : comp;
 }
 
+/* Charges a QP of iter interior-point iterations to the solve's and the attempt's budget: at least
+ * one unit, so that the budget bounds the QPs (their stage functions) too. */
+static void charge(paper_input_nlp_workspace *ws, int iter) {
+    ws->budget_left -= iter > 0 ? iter : 1;
+    ws->attempt_left -= iter > 0 ? iter : 1;
+}
+
+/* |g|_inf of the stage QPs' cost gradient over the decided variables (the cost's scale). */
+static pg_real gradient_max(const paper_input_nlp_workspace *ws) { return pgrt_max_abs(ws->g + NXS, (N + 1) * NZS - NU - NXS); }
+
+/* The options of one QP of the SQP within the attempt's budget: to the SQP's tolerances, warm from
+ * the last QP's multipliers (warm) or cold, strict (rho = 0) or elastic with penalty rho. */
+static void sqp_qp_opts(const paper_input_nlp_workspace *ws, pg_qp_opts *opts, int warm, pg_real rho) {
+    stage_qp_opts(opts, QP_MAX_ITER < ws->attempt_left ? QP_MAX_ITER : ws->attempt_left);
+    /* an SQP to convergence needs the QP's solution, not an interior iterate: a weakly active
+     * bound (small multiplier) keeps a slack of about tol_comp / multiplier */
+#ifndef PACGEN_FLOAT
+    opts->tol_stat = opts->tol_eq = opts->tol_ineq = QP_TOL;
+#endif
+    opts->tol_comp = QP_TOL_COMP;
+    if (warm) opts->warm_start = PG_QP_WARM_DUAL;
+    opts->soft = rho;
+}
+
+/* One QP (solve_stage_qp), charged to the budget: a QP stopped by its iteration bound with its
+ * residuals below QP_USABLE counts as solved (on a badly scaled QP the stationarity can stall at
+ * rounding level above QP_TOL; the SQP's own tests judge the point it leads to). */
+static int solve_sqp_qp(paper_input_nlp_workspace *ws, const pg_qp_opts *opts, pg_qp_ws **q, pg_qp_info *info) {
+    int st = solve_stage_qp(ws, opts, q, info);
+    charge(ws, info->iter);
+    if (st == PG_QP_MAX_ITER && info->res_stat <= QP_USABLE && info->res_comp <= QP_USABLE &&
+        info->res_eq <= PRIMAL_TOL && info->res_ineq <= PRIMAL_TOL)
+        return PG_QP_SOLVED;
+    return st;
+}
+
+/* The QP of one SQP iteration at z_bar (stage_qps): in the current mode (*elastic, penalty *rho),
+ * warm from the last QP's multipliers when there was one; where that QP is not solved (infeasible,
+ * or stopped by its iteration bound, as an infeasible QP often is before its certificate), the same
+ * QP from a cold start, and where the strict QP is still not solved, the elastic QP of the same
+ * linearization from a cold start (the strict QP's iterate is a certificate, not a point), which
+ * has a feasible point by construction. Its status; every QP is charged to the budget. */
+static int step_qp(paper_input_nlp_workspace *ws, pg_qp_ws **q, pg_qp_info *info, int *elastic, pg_real *rho,
+                   pg_real sigma) {
+    pg_qp_opts opts;
+    int st, warm = *q != NULL && ws->qp_warm;
+    sqp_qp_opts(ws, &opts, warm, *elastic ? *rho : 0);
+    st = solve_sqp_qp(ws, &opts, q, info);
+    if (st == PG_QP_SOLVED || st == PG_QP_BAD_INPUT || st == PG_QP_NUMERICAL) return st;
+    if (warm && ws->attempt_left > 0) {
+        sqp_qp_opts(ws, &opts, 0, *elastic ? *rho : 0);
+        st = solve_sqp_qp(ws, &opts, q, info);
+        if (st == PG_QP_SOLVED) return st;
+    }
+    if (*elastic || ws->attempt_left < 1) return st;
+    if (!(*rho > 0)) {
+        pg_real gmax = 1 + gradient_max(ws);
+        *rho = ELASTIC_FACTOR * (sigma > gmax ? sigma : gmax);
+    }
+    *elastic = 1;
+    sqp_qp_opts(ws, &opts, 0, *rho);
+    return solve_sqp_qp(ws, &opts, q, info);
+}
+
 /* One SQP from z_bar within ws->attempt_left interior-point iterations, from the last plan's
  * multipliers shifted by one stage with it (warm) or from zero: paper_input_nlp_DETAIL_NONE when it
  * converged, else why it stopped (z_bar is the last iterate; its SQP iterations in
  * ws->sqp_iterations). */
 static int run_sqp(paper_input_nlp_workspace *ws, int warm) {
-    pg_real sigma = 1.0;
+    pg_real sigma = 1.0, rho = 0.0;
     pg_qp_ws *q = NULL;
-    int it, k, st, r;
+    pg_real fh[NONMONOTONE], vh[NONMONOTONE];
+    int it, k, st, r, elastic = 0, raises = 0, nh = 0;
     if (warm) {
         pgrt_copy(ws->pi_plan, ws->pi, N * NXS);
         pgrt_copy(ws->nu_plan, ws->nu, NROWS);
@@ -776,39 +873,48 @@ static int run_sqp(paper_input_nlp_workspace *ws, int warm) {
     r = stage_qps(ws, 0.0);
     if (r) return r;
     for (it = 0; it < SQP_MAX_ITER; ++it) {
-        pg_qp_opts opts;
         pg_qp_info info;
-        pg_real f0, v0, f1, v1, slope = 0.0, alpha = 1.0, ymax, step;
+        pg_real f0, v0, f1, v1, slope = 0.0, alpha = 1.0, ymax, step, ref;
         if (ws->attempt_left < 1) return paper_input_nlp_DETAIL_ITERATION_LIMIT; /* this attempt's budget is spent */
-        stage_qp_opts(&opts, QP_MAX_ITER < ws->attempt_left ? QP_MAX_ITER : ws->attempt_left);
-        /* an SQP to convergence needs the QP's solution, not an interior iterate: a weakly active
-         * bound (small multiplier) keeps a slack of about tol_comp / multiplier */
-#ifndef PACGEN_FLOAT
-        opts.tol_stat = opts.tol_eq = opts.tol_ineq = QP_TOL;
-#endif
-        opts.tol_comp = QP_TOL_COMP;
-        /* after the first QP: from a zero step and the last QP's multipliers (the next step is smaller) */
-        if (q && ws->qp_warm) opts.warm_start = PG_QP_WARM_DUAL;
-        st = solve_stage_qp(ws, &opts, &q, &info);
-        /* a QP costs at least one unit, so that the budget bounds the QPs (their stage functions) too */
-        ws->budget_left -= info.iter > 0 ? info.iter : 1;
-        ws->attempt_left -= info.iter > 0 ? info.iter : 1;
+        st = step_qp(ws, &q, &info, &elastic, &rho, sigma);
         ws->info.iterations += 1;
         if (st != PG_QP_SOLVED) return qp_status_detail(st);
-        ymax = read_qp(ws, q);
-        if (PENALTY_FACTOR * ymax > sigma) sigma = PENALTY_FACTOR * ymax;
+        /* sigma: Powell's rule, at least PENALTY_FACTOR times the QP's multipliers (then d descends
+         * on phi), else halfway down to it, so that the large multipliers of one far iterate do not
+         * keep the line search cutting the steps of every later one; at least rho when elastic */
+        ymax = PENALTY_FACTOR * read_qp(ws, q);
+        sigma = ymax > PGRT_R(0.5) * (sigma + ymax) ? ymax : PGRT_R(0.5) * (sigma + ymax);
+        if (elastic && rho > sigma) sigma = rho;
         f0 = cost_of(ws, ws->z_bar);
         v0 = violation(ws, ws->z_bar);
         for (k = 0; k < (N + 1) * NZS - NU; ++k) slope += ws->g[k] * ws->d[k];
-        slope -= sigma * v0;
+        /* the merit's directional derivative: the linearized violation falls from v0 to the QP's
+         * (0 for a strict QP, its elastic slacks otherwise) */
+        slope -= sigma * (v0 - (elastic ? info.slack : 0));
+        ref = f0 + sigma * v0;
+        for (k = 0; k < nh; ++k) {
+            if (fh[k] + sigma * vh[k] > ref) ref = fh[k] + sigma * vh[k];
+        }
         for (;;) {
             trial_point(ws, alpha);
             f1 = cost_of(ws, ws->z_try);
             v1 = violation(ws, ws->z_try);
-            if (f1 + sigma * v1 <= f0 + sigma * v0 + ARMIJO * alpha * slope || alpha < MIN_ALPHA) break;
+            if (f1 + sigma * v1 <= ref + ARMIJO * alpha * slope || alpha < MIN_ALPHA) break;
             alpha *= PGRT_R(0.5);
         }
+        if (elastic && (!(slope < 0) || alpha < MIN_ALPHA)) {
+            /* no descent on phi from the elastic step: the multipliers of the hard rows (dynamics,
+             * input bounds) outgrew rho, or z_bar is a stationary point of the elastic merit that
+             * violates (8). A larger penalty and the QP again, or (8) is locally infeasible. */
+            if (raises >= ELASTIC_MAX_RAISES) return paper_input_nlp_DETAIL_INFEASIBLE;
+            rho *= ELASTIC_FACTOR;
+            ++raises;
+            continue;
+        }
         if (!isfinite(f1) || !isfinite(v1) || !pgrt_all_finite(ws->z_try, NW)) return paper_input_nlp_DETAIL_NONFINITE_EVAL;
+        fh[it % NONMONOTONE] = f0;
+        vh[it % NONMONOTONE] = v0;
+        if (nh < NONMONOTONE) ++nh;
         pgrt_copy(ws->z_try, ws->z_bar, NW);
         for (k = 0; k < N * NXS; ++k) ws->pi[k] += alpha * (ws->pi_qp[k] - ws->pi[k]);
         for (k = 0; k < NROWS; ++k) ws->nu[k] += alpha * (ws->nu_qp[k] - ws->nu[k]);
@@ -819,8 +925,17 @@ static int run_sqp(paper_input_nlp_workspace *ws, int warm) {
         if (r) return r;
         step = pgrt_max_abs(ws->d, (N + 1) * NZS - NU);
         if (v1 <= PRIMAL_TOL && (step <= STEP_TOL * (1 + pgrt_max_abs(ws->z_bar, NW)) ||
-                                 info.obj >= -DECREASE_TOL * (1 + PGRT_FABS(f0)) || kkt_residual(ws) <= KKT_TOL))
+                                 (v0 <= PRIMAL_TOL && info.obj >= -DECREASE_TOL * (1 + PGRT_FABS(f0))) || kkt_residual(ws) <= KKT_TOL))
             return paper_input_nlp_DETAIL_NONE;
+        if (elastic && v1 > PRIMAL_TOL && step <= STEP_TOL * (1 + pgrt_max_abs(ws->z_bar, NW))) {
+            /* a stationary point of the elastic merit that violates (8): a larger penalty, or (8) is
+             * locally infeasible */
+            if (raises >= ELASTIC_MAX_RAISES) return paper_input_nlp_DETAIL_INFEASIBLE;
+            rho *= ELASTIC_FACTOR;
+            ++raises;
+        }
+        /* back to the strict QP once the linearization is met */
+        if (elastic && info.slack <= PRIMAL_TOL) elastic = 0;
     }
     return paper_input_nlp_DETAIL_ITERATION_LIMIT;
 }
@@ -835,7 +950,8 @@ API int paper_input_nlp_solve(paper_input_nlp_workspace *ws, const pg_real x[pap
      * input; attempt k may use half of the budget left (the last one all of it), so that a start that
      * stalls leaves budget to the later starts. Dropping (8h) keeps (8b)-(8g) but gives no
      * recursive-feasibility guarantee at this step. An attempt that stopped early at a point that
-     * satisfies (8) to PRIMAL_TOL is kept (ITERATION_LIMIT); a failed step reports its first attempt. */
+     * satisfies (8) to PRIMAL_TOL is kept (ITERATION_LIMIT); a failed step reports ITERATION_LIMIT
+     * when the solve budget ran out, else its first attempt's detail. */
     for (k = 0; k < 6 && accepted < 0; ++k) {
         int mode = k / 2, without = k % 2;
         if (mode == GUESS_TERMINAL && !ws->has_plan) continue; /* the first guess was this one */
@@ -849,7 +965,10 @@ API int paper_input_nlp_solve(paper_input_nlp_workspace *ws, const pg_real x[pap
         if (detail == paper_input_nlp_DETAIL_NONE || (ws->sqp_iterations > 0 && feasible(ws, ws->z_bar))) accepted = k;
         else if (k == 0) first_detail = detail;
     }
-    if (accepted < 0) return finish(ws, t0, fallback(ws, x, paper_input_nlp_SOLVER_FAILED, u), first_detail);
+    if (accepted < 0) {
+        if (ws->budget_left < 1) first_detail = paper_input_nlp_DETAIL_ITERATION_LIMIT;
+        return finish(ws, t0, fallback(ws, x, paper_input_nlp_SOLVER_FAILED, u), first_detail);
+    }
     pgrt_copy(ws->z_bar, ws->z, NW);
     pgrt_copy(ws->pi, ws->pi_plan, N * NXS);
     pgrt_copy(ws->nu, ws->nu_plan, NROWS);

@@ -40,7 +40,7 @@ extern "C" {
 typedef double paper_input_nlp_real;
 #define paper_input_nlp_NW 70   /* NLP decision variables */
 #define paper_input_nlp_NQP_STAGE 5   /* stage state of the QP core: x, vech Sigma[, vech Sigma-hat] */
-#define paper_input_nlp_QP_MEMORY_BYTES 17272   /* the QP core's memory inside the workspace (pg_qp_memsize) */
+#define paper_input_nlp_QP_MEMORY_BYTES 23112   /* the QP core's memory inside the workspace (pg_qp_memsize) */
 /* SQP on the stage functions and the stage QP core (docs/nlp.md): at most 100 SQP iterations per attempt,
  * 50 interior-point iterations per QP; paper_input_nlp_info.iterations counts SQP iterations. */
 /* Worst-case bound of one paper_input_nlp_solve on a Cortex-M4F (double, -Os), in instructions
@@ -49,11 +49,11 @@ typedef double paper_input_nlp_real;
  * paper_input_nlp_set_budget; at paper_input_nlp_BUDGET it is paper_input_nlp_WCET_INSTRUCTIONS. MAX_QPS is for the default
  * QP counts of a step (rti_set_iterations can raise it). */
 #define paper_input_nlp_WCET_FIXED 2992150UL
-#define paper_input_nlp_WCET_PER_QP 9720130UL
-#define paper_input_nlp_WCET_PER_ITERATION 8530550UL
-#define paper_input_nlp_WCET_MAX_QPS 606
+#define paper_input_nlp_WCET_PER_QP 9901150UL
+#define paper_input_nlp_WCET_PER_ITERATION 10609270UL
+#define paper_input_nlp_WCET_MAX_QPS 1806
 #define paper_input_nlp_WCET_QP_MAX_ITER 50
-#define paper_input_nlp_WCET_INSTRUCTIONS 11438248430UL
+#define paper_input_nlp_WCET_INSTRUCTIONS 123977169050UL
 
 /* Status codes returned by paper_input_nlp_solve / paper_input_nlp_estimate (text: paper_input_nlp_status_message).
  * 0 success; > 0 usable result with a warning; < 0 error. On every error paper_input_nlp_solve still writes
@@ -117,7 +117,7 @@ typedef struct paper_input_nlp_workspace {
     paper_input_nlp_real pi[50], nu[43];  /* multipliers of the Hessian */
     paper_input_nlp_real tmp[23];
     const paper_input_nlp_real *Hp[11], *gp[11], *ABp[10], *bp[10], *lbp[11], *ubp[11], *Gp[11], *ugp[11];
-    unsigned char qpmem[17272];  /* the QP core's memory (pg_qp_create) */
+    unsigned char qpmem[23112];  /* the QP core's memory (pg_qp_create) */
     paper_input_nlp_real useq[20];  /* current plan u_0..u_(N-1) */
     paper_input_nlp_real r_x[2], r_u[2], sigma_r[4];
     int has_plan, steps_since, relax;
@@ -151,7 +151,7 @@ int paper_input_nlp_set_reference(paper_input_nlp_workspace *ws, const paper_inp
  * solve tries (the QPs of every SQP iteration, start and relaxation; one Riccati factorization each); this bounds the solve time. When it runs out, the solve returns the
  * best admissible plan so far (paper_input_nlp_ITERATION_LIMIT) or the fallback (paper_input_nlp_SOLVER_FAILED, detail
  * ITERATION_LIMIT when the first attempt ran out). */
-#define paper_input_nlp_BUDGET 650
+#define paper_input_nlp_BUDGET 10000
 #define paper_input_nlp_BUDGET_MAX 10000000
 
 /* Set the solve budget of ws (1..paper_input_nlp_BUDGET_MAX; paper_input_nlp_init sets paper_input_nlp_BUDGET). Returns paper_input_nlp_OK,
