@@ -9,8 +9,10 @@ import numpy as np
 import pgbuild
 import pytest
 
+import pacgen
 from pacgen import backends, cli
 from pacgen.analysis import conformance
+from pacgen.backends.cache import controller_digest
 from pacgen.controllers.result import SolveResult
 from pacgen.errors import SpecError
 
@@ -103,6 +105,7 @@ def test_unknown_scale_is_a_spec_error():
         conformance.run(1, scale="huge")
 
 
+@pytest.mark.slow
 def test_ci_slice_no_backend_falls_back_where_ipopt_solved():
     """12 problems of the small class x 15 steps, both backends (the full campaign, 200 problems of
     the full class x 40 steps, is benchmarks/conformance.py; its table is in docs/conformance.md)."""
@@ -141,7 +144,8 @@ def test_log_keeps_every_outcome_as_it_arrives(tmp_path):
     header, *rows = [json.loads(line) for line in log.read_text().splitlines()]
     assert header["campaign"] == {"first_seed": 0, "steps": 2, "scale": "small", "backends": ["rti"],
                                   "build_timeout_s": None, "variants": {"rti": backends.label("rti")},
-                                  "options": {"rti": {}}}
+                                  "options": {"rti": {}}, "pacgen": pacgen.__version__,
+                                  "solvers": controller_digest()}
     assert [r["seed"] for r in rows if r["discarded"] is None] == result["seeds"]
     assert rows[-1]["backends"][0]["backend"] == "rti"
 
@@ -188,6 +192,7 @@ def test_validate_fails_a_fallback_only_where_the_reference_solved():
     assert "1 fallback(s) where IPOPT solved" in conformance.validate_failure(worse)
 
 
+@pytest.mark.slow
 def test_conformance_on_dask_equals_the_process_pool():
     """--scheduler local:2 runs the same problems as --jobs 2 and gives the same outcomes (wall
     times apart): each problem is drawn and built from its seed alone."""
@@ -248,6 +253,23 @@ def test_resume_refuses_a_log_of_another_campaign(tmp_path, monkeypatch, change,
     with pytest.raises(SpecError, match=word) as err:
         conformance.run(2, **dict(args, **change), resume=True)
     assert err.value.field == "--resume"
+
+
+def test_resume_refuses_a_log_of_other_solver_code(tmp_path, monkeypatch):
+    """A log records pacgen's version and the digest of its controller code; a resumed campaign whose
+    solvers changed since refuses it (its figures would mix two versions), and the log is untouched."""
+    monkeypatch.setattr(conformance, "check_problem", _fake_problem([]))
+    log = tmp_path / "c.jsonl"
+    args = dict(seed=0, steps=3, names=("nlp",), scale="small", log=log)
+    conformance.run(2, **args)
+    written = conformance.log_settings(log)
+    assert written["solvers"] == controller_digest() and written["pacgen"] == pacgen.__version__
+    conformance.run(2, **args, resume=True)                   # the same code: resumable
+    before = log.read_text()
+    monkeypatch.setattr(conformance, "controller_digest", lambda: "0" * 64)
+    with pytest.raises(SpecError, match="other solver code") as err:
+        conformance.run(2, **args, resume=True)
+    assert err.value.field == "--resume" and log.read_text() == before
 
 
 def test_an_existing_log_needs_resume(tmp_path, monkeypatch, capsys):

@@ -88,3 +88,53 @@ def test_docs_spec_lists_exactly_the_keys_the_parser_accepts():
     documented = re.findall(r"^\| `([\w.]+)` \|", section, re.M)
     assert len(documented) == len(set(documented)), "a key is listed twice"
     assert set(documented) == schema_keys(), (set(documented) ^ schema_keys())
+
+
+BENCH_ROW = re.compile(r"^\| `([^`]+)` \| ([^|]+) \| (docs/[\w]+\.md) \| `[^`]+", re.M)
+
+
+def test_every_benchmark_script_is_in_the_toolbox_index_and_on_its_page():
+    """benchmarks/README.md has one row per script (what it measures, the page of its figures, the
+    command), and the page it names for a script names that script: no orphan study, no stale row."""
+    bench = ROOT / "benchmarks"
+    rows = {name: page for name, _, page in BENCH_ROW.findall((bench / "README.md").read_text())}
+    scripts = {p.name for p in bench.iterdir() if p.is_file() and p.suffix in (".py", ".sh")}
+    assert scripts and set(rows) == scripts
+    for name, page in rows.items():
+        assert f"benchmarks/{name}" in (ROOT / page).read_text(), (name, page)
+
+
+def test_the_readme_test_command_is_what_ci_runs_and_the_subset_is_a_marker():
+    """The README's second command is the last line of .ci/run, and the development subset it names
+    excludes a registered marker that some tests carry (pytest runs with --strict-markers)."""
+    import tomllib
+
+    readme = (ROOT / "README.md").read_text()
+    commands = re.search(r"```sh\n(.+?)\n(.+?)\n```", readme).groups()
+    ci = [line for line in (ROOT / ".ci" / "run").read_text().splitlines() if line.strip()]
+    assert ci[-1] == commands[1]
+    subset = re.search(r'pytest -q -n auto -m "not (\w+)"', readme).group(1)
+    pytest_options = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]
+    assert "--strict-markers" in pytest_options["addopts"]
+    assert any(m.startswith(f"{subset}:") for m in pytest_options["markers"])
+    marked = [p.name for p in (ROOT / "tests").glob("test_*.py") if f"mark.{subset}" in p.read_text()]
+    assert len(marked) >= 3, marked
+
+
+def guide_blocks(path: Path) -> list:
+    """The ```python blocks of a guide, in order."""
+    return re.findall(r"^```python\n(.*?)^```", path.read_text(), flags=re.S | re.M)
+
+
+def test_the_python_guide_runs_as_written(tmp_path, monkeypatch):
+    """docs/python.md: from_dict -> certify -> build -> load -> closed loop -> validate -> montecarlo ->
+    plot, every block in order in one namespace (its files go to a fresh folder)."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    blocks = guide_blocks(ROOT / "docs" / "python.md")
+    assert len(blocks) >= 8
+    namespace: dict = {}
+    for i, code in enumerate(blocks):
+        exec(compile(code, f"docs/python.md block {i + 1}", "exec"), namespace)
+    assert (tmp_path / "robot.png").stat().st_size > 0
+    assert namespace["summary"].runs == 100 and namespace["cert"].passed
