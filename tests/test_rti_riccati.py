@@ -109,6 +109,33 @@ def test_validate_closed_loop_rule(tmp_path_factory, name):
     assert all(int(k) in USABLE for k in rep.statuses), rep.statuses
 
 
+def test_an_infeasible_linearization_is_solved_elastic(tmp_path_factory, paper_input):
+    """From states where every admissible input leaves the state bounds (12) at the next stage (a
+    closed form from A, B and the bounds: the dynamics (8b) are linear, so each QP's linearization
+    has no point either), the rti does not fall back: the elastic QP's plan, reported as
+    ITERATION_LIMIT with SLACK_USED, with its first input within the input bounds (12), from a
+    fresh controller (start-up) and over the steps that follow, within the solve budget and the
+    header's QP count."""
+    p = paper_input
+    d = build(tmp_path_factory, "paper_input", "riccati").directory
+    meta = json.loads((d / "problem.json").read_text())
+    c = runtime.load_controller(d)
+    rng = np.random.default_rng(7)
+    states = np.column_stack([rng.uniform(-10, 10, 400), rng.uniform(-10, 10, 400)])
+    # the least and the largest next state over the input box, per coordinate
+    lo = states @ p.A.T + np.minimum(p.B * p.u_min, p.B * p.u_max).sum(axis=1)
+    hi = states @ p.A.T + np.maximum(p.B * p.u_min, p.B * p.u_max).sum(axis=1)
+    infeasible = states[((lo > p.x_max) | (hi < p.x_min)).any(axis=1)][:6]
+    assert len(infeasible) == 6
+    for x in infeasible:
+        c.reset()
+        for _ in range(3):
+            r = c.solve(x, p.mu0, p.Sigma0)
+            assert r.status == st.ITERATION_LIMIT and r.detail == st.DETAIL_SLACK_USED, (x, r)
+            assert np.all(r.u >= p.u_min - 1e-6) and np.all(r.u <= p.u_max + 1e-6), (x, r.u)
+            assert 0 < r.budget_used <= meta["rti"]["budget"] and r.iterations <= meta["solve_bound"]["qps"]
+
+
 def test_two_workspaces_interleaved(tmp_path_factory, paper_kalman):
     """Two workspaces of one library stepped alternately give bit for bit what each gives alone:
     every mutable byte is in the workspace."""

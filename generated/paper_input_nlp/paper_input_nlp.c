@@ -488,7 +488,7 @@ static int solve_stage_qp(paper_input_nlp_workspace *ws, const pg_qp_opts *opts,
     int k;
     info->status = PG_QP_BAD_INPUT;
     info->iter = 0;
-    info->res_stat = info->res_eq = info->res_ineq = info->res_comp = info->obj = 0.0;
+    info->res_stat = info->res_eq = info->res_ineq = info->res_comp = info->obj = info->slack = 0.0;
     if (!*q) *q = qp_block(ws);
     if (!*q) return PG_QP_BAD_INPUT;
     for (k = 0; k <= N; ++k) {
@@ -520,6 +520,9 @@ static int solve_stage_qp(paper_input_nlp_workspace *ws, const pg_qp_opts *opts,
 }
 
 /* The detail of a QP that was not solved or stopped by its bound (a paper_input_nlp_DETAIL_* code). */
+/* |g|_inf of the stage QPs' cost gradient over the decided variables (the cost's scale). */
+static pg_real gradient_max(const paper_input_nlp_workspace *ws) { return pgrt_max_abs(ws->g + NXS, (N + 1) * NZS - NU - NXS); }
+
 static int qp_status_detail(int st) {
     if (st == PG_QP_INFEASIBLE) return paper_input_nlp_DETAIL_INFEASIBLE;
     if (st == PG_QP_BAD_INPUT) return paper_input_nlp_DETAIL_NONFINITE_EVAL;
@@ -792,9 +795,6 @@ static void charge(paper_input_nlp_workspace *ws, int iter) {
     ws->budget_left -= iter > 0 ? iter : 1;
     ws->attempt_left -= iter > 0 ? iter : 1;
 }
-
-/* |g|_inf of the stage QPs' cost gradient over the decided variables (the cost's scale). */
-static pg_real gradient_max(const paper_input_nlp_workspace *ws) { return pgrt_max_abs(ws->g + NXS, (N + 1) * NZS - NU - NXS); }
 
 /* The options of one QP of the SQP within the attempt's budget: to the SQP's tolerances, warm from
  * the last QP's multipliers (warm) or cold, strict (rho = 0) or elastic with penalty rho. */

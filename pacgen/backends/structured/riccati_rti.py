@@ -80,11 +80,13 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, o
 
 
 def max_qps(iterations: int, startup: int, most: int) -> int:
-    """The QPs one solve can start (templates/rti_common.c): the start-up's QPs with and without
-    (8h); or a step's with and without (8h), the recovery's RECOVERY_QPS and the further QPs up to
-    ``most`` in the step."""
+    """The QP solves one solve can start (templates/rti_common.c, rti_riccati_glue.c): the start-up's
+    QPs with and without (8h) and the elastic QP; or a step's with and without (8h), the recovery's
+    RECOVERY_QPS, the elastic QP and the further QPs up to ``most`` in the step. Every strict QP
+    counts twice (its cold retry), an elastic one once (always cold)."""
     recovery = 5
-    return max(2 * startup, 2 * iterations + recovery + max(0, most - min(iterations, recovery)))
+    further = max(0, most - min(iterations, recovery))
+    return 1 + max(4 * startup, 4 * iterations + 2 * recovery + 2 * further)
 
 
 def _backend_defines(prefix: str, nxs: int, nc: int, nc_n: int, qpmem: int, iterations: int, startup: int,
@@ -99,8 +101,10 @@ def _backend_defines(prefix: str, nxs: int, nc: int, nc_n: int, qpmem: int, iter
  * {nc} rows per stage ({nc_n} at stage N, the terminal set (8h) last), at most {max_iter} interior-point
  * iterations. The start-up QPs stop early once a step changes the plan by less than {startup_tol:g} (relative).
  * Statuses: {prefix}_OK when every QP was solved to the core's tolerances; {prefix}_ITERATION_LIMIT when a QP
- * stopped at its bound with feasibility residuals within the acceptance tolerance (plan used);
- * {prefix}_SOLVER_FAILED when a QP was infeasible or failed, with the fallback input below. */
+ * stopped at its bound with feasibility residuals within the acceptance tolerance (plan used), or when
+ * every strict QP set failed and the elastic QPs' plan violates the linearized rows (detail SLACK_USED;
+ * its first input within the bounds (12)); {prefix}_SOLVER_FAILED when the elastic QPs failed too or
+ * the budget was spent, with the fallback input below. */
 struct {prefix}_workspace;
 /* Set the QPs per sampling time and at start-up for this workspace, each in 1..{prefix}_RTI_MAX_ITERATIONS.
  * Returns {prefix}_OK, {prefix}_NULL_POINTER or {prefix}_INVALID_ARGUMENT (out of range, nothing changed). */
@@ -122,5 +126,6 @@ def _own_members(b: stage_qp.StageBuild) -> list:
         f"    {r} timing[5];",
         f"    {r} qp_step;  /* relative step ||d||_inf / (1 + ||z||_inf) of the last QP */",
         "    int iterations, startup_iterations, fresh;",
+        "    int elastic;  /* the QPs are elastic (the step's last attempt, after every strict one failed) */",
         f"    int qp_detail;  /* why the last QP was not solved: a {prefix}_DETAIL_* code */",
     ]

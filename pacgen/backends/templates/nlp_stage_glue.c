@@ -213,9 +213,6 @@ static void charge(${prefix}_workspace *ws, int iter) {
     ws->attempt_left -= iter > 0 ? iter : 1;
 }
 
-/* |g|_inf of the stage QPs' cost gradient over the decided variables (the cost's scale). */
-static pg_real gradient_max(const ${prefix}_workspace *ws) { return pgrt_max_abs(ws->g + NXS, (N + 1) * NZS - NU - NXS); }
-
 /* The options of one QP of the SQP within the attempt's budget: to the SQP's tolerances, warm from
  * the last QP's multipliers (warm) or cold, strict (rho = 0) or elastic with penalty rho. */
 static void sqp_qp_opts(const ${prefix}_workspace *ws, pg_qp_opts *opts, int warm, pg_real rho) {

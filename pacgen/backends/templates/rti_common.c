@@ -32,7 +32,10 @@ static int qp_iteration(${prefix}_workspace *ws, int startup);
  * one stage with the plan, or cleared, saving and restoring the linearization point with the
  * multipliers for a retry, the solver's iteration budget of an attempt (retry 0: the first; 1: the
  * rest of the step's) and whether any is left,
- * whether the plan ws->z satisfies the terminal rows (8h) exactly, and the plan's cost (21)-(22). */
+ * whether the plan ws->z satisfies the terminal rows (8h) exactly, the plan's cost (21)-(22), and
+ * elastic_mode: switches the QPs of the following iterations to the solver's elastic mode (on) or
+ * back to its strict QPs, and returns whether the solver has one; budget_available: what is left of
+ * the solve budget to the current QPs (the strict ones leave a part to the elastic pass). */
 static void simulate_inputs(${prefix}_workspace *ws, const pg_real *ug, pg_real *z);
 static void shift_multipliers(${prefix}_workspace *ws);
 static void clear_multipliers(${prefix}_workspace *ws);
@@ -42,6 +45,8 @@ static void attempt_budget(${prefix}_workspace *ws, int iters, int retry);
 static int attempt_budget_left(const ${prefix}_workspace *ws);
 static int terminal_rows_hold(${prefix}_workspace *ws);
 static pg_real plan_cost(${prefix}_workspace *ws);
+static int elastic_mode(${prefix}_workspace *ws, int on);
+static int budget_available(const ${prefix}_workspace *ws);
 
 /* The rti state of a fresh workspace (P_init). */
 static void rti_init(${prefix}_workspace *ws) {
@@ -85,6 +90,7 @@ static void backend_solve_begin(${prefix}_workspace *ws) {
     int k;
     for (k = 0; k < 5; ++k) ws->timing[k] = 0.0;
     ws->budget_left = ws->budget;
+    (void)elastic_mode(ws, 0);
 }
 
 static int backend_budget_used(const ${prefix}_workspace *ws) { return ws->budget - ws->budget_left; }
@@ -122,7 +128,7 @@ static int rti_iterations(${prefix}_workspace *ws, int startup, int iters) {
         if (r > worst) worst = r;
         if (startup && r == 0 && ws->qp_step <= STARTUP_TOL) break; /* converged: the start-up ends */
         if (r == 1 && warn != ${prefix}_DETAIL_SLACK_USED) warn = ws->qp_detail;
-        if (ws->budget_left < 1 && k + 1 < iters) { /* the solve budget is spent: keep this usable plan */
+        if (budget_available(ws) < 1 && k + 1 < iters) { /* the solve budget is spent: keep this usable plan */
             worst = 1;
             if (warn == ${prefix}_DETAIL_NONE) warn = ${prefix}_DETAIL_ITERATION_LIMIT;
             break;
@@ -138,7 +144,7 @@ static int rti_iterations(${prefix}_workspace *ws, int startup, int iters) {
 static void further_iterations(${prefix}_workspace *ws, int done) {
     int detail = ws->qp_detail;
     pg_real step = ws->qp_step;
-    while (done < MAX_QPS && step > EXTRA_TOL && attempt_budget_left(ws) && ws->budget_left > 0) {
+    while (done < MAX_QPS && step > EXTRA_TOL && attempt_budget_left(ws) && budget_available(ws) > 0) {
         save_linearization(ws);
         ws->info.iterations += 1;
         ++done;
@@ -189,6 +195,18 @@ API int ${prefix}_solve(${prefix}_workspace *ws, const pg_real x[${prefix}_NX], 
         ws->relax = NT > 0;
         qps = RECOVERY_QPS;
         worst = rti_iterations(ws, 0, RECOVERY_QPS);
+    }
+    if (worst < 0 && elastic_mode(ws, 1)) {
+        /* every strict QP set failed (the linearization of (8) has no point, or its QPs stalled): the
+         * step's own linearization once more with the elastic QPs (an l1 penalty of the violated rows,
+         * (8h) among them, the input bounds (12) kept), which always have a point: the first input
+         * is admissible and the plan is the least violating one of the linearization, in place of the
+         * fallback input. One QP (the part of the budget the strict QPs left bounds one QP), as an RTI
+         * step's */
+        restore_linearization(ws);
+        ws->relax = 0;
+        qps = 1;
+        worst = rti_iterations(ws, 0, 1);
     }
     if (worst < 0) return finish(ws, t0, fallback(ws, x, ${prefix}_SOLVER_FAILED, u), first_detail);
     if (!startup) {

@@ -212,6 +212,15 @@ static void attempt_budget(${prefix}_workspace *ws, int iters, int retry) {
 
 static int attempt_budget_left(const ${prefix}_workspace *ws) { return ws->admm_budget > 0; }
 
+/* The OSQP QPs have their own soft rows (the slacks of (9)/(8h)), no elastic mode. */
+static int elastic_mode(${prefix}_workspace *ws, int on) {
+    (void)ws;
+    (void)on;
+    return 0;
+}
+
+static int budget_available(const ${prefix}_workspace *ws) { return ws->budget_left; }
+
 static pg_real plan_cost(${prefix}_workspace *ws) {
     pg_real cost = NAN;
     ws->arg[0] = ws->z;

@@ -18,6 +18,13 @@
 #define RHO_PROX ((pg_real)${rho_prox})
 /* Interior-point iterations of one QP at most (each is one Riccati factorization: a bound in time). */
 #define QP_MAX_ITER ${max_iter}
+/* The elastic QPs' penalty: ELASTIC_FACTOR (1 + the largest |cost gradient| and |multiplier| of the
+ * linearization), above the multipliers of a feasible linearization, so that there the elastic QP's
+ * solution is the strict one (the exact-penalty property, docs/qp_core.md "The elastic mode"). */
+#define ELASTIC_FACTOR ((pg_real)10.0)
+/* The part of the solve budget the strict QPs leave to the elastic pass: a fifth, at most one QP's
+ * iteration bound (an elastic QP from a cold start needs about as many iterations as a strict one). */
+#define ELASTIC_RESERVE(budget) ((budget) / 5 < QP_MAX_ITER ? (budget) / 5 : QP_MAX_ITER)
 
 /* Hooks of the shared part. */
 static void backend_init(${prefix}_workspace *ws) {
@@ -26,6 +33,7 @@ static void backend_init(${prefix}_workspace *ws) {
     for (i = 0; i < NW; ++i) ws->z[i] = ws->z_bar[i] = 0.0;
     for (i = 0; i < NXS; ++i) ws->x0[i] = 0.0;
     clear_multipliers(ws);
+    ws->elastic = 0;
 }
 
 /* ||d||_inf over the decided variables (take_step makes it relative to 1 + ||z_bar + d||_inf). */
@@ -59,41 +67,67 @@ static void take_step(${prefix}_workspace *ws, const pg_qp_ws *q) {
     ws->qp_step = ws->qp_step / (1 + pgrt_max_abs(ws->z_bar, NW));
 }
 
+/* The elastic penalty at this linearization (ELASTIC_FACTOR). */
+static pg_real elastic_penalty(const ${prefix}_workspace *ws) {
+    pg_real a = gradient_max(ws), b = pgrt_max_abs(ws->pi, N * NXS), c = pgrt_max_abs(ws->nu, NROWS);
+    return ELASTIC_FACTOR * (1 + (a > b ? (a > c ? a : c) : (b > c ? b : c)));
+}
+
+/* One QP of the core within the solve budget, charged to it (at least one unit, so that the budget
+ * bounds the QPs, their stage functions, too): warm from the last QP's multipliers or cold, strict or
+ * elastic (ws->elastic, always cold: the strict QP's multipliers are those of a certificate). */
+static int core_qp(${prefix}_workspace *ws, int warm, pg_qp_ws **q, pg_qp_info *info) {
+    pg_qp_opts opts;
+    int st, left = budget_available(ws);
+    stage_qp_opts(&opts, QP_MAX_ITER < left ? QP_MAX_ITER : left);
+    opts.warm_start = warm && !ws->elastic ? PG_QP_WARM_DUAL : PG_QP_COLD;
+    if (ws->elastic) opts.soft = elastic_penalty(ws);
+    st = solve_stage_qp(ws, &opts, q, info);
+    ws->budget_left -= info->iter > 0 ? info->iter : 1;
+    ws->timing[4] += (pg_real)info->iter;
+    return st;
+}
+
+/* Whether a QP stopped by its iteration bound has the core's feasibility residuals within PRIMAL_TOL. */
+static int residuals_met(const pg_qp_info *info) { return info->res_eq <= PRIMAL_TOL && info->res_ineq <= PRIMAL_TOL; }
+
 /* One QP through the QP core (rti_common.c's qp_iteration): start-up and RTI QPs have the same
- * iteration bound, the interior point needing about as many iterations from either start. */
+ * iteration bound, the interior point needing about as many iterations from either start. A warm QP
+ * that is not solved (infeasible, or at its bound short of feasibility, as an infeasible QP often is
+ * before its certificate) is solved again cold, as the stage SQP's QPs are. */
 static int qp_iteration(${prefix}_workspace *ws, int startup) {
     pgrt_ticks t0 = pgrt_now(), t1, t2;
-    pg_qp_opts opts;
     pg_qp_info info;
     pg_qp_ws *q = NULL;
-    int k, r, st;
+    int k, r, st, warm = ws->qp_warm;
     (void)startup;
-    if (ws->budget_left < 1) return qp_result(ws, -1, ${prefix}_DETAIL_ITERATION_LIMIT); /* the solve budget is spent */
+    if (budget_available(ws) < 1) return qp_result(ws, -1, ${prefix}_DETAIL_ITERATION_LIMIT); /* the solve budget is spent */
     r = stage_qps(ws, RHO_PROX);
     if (r) return qp_result(ws, -1, r);
     t1 = pgrt_now();
-    stage_qp_opts(&opts, QP_MAX_ITER < ws->budget_left ? QP_MAX_ITER : ws->budget_left);
     /* the step from z_bar starts at 0 with the last QP's multipliers, shifted with the plan */
-    opts.warm_start = ws->qp_warm ? PG_QP_WARM_DUAL : PG_QP_COLD;
-    st = solve_stage_qp(ws, &opts, &q, &info);
+    st = core_qp(ws, warm, &q, &info);
+    if ((st == PG_QP_INFEASIBLE || (st == PG_QP_MAX_ITER && !residuals_met(&info))) && warm && !ws->elastic &&
+        budget_available(ws) > 0)
+        st = core_qp(ws, 0, &q, &info);
     t2 = pgrt_now();
-    /* a QP costs at least one unit, so that the budget bounds the QPs (their stage functions) too */
-    ws->budget_left -= info.iter > 0 ? info.iter : 1;
     ws->timing[1] += pgrt_seconds(t0, t1);
     ws->timing[3] += pgrt_seconds(t1, t2);
-    ws->timing[4] += (pg_real)info.iter;
     if (st != PG_QP_SOLVED && st != PG_QP_MAX_ITER) return qp_result(ws, -1, qp_status_detail(st));
     ws->qp_step = step_size(q);
     take_step(ws, q);
     if (!pgrt_all_finite(ws->z_bar, NW)) return qp_result(ws, -1, ${prefix}_DETAIL_NONFINITE_EVAL);
-    if (st == PG_QP_SOLVED) return 0;
     /* stopped by its bound: usable when the core's residuals and the plan's input bounds (12) are met */
-    for (k = 0; k < N; ++k) {
-        if (!(pgrt_bound_violation(ws->z_bar + k * STAGE, lbu, ubu, NU) <= PRIMAL_TOL))
-            return qp_result(ws, 2, ${prefix}_DETAIL_ITERATION_LIMIT);
+    if (st != PG_QP_SOLVED) {
+        for (k = 0; k < N; ++k) {
+            if (!(pgrt_bound_violation(ws->z_bar + k * STAGE, lbu, ubu, NU) <= PRIMAL_TOL))
+                return qp_result(ws, 2, ${prefix}_DETAIL_ITERATION_LIMIT);
+        }
+        if (!residuals_met(&info)) return qp_result(ws, 2, ${prefix}_DETAIL_ITERATION_LIMIT); /* not accurate enough */
     }
-    if (info.res_eq <= PRIMAL_TOL && info.res_ineq <= PRIMAL_TOL) return qp_result(ws, 1, ${prefix}_DETAIL_ITERATION_LIMIT);
-    return qp_result(ws, 2, ${prefix}_DETAIL_ITERATION_LIMIT); /* stopped by its bound, not accurate enough */
+    /* an elastic plan that needed its slacks violates the linearized rows by their sum */
+    if (ws->elastic && info.slack > PRIMAL_TOL) return qp_result(ws, 1, ${prefix}_DETAIL_SLACK_USED);
+    return st == PG_QP_SOLVED ? 0 : qp_result(ws, 1, ${prefix}_DETAIL_ITERATION_LIMIT);
 }
 
 /* Whether the plan in ws->z satisfies the terminal rows (8h) exactly. */
@@ -133,4 +167,13 @@ static void attempt_budget(${prefix}_workspace *ws, int iters, int retry) {
 static int attempt_budget_left(const ${prefix}_workspace *ws) {
     (void)ws;
     return 1;
+}
+
+static int elastic_mode(${prefix}_workspace *ws, int on) {
+    ws->elastic = on;
+    return 1;
+}
+
+static int budget_available(const ${prefix}_workspace *ws) {
+    return ws->budget_left - (ws->elastic ? 0 : ELASTIC_RESERVE(ws->budget));
 }

@@ -242,7 +242,7 @@ static int solve_stage_qp(${prefix}_workspace *ws, const pg_qp_opts *opts, pg_qp
     int k;
     info->status = PG_QP_BAD_INPUT;
     info->iter = 0;
-    info->res_stat = info->res_eq = info->res_ineq = info->res_comp = info->obj = 0.0;
+    info->res_stat = info->res_eq = info->res_ineq = info->res_comp = info->obj = info->slack = 0.0;
     if (!*q) *q = qp_block(ws);
     if (!*q) return PG_QP_BAD_INPUT;
     for (k = 0; k <= N; ++k) {
@@ -274,6 +274,9 @@ static int solve_stage_qp(${prefix}_workspace *ws, const pg_qp_opts *opts, pg_qp
 }
 
 /* The detail of a QP that was not solved or stopped by its bound (a ${prefix}_DETAIL_* code). */
+/* |g|_inf of the stage QPs' cost gradient over the decided variables (the cost's scale). */
+static pg_real gradient_max(const ${prefix}_workspace *ws) { return pgrt_max_abs(ws->g + NXS, (N + 1) * NZS - NU - NXS); }
+
 static int qp_status_detail(int st) {
     if (st == PG_QP_INFEASIBLE) return ${prefix}_DETAIL_INFEASIBLE;
     if (st == PG_QP_BAD_INPUT) return ${prefix}_DETAIL_NONFINITE_EVAL;
