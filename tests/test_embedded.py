@@ -115,6 +115,18 @@ def test_no_solve_exceeds_the_worst_case_bound(stage_runs, name):
     assert report.passed and all(s >= 0 for s in report.statuses)
 
 
+def test_elastic_steps_stay_within_the_worst_case_bound(tmp_path):
+    """From a state where no admissible input keeps the state bounds (12) at the next stage, the rti's
+    steps solve the elastic QP (status ITERATION_LIMIT, no fallback) on the M4 in float, every solve
+    within the header's bound and the budget."""
+    problem = spec.load("paper_input").replace(x0=np.array([9.5, 9.5]))   # x_1[0] >= 19 - 2.5 > 10
+    report = target_test.run(problem, "rti", "cortex-m4", "float", 8, options={"qp": "riccati"}, work_dir=tmp_path)
+    b = report.bound
+    assert 1 in report.statuses and all(s >= 0 for s in report.statuses), report.statuses
+    assert report.within_bound and max(report.instructions["startup"], report.instructions["max"]) <= b["instructions"]
+    assert all(0 < used <= b["budget"] for used in report.budget_used)
+
+
 def test_bound_follows_the_budget(stage_runs):
     """The stated bound is the budget's: a smaller budget, a proportionally smaller bound."""
     full, small = stage_runs["rti"].bound, stage_runs["rti_budget"].bound
