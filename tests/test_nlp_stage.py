@@ -210,3 +210,33 @@ def test_no_fallback_where_ipopt_solves(tmp_path_factory, name):
     assert rep.extra["fallback_where_reference_solved"] == 0, (rep.statuses, rep.extra["details"])
     assert "ITERATION_LIMIT" not in rep.extra["details"], (rep.statuses, rep.extra["details"])
     assert rep.passed, rep.extra["criteria"]
+
+
+@pytest.mark.parametrize("name", ["paper_input", "paper_state", "family_6"])
+def test_the_convergence_measures_at_exit(tmp_path_factory, name):
+    """P_info's convergence measures at the returned plan, over IPOPT's closed loop replayed: on every
+    converged step (status OK) the l1 violation of (8) is within the stated primal tolerance
+    (stage_sqp.TOLERANCES) and not below the largest violation of the plan's own rollout on (8)
+    computed independently (candidates.Judge, CasADi's OCP) less the rollout's difference; the KKT
+    residual is reported (finite, non-negative); after a fallback neither is."""
+    from pacgen import design
+    from pacgen.analysis import candidates
+    from pacgen.backends.structured import stage_sqp
+    from pacgen.ocp import OCP
+
+    p = problem_of(name)
+    c = runtime.load_controller(build(tmp_path_factory, name).directory)
+    judge = candidates.Judge(OCP(p, design.terminal(p)))
+    primal = stage_sqp.TOLERANCES["double"]["primal"]
+    for _, ref in validate.reference_runs(p, 10, 1):
+        c.reset()
+        for k in range(ref.u.shape[0]):
+            r = c.solve(ref.x[k], ref.mu[k], ref.Sigma[k])
+            if r.status < 0:
+                assert np.isnan(r.kkt_residual) and np.isnan(r.violation)
+                continue
+            assert np.isfinite(r.kkt_residual) and r.kkt_residual >= 0 and np.isfinite(r.violation), r
+            if r.status == st.OK:
+                assert r.violation <= primal, (k, r.violation)
+                ev = judge.evaluate(r.plan_u, validate.step_params(judge, ref, k, c), resolve=False)
+                assert ev.violation <= r.violation + 1e-6, (k, ev.violation, r.violation)

@@ -134,6 +134,7 @@ def test_an_infeasible_linearization_is_solved_elastic(tmp_path_factory, paper_i
             assert r.status == st.ITERATION_LIMIT and r.detail == st.DETAIL_SLACK_USED, (x, r)
             assert np.all(r.u >= p.u_min - 1e-6) and np.all(r.u <= p.u_max + 1e-6), (x, r.u)
             assert 0 < r.budget_used <= meta["rti"]["budget"] and r.iterations <= meta["solve_bound"]["qps"]
+            assert np.isnan(r.kkt_residual) and np.isnan(r.violation)   # the rti does not measure them
 
 
 def test_two_workspaces_interleaved(tmp_path_factory, paper_kalman):

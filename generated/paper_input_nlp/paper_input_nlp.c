@@ -87,6 +87,7 @@ API int paper_input_nlp_init(paper_input_nlp_workspace *ws) {
     ws->info.cost = NAN;
     ws->info.solve_time_s = 0;
     ws->info.budget_used = 0;
+    ws->info.kkt_residual = ws->info.violation = NAN;
     ws->budget = paper_input_nlp_BUDGET;
     backend_init(ws);
     pgrt_copy(r_x_default, ws->r_x, NX);
@@ -216,6 +217,7 @@ static int solve_begin(paper_input_nlp_workspace *ws, pgrt_ticks t0, const pg_re
     *status = paper_input_nlp_NULL_POINTER;
     if (!ws || !u) return 0;
     ws->info.iterations = 0;
+    ws->info.kkt_residual = ws->info.violation = NAN;
     backend_solve_begin(ws);
     if (!x || !mu_e || !Sigma_e) {
         reason = fallback(ws, x, paper_input_nlp_NULL_POINTER, u);
@@ -974,6 +976,9 @@ API int paper_input_nlp_solve(paper_input_nlp_workspace *ws, const pg_real x[pap
     pgrt_copy(ws->nu, ws->nu_plan, NROWS);
     pgrt_copy(stage_s(ws, ws->z, N), ws->x_end, NX);
     ws->info.cost = plan_cost(ws);
+    /* the convergence measures at the returned point (the stage QPs' data and multipliers are at z_bar) */
+    ws->info.kkt_residual = kkt_residual(ws);
+    ws->info.violation = violation(ws, ws->z_bar);
     keep_plan(ws, ws->z, u);
     if (ws->relax) return finish(ws, t0, paper_input_nlp_TERMINAL_RELAXED, paper_input_nlp_DETAIL_TERMINAL_RELAXED);
     return finish(ws, t0, detail == paper_input_nlp_DETAIL_NONE ? paper_input_nlp_OK : paper_input_nlp_ITERATION_LIMIT, detail);

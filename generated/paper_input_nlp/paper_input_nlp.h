@@ -97,6 +97,11 @@ typedef struct {
     paper_input_nlp_real cost;          /* optimal cost V_N (7) of the last plan; NaN after a fallback */
     paper_input_nlp_real solve_time_s;  /* wall time of the last paper_input_nlp_solve, measured inside C */
     int budget_used;      /* of the solve budget (paper_input_nlp_BUDGET's unit), used by the last paper_input_nlp_solve */
+    paper_input_nlp_real kkt_residual;  /* the KKT residual of (8) at the returned plan with its multipliers, as the
+                                   * SQP's termination test measures it (scaled stationarity and
+                                   * complementarity, docs/backends.md); NaN where the solver does not compute it */
+    paper_input_nlp_real violation;     /* the l1 violation of (8) at the returned plan ((8h) unless relaxed); NaN where
+                                   * the solver does not compute it */
 } paper_input_nlp_info;
 
 /* The caller-owned workspace. Its members are private: use the functions below. */

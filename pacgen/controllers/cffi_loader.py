@@ -25,7 +25,8 @@ from pacgen.problem import identity
 
 CDEF = """
 typedef {R} {P}_real;
-typedef struct {{ int status; int detail; int iterations; {P}_real cost; {P}_real solve_time_s; int budget_used; }}
+typedef struct {{ int status; int detail; int iterations; {P}_real cost; {P}_real solve_time_s; int budget_used;
+                 {P}_real kkt_residual; {P}_real violation; }}
     {P}_info;
 typedef struct {P}_workspace {P}_workspace;
 unsigned long {P}_workspace_size(void);
@@ -259,7 +260,8 @@ class CController:
         result = SolveResult(u=np.frombuffer(self.ffi.buffer(self._u), dtype=self.dtype).astype(float),
                              status=int(code), iterations=int(info.iterations), cost=float(info.cost),
                              solve_time_s=float(info.solve_time_s), detail=int(info.detail),
-                             budget_used=int(info.budget_used), plan_u=self.plan())
+                             budget_used=int(info.budget_used), kkt_residual=float(info.kkt_residual),
+                             violation=float(info.violation), plan_u=self.plan())
         return result.check() if self.raise_on_status else result
 
     def plan(self) -> np.ndarray | None:

@@ -27,6 +27,8 @@ class SolveResult:
     solver_status: str = ""         # the solver's own status text (reference: IPOPT's return_status)
     detail: int = st.DETAIL_NONE    # why the solver stopped (pacgen.controllers.status.DETAILS), as P_info.detail
     budget_used: int = 0            # of the solve budget (C: P_BUDGET's unit; reference: IPOPT iterations)
+    kkt_residual: float = float("nan")  # the KKT residual of (8) at exit as the C SQP measures it (P_info); nan: not computed
+    violation: float = float("nan")     # the l1 violation of (8) at exit (P_info); nan: not computed
 
     def __repr__(self) -> str:
         u = np.array2string(np.asarray(self.u), precision=6, separator=", ")

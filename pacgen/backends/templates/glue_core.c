@@ -87,6 +87,7 @@ API int ${prefix}_init(${prefix}_workspace *ws) {
     ws->info.cost = NAN;
     ws->info.solve_time_s = 0;
     ws->info.budget_used = 0;
+    ws->info.kkt_residual = ws->info.violation = NAN;
     ws->budget = ${prefix}_BUDGET;
     backend_init(ws);
     pgrt_copy(r_x_default, ws->r_x, NX);
@@ -158,6 +159,7 @@ static int solve_begin(${prefix}_workspace *ws, pgrt_ticks t0, const pg_real *x,
     *status = ${prefix}_NULL_POINTER;
     if (!ws || !u) return 0;
     ws->info.iterations = 0;
+    ws->info.kkt_residual = ws->info.violation = NAN;
     backend_solve_begin(ws);
     if (!x || !mu_e || !Sigma_e) {
         reason = fallback(ws, x, ${prefix}_NULL_POINTER, u);

@@ -63,6 +63,11 @@ typedef struct {
     ${prefix}_real cost;          /* optimal cost V_N (7) of the last plan; NaN after a fallback */
     ${prefix}_real solve_time_s;  /* wall time of the last ${prefix}_solve, measured inside C */
     int budget_used;      /* of the solve budget (${prefix}_BUDGET's unit), used by the last ${prefix}_solve */
+    ${prefix}_real kkt_residual;  /* the KKT residual of (8) at the returned plan with its multipliers, as the
+                                   * SQP's termination test measures it (scaled stationarity and
+                                   * complementarity, docs/backends.md); NaN where the solver does not compute it */
+    ${prefix}_real violation;     /* the l1 violation of (8) at the returned plan ((8h) unless relaxed); NaN where
+                                   * the solver does not compute it */
 } ${prefix}_info;
 
 /* The caller-owned workspace. Its members are private: use the functions below. */

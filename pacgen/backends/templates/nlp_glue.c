@@ -137,6 +137,7 @@ API int ${prefix}_solve(${prefix}_workspace *ws, const pg_real x[${prefix}_NX], 
     }
     if (relaxed < 0) return finish(ws, t0, fallback(ws, x, ${prefix}_SOLVER_FAILED, u), first_detail);
     kkt = kkt_residual(ws);
+    ws->info.kkt_residual = kkt;
     status = relaxed ? ${prefix}_TERMINAL_RELAXED : (kkt <= KKT_TOL) ? ${prefix}_OK : ${prefix}_ITERATION_LIMIT;
     detail = relaxed ? ${prefix}_DETAIL_TERMINAL_RELAXED : (kkt <= KKT_TOL) ? ${prefix}_DETAIL_NONE : sqp_detail(ws, ws->sqp_ret);
     pgrt_copy(ws->z + (N - 1) * STAGE + NU, ws->x_end, NX);

@@ -391,6 +391,9 @@ API int ${prefix}_solve(${prefix}_workspace *ws, const pg_real x[${prefix}_NX], 
     pgrt_copy(ws->nu, ws->nu_plan, NROWS);
     pgrt_copy(stage_s(ws, ws->z, N), ws->x_end, NX);
     ws->info.cost = plan_cost(ws);
+    /* the convergence measures at the returned point (the stage QPs' data and multipliers are at z_bar) */
+    ws->info.kkt_residual = kkt_residual(ws);
+    ws->info.violation = violation(ws, ws->z_bar);
     keep_plan(ws, ws->z, u);
     if (ws->relax) return finish(ws, t0, ${prefix}_TERMINAL_RELAXED, ${prefix}_DETAIL_TERMINAL_RELAXED);
     return finish(ws, t0, detail == ${prefix}_DETAIL_NONE ? ${prefix}_OK : ${prefix}_ITERATION_LIMIT, detail);
