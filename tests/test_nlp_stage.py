@@ -240,3 +240,17 @@ def test_the_convergence_measures_at_exit(tmp_path_factory, name):
                 assert r.violation <= primal, (k, r.violation)
                 ev = judge.evaluate(r.plan_u, validate.step_params(judge, ref, k, c), resolve=False)
                 assert ev.violation <= r.violation + 1e-6, (k, ev.violation, r.violation)
+
+
+def test_validate_json_reports_the_measures_per_step(tmp_path_factory, paper_input):
+    """validate's JSON lists the convergence measures of every replayed step that reports them (every
+    usable stage-SQP step), as strict JSON, the violation within the primal tolerance at OK steps."""
+    from pacgen.backends.structured import stage_sqp
+
+    c = runtime.load_controller(build(tmp_path_factory, "paper_input").directory)
+    rep = validate.validate_backend(paper_input, c, validate.reference_runs(paper_input, 10, 1))
+    d = json.loads(json.dumps(rep.to_dict(), allow_nan=False))
+    usable = [r for r in rep.replay if r.status >= 0]
+    assert len(d["exit_measures"]) == len(usable) > 0
+    primal = stage_sqp.TOLERANCES["double"]["primal"]
+    assert all(m["violation"] <= primal for m, r in zip(d["exit_measures"], usable) if r.status == st.OK)

@@ -58,6 +58,8 @@ class BackendReport:
                                            "statuses", "passed")}
         d.update(self.extra)
         d["judged_steps"] = [{"step": r.step, "abs_du": r.abs_du, **r.comparison} for r in self.replay if r.comparison]
+        d["exit_measures"] = [{"step": r.step, "kkt_residual": r.kkt_residual, "violation": r.violation}
+                              for r in self.replay if np.isfinite(r.kkt_residual) and np.isfinite(r.violation)]
         return d
 
     @property
@@ -166,7 +168,7 @@ def validate_backend(problem: Problem, controller, runs, tolerance: float | None
                               "reason": f"both fell back, each to its own plan: they differ since step "
                                         f"{apart.step} ({apart.judgement})"}
             step = ReplayStep(k, int(ref.status[k]), int(res.status), step_du, failure_reason(res),
-                              st.detail_name(int(res.detail)), comparison)
+                              st.detail_name(int(res.detail)), comparison, res.kkt_residual, res.violation)
             if step.judgement in (candidates.REFERENCE_WORSE, candidates.EQUIVALENT) and step.comparison.get("c"):
                 apart = step
             elif res.status >= 0 and ref.status[k] >= 0 and step_du <= tol:
@@ -283,6 +285,8 @@ class ReplayStep:
     reason: str
     detail: str = "NONE"    # the solver's reason (pacgen.controllers.status detail name)
     comparison: dict = dataclasses.field(default_factory=dict)   # candidates.Comparison.to_dict of a differing step
+    kkt_residual: float = float("nan")   # the solver's convergence measures at exit (SolveResult; nan: not reported)
+    violation: float = float("nan")
 
     @property
     def judgement(self) -> str:
