@@ -154,8 +154,10 @@ def test_rti_details(rti, problem):
     assert ok.status == st.OK and ok.detail == st.DETAIL_NONE
     bad = solve(rti, p.x0, p, Sigma=np.array([[4.0, 1.0], [0.0, 4.0]]))
     assert bad.status == st.SIGMA_NOT_SYMMETRIC + st.TERMINAL_OFFSET and bad.detail == st.DETAIL_INVALID_INPUT
-    res = solve(rti, FAR, p)    # OSQP: primal infeasible
-    assert res.status == st.SOLVER_FAILED + st.TERMINAL_OFFSET and res.detail == st.DETAIL_INFEASIBLE
+    # (12) cannot hold: every strict QP is infeasible, the elastic QP's plan is applied (no fallback)
+    res = solve(rti, FAR, p)
+    assert res.status == st.ITERATION_LIMIT and res.detail == st.DETAIL_SLACK_USED, res
+    assert np.all(res.u >= p.u_min) and np.all(res.u <= p.u_max)
     res = solve(rti, HUGE, p)
     assert res.status == st.SOLVER_FAILED + st.TERMINAL_OFFSET and res.detail == st.DETAIL_NONFINITE_EVAL
     rti.reset()
