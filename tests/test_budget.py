@@ -52,8 +52,9 @@ def assert_safe(p, r):
 
 # why a solve that does not converge stopped: on the budget, or (nlp) on a QP its solver proves
 # infeasible before spending it; which of them a hard state meets depends on the active-set path,
-# which differs between CPUs
-STOP_REASONS = (st.DETAIL_NONE, st.DETAIL_ITERATION_LIMIT, st.DETAIL_INFEASIBLE, st.DETAIL_TERMINAL_RELAXED)
+# which differs between CPUs; (rti) the elastic QP's plan where every strict QP failed
+STOP_REASONS = (st.DETAIL_NONE, st.DETAIL_ITERATION_LIMIT, st.DETAIL_INFEASIBLE, st.DETAIL_TERMINAL_RELAXED,
+                st.DETAIL_SLACK_USED)
 
 
 @pytest.mark.parametrize("backend", ["nlp", "rti"])
