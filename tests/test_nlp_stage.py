@@ -196,3 +196,61 @@ def test_the_solver_option_is_checked(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "--solver" in err and "ipopt" in err
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+@pytest.mark.parametrize("name", ["family_115", "family_119", "family_220"])
+def test_no_fallback_where_ipopt_solves(tmp_path_factory, name):
+    """Small draws on which the stage SQP fell back where IPOPT solved (115, 119: the QP of an
+    iteration infeasible, its linearization without a point; 220: a QP at its iteration bound):
+    over IPOPT's closed loop of 40 steps, replayed, no fallback where IPOPT solved, no step that
+    stops at an iteration limit (the SQP converges), and validate passes."""
+    p = problem_of(name)
+    c = runtime.load_controller(build(tmp_path_factory, name).directory)
+    rep = validate.validate_backend(p, c, validate.reference_runs(p, 40, 1))
+    assert rep.extra["fallback_where_reference_solved"] == 0, (rep.statuses, rep.extra["details"])
+    assert "ITERATION_LIMIT" not in rep.extra["details"], (rep.statuses, rep.extra["details"])
+    assert rep.passed, rep.extra["criteria"]
+
+
+@pytest.mark.parametrize("name", ["paper_input", "paper_state", "family_6"])
+def test_the_convergence_measures_at_exit(tmp_path_factory, name):
+    """P_info's convergence measures at the returned plan, over IPOPT's closed loop replayed: on every
+    converged step (status OK) the l1 violation of (8) is within the stated primal tolerance
+    (stage_sqp.TOLERANCES) and not below the largest violation of the plan's own rollout on (8)
+    computed independently (candidates.Judge, CasADi's OCP) less the rollout's difference; the KKT
+    residual is reported (finite, non-negative); after a fallback neither is."""
+    from pacgen import design
+    from pacgen.analysis import candidates
+    from pacgen.backends.structured import stage_sqp
+    from pacgen.ocp import OCP
+
+    p = problem_of(name)
+    c = runtime.load_controller(build(tmp_path_factory, name).directory)
+    judge = candidates.Judge(OCP(p, design.terminal(p)))
+    primal = stage_sqp.TOLERANCES["double"]["primal"]
+    for _, ref in validate.reference_runs(p, 10, 1):
+        c.reset()
+        for k in range(ref.u.shape[0]):
+            r = c.solve(ref.x[k], ref.mu[k], ref.Sigma[k])
+            if r.status < 0:
+                assert np.isnan(r.kkt_residual) and np.isnan(r.violation)
+                continue
+            assert np.isfinite(r.kkt_residual) and r.kkt_residual >= 0 and np.isfinite(r.violation), r
+            if r.status == st.OK:
+                assert r.violation <= primal, (k, r.violation)
+                ev = judge.evaluate(r.plan_u, validate.step_params(judge, ref, k, c), resolve=False)
+                assert ev.violation <= r.violation + 1e-6, (k, ev.violation, r.violation)
+
+
+def test_validate_json_reports_the_measures_per_step(tmp_path_factory, paper_input):
+    """validate's JSON lists the convergence measures of every replayed step that reports them (every
+    usable stage-SQP step), as strict JSON, the violation within the primal tolerance at OK steps."""
+    from pacgen.backends.structured import stage_sqp
+
+    c = runtime.load_controller(build(tmp_path_factory, "paper_input").directory)
+    rep = validate.validate_backend(paper_input, c, validate.reference_runs(paper_input, 10, 1))
+    d = json.loads(json.dumps(rep.to_dict(), allow_nan=False))
+    usable = [r for r in rep.replay if r.status >= 0]
+    assert len(d["exit_measures"]) == len(usable) > 0
+    primal = stage_sqp.TOLERANCES["double"]["primal"]
+    assert all(m["violation"] <= primal for m, r in zip(d["exit_measures"], usable) if r.status == st.OK)
