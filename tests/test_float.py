@@ -49,8 +49,6 @@ def test_float_controller_agrees_with_ipopt(float_report):
     assert report.max_abs_dx_closed_loop < 1e-4
 
 
-@pytest.mark.xfail(strict=True, reason="the float stage SQP stops at its iteration limit on some steps of "
-                   "paper_input where IPOPT converges (its termination is not reachable in single precision)")
 def test_float_controller_converges_where_ipopt_does(float_report):
     assert float_report.extra["iteration_limit_where_reference_converged"] == 0
     assert float_report.passed

@@ -299,9 +299,11 @@ def test_design_warns_when_the_reference_violates_more_than_eps(capsys, monkeypa
 def test_the_reported_case_is_violated_where_holm_saw_nothing():
     """tests/specs/cart3.toml with the rti controller, 300 runs (the reported campaign: 45/300 =
     0.15 at the late steps, where the report said PASSED). The max-T test rejects the block of
-    late steps; Holm on the same data does not, and then warns with the runs it would need."""
+    late steps; Holm on the same data does not, and then warns with the runs it would need. The
+    campaign's controller was the OSQP rti, kept as ``--qp osqp`` (the riccati rti's elastic QP no
+    longer falls back at those steps, so its campaign is not the reported case)."""
     p = spec.load(f"{SPECS}/cart3.toml")
-    s = mc.run(p, "rti", runs=300, jobs=2)
+    s = mc.run(p, "rti", runs=300, jobs=2, options={"qp": "osqp"})
     assert s.outcome == "violated" and max(k for _, k, *_ in s.exceeding) == 30
     assert s.rate[1:, 0].max() > 0.13 and s.fallback_runs > 60
     text = "\n".join(mc_report.verdict_lines(s))
