@@ -25,6 +25,8 @@ from pacgen.errors import PacgenError
 from pacgen.family.draw import load
 from pacgen.model import Model
 
+pytestmark = pytest.mark.slow
+
 SEEDS = range(0, 30)       # family draws ("full"); the Luenberger ones that certify are checked
 POINTS = 400               # sampled (x, r, mu) per draw
 SCALES = (0.0, 0.01, 0.3, 1.0, 10.0, 100.0)   # size of Sigma^e - Sigma^r against ||Sigma^r||
