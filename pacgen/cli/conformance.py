@@ -4,36 +4,22 @@ from __future__ import annotations
 
 import json
 
-from pacgen import backends
+from pacgen import api, backends
+from pacgen.cli import common
 from pacgen.cli.commands import help_of
-from pacgen.cli.common import (
-    add_backend,
-    add_backend_options,
-    add_cache,
-    add_output,
-    add_scale,
-    cache_dir,
-    selected_options,
-)
+from pacgen.cli.common import add_backend, add_backend_options, add_cache, add_output, add_scale
 
 
 def cmd_conformance(args) -> int:
-    from pacgen import api
-    from pacgen.analysis import conformance
-
+    """Runs ``pacgen.conformance`` and prints its text report or JSON; exit 1 when a backend failed."""
     names = backends.select(args.backend)
     result = api.conformance(args.problems, seed=args.seed, steps=args.steps, backends=args.backend,
                              jobs=args.jobs, progress=not args.quiet, build_timeout=args.build_timeout,
-                             scale=args.scale, log=args.log, cache=cache_dir(args),
+                             scale=args.scale, log=args.log, cache=common.cache_dir(args),
                              scheduler=args.scheduler, resume=args.resume,
-                             options=selected_options(names, args)).to_dict()
-    if args.json:
-        print(json.dumps(result))
-    else:
-        print(conformance.text_report(result))
-    failed = any(b["fallback_where_reference_solved"] or b["problems_passed"] < result["problems"]
-                 for b in result["backends"])
-    return 1 if failed else 0
+                             options=common.selected_options(names, args))
+    print(json.dumps(result.to_dict()) if args.json else result.text())
+    return 0 if result.passed else 1
 
 
 def register(sub) -> None:
