@@ -6,7 +6,8 @@ For each seed: the draw (``family.load``); with ``--select state`` (default) onl
 Luenberger gain, ``cost.W = "auto"`` and a state-dependent D^e; ``design.certificate`` (the
 synthesis included) with its CPU time (``time.process_time``); the draw counts if ``family.keep``
 keeps it (IPOPT solves step 0); then whether it passes, its failing conditions with their
-remedies, the (23a) relative margin and the fit / adversarial search rounds.
+remedies, the (23a) relative margin, which kind of check (23a) has (``bound``: the interval bound
+over all of Z_f; ``sampled``) and the fit / adversarial search rounds.
 """
 
 from __future__ import annotations
@@ -61,10 +62,13 @@ def main(argv=None) -> int:
         a = next(c for c in conds if c.name.startswith("(23a)"))
         rows.append({"seed": seed, "passed": not failing, "failing": [c.name for c in failing],
                      "remedies": [c.remedy for c in failing], "margin_23a": a.margin, "detail_23a": a.detail,
+                     "check_23a": a.check,
                      "fit_rounds": d.fit_rounds, "cpu_s": cpu})
-        print(seed, "PASS" if not failing else "FAIL", f"{a.margin:+.3e}", a.detail, f"{cpu:.2f} s", flush=True)
+        print(seed, "PASS" if not failing else "FAIL", f"{a.margin:+.3e}", a.check, a.detail, f"{cpu:.2f} s",
+              flush=True)
     ok = sum(1 for r in rows if r.get("passed"))
-    print(f"passed {ok} of {len(rows)}", flush=True)
+    bound = sum(1 for r in rows if r.get("passed") and r.get("check_23a") == "bound")
+    print(f"passed {ok} of {len(rows)}; (23a) proven by the interval bound on {bound}", flush=True)
     if args.out:
         Path(args.out).write_text(json.dumps(rows, indent=1) + "\n")
     return 0

@@ -183,8 +183,8 @@ def test_json_output(capsys):
         assert key in out
     assert all(set(c) >= {"name", "margin", "passed"} and c["passed"] for c in out["conditions"])
     kinds = {c["name"].split(" ")[0]: c["check"] for c in out["conditions"]}
-    assert set(kinds.values()) == {"exact", "sampled"}
-    assert kinds["(23a)"] == "sampled" and kinds["(23c)"] == "exact" and kinds["Assumption"] == "sampled"
+    assert set(kinds.values()) <= {"exact", "bound", "sampled"}
+    assert kinds["(23a)"] == "bound" and kinds["(23c)"] == "exact" and kinds["Assumption"] == "exact"
     assert out["o_inf_rows"] > 0 and out["o_inf_index"] >= 1
 
 

@@ -7,7 +7,7 @@ import dataclasses
 
 import numpy as np
 
-from pacgen.design import sets
+from pacgen.design import sets, sound
 from pacgen.design.synthesis import (
     CHECK_TOL,
     FRESH_SEED,
@@ -139,7 +139,8 @@ def _predictor_steady_state(p: Problem, m: Model):
     return S
 
 
-EXACT = "exact"      # an LP or eigenvalue computation over the whole set
+EXACT = "exact"      # an LP or eigenvalue computation over the whole set, or the structure of (20b)/(6b)
+BOUND = "bound"      # an interval-arithmetic bound over the whole set (pacgen.design.sound)
 SAMPLED = "sampled"  # points of the set (and local maximizations): evidence, not a proof
 NOT_APPLICABLE = "n/a"  # the condition does not apply to the spec (no check)
 
@@ -151,7 +152,7 @@ class Condition:
     passed: bool
     detail: str = ""
     remedy: str = ""    # for a failing condition: the change to the spec that makes it hold
-    check: str = EXACT  # EXACT (LPs, eigenvalues: on the whole set), SAMPLED (evidence) or NOT_APPLICABLE
+    check: str = EXACT  # EXACT (LPs, eigenvalues, structure) or BOUND (whole set), SAMPLED (evidence), NOT_APPLICABLE
 
     def to_dict(self):
         return {"name": self.name, "margin": self.margin, "passed": self.passed, "remedy": self.remedy,
@@ -194,17 +195,30 @@ def certificate(problem: Problem) -> tuple[Design, list[Condition], list[str]]:
         worst2 = verify_23a(p, sym, dom, d.m_unit, fresh)
         w = np.linalg.eigvalsh(d.M_c)
         psd = w[0] >= -1e-12 * max(abs(w[-1]), 1e-300)
-        ratio = max(worst, worst2)
+        bound_a = d.bound_23a
+        worst3 = 0.0
+        if bound_a is not None and bound_a.counterexamples is not None:   # points the interval search found
+            worst3 = verify_23a(p, sym, dom, d.m_unit, bound_a.counterexamples)
+        ratio = max(worst, worst2, worst3)
         add(f"(23a) x~' M_c x~ >= W_c (1 + rho) ||R-bar||_F^2 on Z_f, M_c >= 0 (relative margin "
-            f"1 / max ratio - 1 on the {len(V)} fit points and {len(fresh)} fresh samples)",
+            f"1 / max ratio - 1 on the {len(V)} fit points, {len(fresh)} fresh samples and the interval "
+            "bound's search)",
             _rel(ratio) if psd else float(w[0]),
             f"largest ratio W_c (1 + rho) ||R-bar||^2 / x~' M_c x~ = {ratio:.4g} (fit points {worst:.4g}, "
             f"fresh samples {worst2:.4g}); {d.fit_rounds} fit / adversarial search rounds"
-            + ("" if d.fit_converged else " (the search still found points below the design margin)"),
-            check=SAMPLED)
+            + ("" if d.fit_converged else " (the search still found points below the design margin)")
+            + (f"; {bound_a.how}" if bound_a is not None else ""),
+            check=BOUND if bound_a is not None and bound_a.proven and psd else SAMPLED)
         t = d.theta_Lambda ** 2
-        add("(23b) S_c <= W_c [1 - (1 + 1/rho) theta_Lambda^2]", d.W_c * (1.0 - (1.0 + 1.0 / d.rho) * t) - d.S_c,
-            d.reason, check=EXACT if d.lambda_constant else SAMPLED)
+        margin_b = d.W_c * (1.0 - (1.0 + 1.0 / d.rho) * t) - d.S_c
+        kind_b, detail_b = EXACT if d.lambda_constant else SAMPLED, d.reason
+        if not d.lambda_constant and margin_b >= -CHECK_TOL:
+            # the largest theta_Lambda (23b) allows, proven an upper bound over all of Z_f
+            limit = float(np.sqrt(max(1.0 - d.S_c / d.W_c, 0.0) / (1.0 + 1.0 / d.rho)))
+            bound_b = sound.bound_theta_lambda(p, sym, dom, limit)
+            kind_b = BOUND if bound_b.proven else SAMPLED
+            detail_b = "; ".join(s for s in (d.reason, bound_b.how) if s)
+        add("(23b) S_c <= W_c [1 - (1 + 1/rho) theta_Lambda^2]", margin_b, detail_b, check=kind_b)
     else:
         add("(23a) quadratic bound of the perception-cost increase", float("nan"), d.reason, passed=False,
             check=NOT_APPLICABLE)
@@ -215,10 +229,12 @@ def certificate(problem: Problem) -> tuple[Design, list[Condition], list[str]]:
         float(np.min(np.linalg.eigvalsh(0.5 * ((d.P_c - Z) + (d.P_c - Z).T)))))
     add("(23c) P_c > 0 (min eigenvalue)", float(np.min(np.linalg.eigvalsh(d.P_c))) - 0.0,
         passed=bool(np.min(np.linalg.eigvalsh(d.P_c)) > 0))
-    add(f"Assumption 2 (sampled, {N_ASSUME}): gamma(g-hat) >= gamma(g), covariance part", assumption2_margin(p),
-        check=SAMPLED)
-    add(f"Assumption 3 (sampled, {N_ASSUME}): gamma(g-hat) monotone in Sigma (Loewner)", assumption3_margin(p),
-        check=SAMPLED)
+    for label, margin, proof in (("Assumption 2", assumption2_margin(p), sound.assumption2(p)),
+                                 ("Assumption 3", assumption3_margin(p), sound.assumption3(p))):
+        what = ("gamma(g-hat) >= gamma(g), covariance part" if label == "Assumption 2"
+                else "gamma(g-hat) monotone in Sigma (Loewner)")
+        add(f"{label} ({proof.how.split(':')[0] if proof.proven else 'sampled'}; sampled check on {N_ASSUME} "
+            f"points): {what}", margin, proof.how, check=EXACT if proof.proven else SAMPLED)
     for c in conds:
         if not c.passed:
             c.remedy = remedy(p, d, c)

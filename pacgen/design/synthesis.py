@@ -41,7 +41,7 @@ import numpy as np
 import scipy.linalg
 from scipy.optimize import linprog, minimize
 
-from pacgen.design import sets
+from pacgen.design import sets, sound
 from pacgen.design.ingredients import Terminal, canonical
 from pacgen.errors import DesignError
 from pacgen.model import Model
@@ -58,6 +58,8 @@ VERIFY_SEED = 2024   # their seed (design and certificate use the same points)
 N_FRESH = 10_000     # fresh samples of the certificate's second, independent sampled check of (23a)
 FRESH_SEED = 7919    # their seed
 N_ASSUME = 2_000     # sampled (x, u, M) for Assumptions 2-3
+SYNTHESIS_BOXES = 60_000  # boxes of the interval bound of (23a) per fit (pacgen.design.sound)
+SOUND_ROUNDS = 4     # refits on the points of Z_f where the interval bound found (23a) false
 MU_SIGMAS = 3.0      # design box of estimates: mu0 +- MU_SIGMAS sqrt(diag Sigma0)
 CHECK_TOL = 1e-9     # a margin >= -CHECK_TOL passes (LP / eigenvalue rounding)
 NOTE_PROBABILITY = ("Theorems 1-2 (and Corollaries 1-3): the probability of recursive feasibility at each "
@@ -209,6 +211,7 @@ class Design:
     fit_points: np.ndarray | None = None  # the points of Z_f (23a) was fitted and verified on
     fit_rounds: int = 0                   # fit / adversarial search rounds used
     fit_converged: bool = False           # the last round found no point below REL_MARGIN
+    bound_23a: "sound.SoundCheck | None" = None  # the interval bound of (23a) on all of Z_f
 
 
 _CACHE: "weakref.WeakKeyDictionary[Problem, Design]" = weakref.WeakKeyDictionary()
@@ -340,6 +343,7 @@ class Symbols:
         else:
             Rbar = Lam @ Sr @ Lam.T + Qe + R - Sr                 # exact one-step deviation (see module doc)
         self.rbar_sq = ca.Function("rbar_sq", [x, r, mu, Sr_v], [ca.sumsqr(Rbar)])
+        self.rbar_vec = ca.Function("rbar_vec", [x, r, mu, Sr_v], [ca.vec(Rbar)])
         self.lam_r_fro = ca.Function("lam_r", [r, mu], [ca.sumsqr(Lam_r)])
 
     def sigma_r(self, r, mu):
@@ -533,24 +537,14 @@ def _quadratic_bound(problem, sym: "Symbols", dom: "Domain", V_verify, seed=1):
     dirs = rng.standard_normal((8 * nx * nx, nx))
     rays = _ray_points(dom, V_verify, dirs / np.linalg.norm(dirs, axis=1, keepdims=True), nx, rng)
     V = np.vstack([V_verify, _near_reference(dom, V_verify, nx, rng), rays])
-    iu = np.triu_indices(nx)
-    Y = scipy.linalg.solve_discrete_lyapunov(dom.o.A_K, np.eye(nx))
-    cY = np.where(iu[0] == iu[1], Y[iu], 2.0 * Y[iu])
     cuts = []
     target = 1.0 / (1.0 + REL_MARGIN)
     M, converged, rounds = np.zeros((nx, nx)), False, 0
     x, r, mu = dom.split(V)
     F = sym.rbar(p, x, r, mu)
-    cut_rounds = 0
     while rounds < MAX_FIT_ROUNDS:
-        M = _fit_lp(x - r[:, :nx], F, cY, cuts, iu, 1.0 + 2.0 * REL_MARGIN)
-        w, Vec = np.linalg.eigh(M)
-        if w[0] < -1e-6 * max(1e-300, abs(w[-1])) and cut_rounds < MAX_FIT_ROUNDS:
-            cuts.extend(list(Vec[:, w < 0].T))
-            cut_rounds += 1
-            continue
+        M = _fit_psd(dom, x - r[:, :nx], F, cuts)
         rounds += 1
-        M = (Vec * np.clip(w, 0.0, None)) @ Vec.T            # clipping only enlarges M: the bound still holds
         batch = np.vstack([dom.sample(SEARCH_BATCH, seed=VERIFY_SEED + rounds), _eigen_probes(dom, M, V, nx, rng)])
         rb = _ratio(p, sym, dom, M, batch)
         rv = _ratio(p, sym, dom, M, V)
@@ -564,10 +558,57 @@ def _quadratic_bound(problem, sym: "Symbols", dom: "Domain", V_verify, seed=1):
         V, x, r, mu = np.vstack([V, new]), np.vstack([x, xn]), np.vstack([r, rn]), np.vstack([mu, mun])
         F = np.concatenate([F, sym.rbar(p, xn, rn, mun)])
     if not converged:                                       # the last round's points join the fit
-        M = _fit_lp(x - r[:, :nx], F, cY, cuts, iu, 1.0 + 2.0 * REL_MARGIN)
+        M = _fit_psd(dom, x - r[:, :nx], F, cuts)
+    return M, V, rounds, converged
+
+
+def _fit_psd(dom: "Domain", Xt, F, cuts):
+    """:func:`_fit_lp` with cutting planes d^T M d >= 0 along negative eigenvectors (added to
+    ``cuts``) until M >= 0 up to 1e-6 of its scale; what is left negative is clipped, which only
+    enlarges M, so the bound still holds at every point."""
+    nx = Xt.shape[1]
+    iu = np.triu_indices(nx)
+    Y = scipy.linalg.solve_discrete_lyapunov(dom.o.A_K, np.eye(nx))
+    cY = np.where(iu[0] == iu[1], Y[iu], 2.0 * Y[iu])
+    for _ in range(MAX_FIT_ROUNDS):
+        M = _fit_lp(Xt, F, cY, cuts, iu, 1.0 + 2.0 * REL_MARGIN)
         w, Vec = np.linalg.eigh(M)
-        M = (Vec * np.clip(w, 0.0, None)) @ Vec.T
-    return 0.5 * (M + M.T), V, rounds, converged
+        if w[0] >= -1e-6 * max(1e-300, abs(w[-1])):
+            break
+        cuts.extend(list(Vec[:, w < 0].T))
+    M = (Vec * np.clip(w, 0.0, None)) @ Vec.T
+    return 0.5 * (M + M.T)
+
+
+def _sound_refit(problem, sym: "Symbols", dom: "Domain", M, V, lambda_constant):
+    """The interval bound of (23a) (:func:`sound.bound_23a`) on the fitted M. Where it finds points
+    of Z_f at which the bound fails, the local maxima of the ratio ||R-bar||^2 / x~' M x~ from them
+    are found and M is enlarged to cover them all with the design margin, by the cheaper (in the
+    trace of the P_c it adds through (23c)) of a scaling k M (the LP's shape kept) and a ridge
+    M + delta I (for points along directions M hardly weighs, where ||R-bar|| is small but not
+    zero), at most SOUND_ROUNDS times. Returns (M, the fit points with those found, the last
+    bound's outcome)."""
+    p = problem
+    Y = scipy.linalg.solve_discrete_lyapunov(dom.o.A_K, np.eye(p.nx))
+    for _ in range(SOUND_ROUNDS):
+        check = sound.bound_23a(p, sym, dom, M, lambda_constant, SYNTHESIS_BOXES)
+        if check.counterexamples is None:
+            return M, V, check
+        new = check.counterexamples
+        found = _worst_points(p, sym, dom, M, new[:ADVERSARIAL_STARTS], 0.0)
+        new = np.vstack([new] + [np.asarray(v)[None] for v in found])
+        V = np.vstack([V, new])
+        x, r, mu = dom.split(new)
+        Xt = x - r[:, :p.nx]
+        need = (1.0 + 2.0 * REL_MARGIN) * sym.rbar(p, x, r, mu)
+        q = np.sum((Xt @ M) * Xt, axis=1)
+        scale = float(np.max(need / np.maximum(q, 1e-300)))
+        ridge = float(np.max((need - q) / np.maximum(np.sum(Xt ** 2, axis=1), 1e-300)))
+        if (scale - 1.0) * np.trace(Y @ M) <= ridge * np.trace(Y):
+            M = scale * M
+        else:
+            M = M + ridge * np.eye(p.nx)
+    return M, V, sound.bound_23a(p, sym, dom, M, lambda_constant, SYNTHESIS_BOXES)
 
 
 def verify_23a(problem, sym: "Symbols", dom: "Domain", m_unit, V) -> float:
@@ -666,7 +707,7 @@ def _synthesize(problem: Problem) -> Design:
             raise DesignError(f"cost.W = 'auto': {reason}; give cost.W or use a Luenberger gain")
         theta, rho, W, m_unit, applicable, lam_const = float("nan"), float("nan"), float(p.W), \
             np.zeros((p.nx, p.nx)), False, False
-        fit_points, fit_rounds, converged = None, 0, False
+        fit_points, fit_rounds, converged, bound = None, 0, False, None
         notes.append("P_c = 'auto' uses M_c = 0 (control part (18a) only): " + reason)
     else:
         applicable, lam_const = True, sym.lambda_constant
@@ -676,6 +717,10 @@ def _synthesize(problem: Problem) -> Design:
         if reason and isinstance(p.W, str):
             raise DesignError(f"no stabilizing design (Corollary 3): {reason}")
         m_unit, fit_points, fit_rounds, converged = _quadratic_bound(p, sym, dom, V_fit)
+        if np.any(m_unit):
+            m_unit, fit_points, bound = _sound_refit(p, sym, dom, m_unit, fit_points, lam_const)
+        else:
+            bound = sound.SoundCheck(True, "R-bar vanishes on Z_f")
     W = canonical(W)
     M_c = W * (1.0 + rho) * m_unit if np.isfinite(rho) else np.zeros((p.nx, p.nx))
     P_c = canonical(lyapunov_P(A_K, K, p.Q, p.R, M_c) if isinstance(p.P, str) else np.array(p.P, float))
@@ -686,7 +731,7 @@ def _synthesize(problem: Problem) -> Design:
                   S_c=float(p.S), M_c=M_c, P_c=P_c, mu_box=box, applicable=applicable,
                   reason=reason,
                   sources=sources, m_unit=m_unit, terminal=term, notes=tuple(notes),
-                  fit_points=fit_points, fit_rounds=fit_rounds, fit_converged=converged)
+                  fit_points=fit_points, fit_rounds=fit_rounds, fit_converged=converged, bound_23a=bound)
 
 
 # ----------------------------------------------------------------------------- Assumptions 2-3
