@@ -24,7 +24,7 @@ pytestmark = pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None or shu
                                 reason="the Cortex-M4 toolchain or QEMU is not installed (.ci/run installs them)")
 STEPS = 6
 JSON_KEYS = {"target", "backend", "variant", "label", "real", "steps", "max_abs_du_vs_host_double", "statuses", "instructions",
-             "flash_bytes", "ram_bytes", "budget_used", "bound"}
+             "flash_bytes", "ram_bytes", "budget_used", "bound", "unconverged_steps", "passed"}
 # The controllers on the stage QP core, which state a worst-case bound (pacgen.backends.structured.solve_bound).
 STAGE_BUILDS = {"rti": {"qp": "riccati"}, "nlp": {"solver": "stage"}}
 
@@ -144,6 +144,24 @@ def test_target_test_fails_a_solve_over_its_bound(monkeypatch, capsys):
     code = cli.main(["target-test", "paper_input", "--backend", "rti", "--qp", "riccati", "--float", "--steps", "2"])
     err = capsys.readouterr().err
     assert code == 1 and re.search(r"a solve took [\d,]+ instructions > the build's worst-case bound [\d,]+", err), err
+
+
+def _report(backend, statuses, host, du=1e-5):
+    return target_test.TargetReport("cortex-m4", backend, "float", len(statuses), du, statuses, host,
+                                    {"startup": 1, "median": 1, "max": 1}, 0, 0, 0, 0, 1e-3)
+
+
+def test_a_target_step_that_did_not_solve_where_the_host_did_fails():
+    """Agreement in u is not enough: the exact controller at its iteration limit (status 1) where
+    the host double build converged, or any fallback where the host solved, fails target-test."""
+    assert _report("nlp", [0, 2, 0], [0, 2, 0]).passed
+    limit = _report("nlp", [0, 1, 0, 1], [0, 0, 0, 1])
+    assert not limit.passed and limit.agrees and limit.unconverged_steps == [1]
+    assert _report("rti", [0, 1, 0], [0, 0, 0]).passed          # the rule for iteration limits is the exact controller's
+    fallback = _report("rti", [0, -15, 0], [0, 0, 0])
+    assert not fallback.passed and fallback.unconverged_steps == [1]
+    assert _report("rti", [0, -15], [0, -15]).passed            # both fell back: the build agrees
+    assert not _report("nlp", [0, 0], [0, 0], du=2e-3).passed
 
 
 def test_instruction_counts_use_the_calibration():

@@ -12,6 +12,10 @@ instruction follow from a calibration loop of known length in the same run, so t
 not depend on the board clock QEMU models. Step 0 is the start-up (the first solve after init);
 ``median`` and ``max`` are over the steady steps 1..K-1.
 
+Convergence: the target build passes only where it agrees with the host double build (max |du|
+within the tolerance) and solved wherever the host did (``unconverged_steps``: a fallback against a
+solved host step, or the exact controller at its iteration limit where the host converged).
+
 Worst-case bound: a build that states one (problem.json's ``solve_bound``, pacgen.backends.structured.solve_bound;
 the controllers on the stage QP core) is checked against it: no solve, the start-up included, may
 take more instructions (``within_bound``; ``pacgen target-test`` exits 1 otherwise). Builds without
@@ -32,6 +36,7 @@ import numpy as np
 
 from pacgen import backends
 from pacgen.backends import common, targets
+from pacgen.controllers import status as st
 from pacgen.errors import SolverError
 from pacgen.problem.scenario import Noise
 
@@ -62,8 +67,25 @@ class TargetReport:
     budget_used: list = dataclasses.field(default_factory=list)   # of the solve budget, per step
 
     @property
-    def passed(self) -> bool:
+    def agrees(self) -> bool:
+        """max |du| vs the host double build within the tolerance."""
         return bool(self.max_abs_du_vs_host_double <= self.tolerance)
+
+    @property
+    def unconverged_steps(self) -> list:
+        """Steps where the target build did not solve where the host double build did: a fallback
+        (negative status) against a non-negative host status, and for the exact controller (nlp)
+        also its iteration limit against a host step that converged."""
+        out = []
+        for k, (t, h) in enumerate(zip(self.statuses, self.host_statuses)):
+            if t < 0 <= h or (self.backend == "nlp" and t == st.ITERATION_LIMIT and h >= 0 and h != st.ITERATION_LIMIT):
+                out.append(k)
+        return out
+
+    @property
+    def passed(self) -> bool:
+        """Agrees with the host double build and converged wherever it did."""
+        return self.agrees and not self.unconverged_steps
 
     @property
     def within_bound(self) -> bool:
@@ -75,7 +97,7 @@ class TargetReport:
     def as_json(self) -> dict:
         """The fields of ``pacgen target-test --json``."""
         keys = ("target", "backend", "variant", "label", "real", "steps", "max_abs_du_vs_host_double", "statuses", "instructions",
-                "flash_bytes", "ram_bytes", "budget_used")
+                "flash_bytes", "ram_bytes", "budget_used", "unconverged_steps", "passed")
         out = {k: getattr(self, k) for k in keys}
         out["bound"] = None if self.bound is None else {
             "instructions": self.bound["instructions"], "within": self.within_bound,

@@ -27,7 +27,9 @@ def _summary(r, prefix: str) -> str:
     return "\n".join([
         f"{prefix} on {r.target} ({r.real}, {r.steps} steps): max |du| vs host double = "
         f"{r.max_abs_du_vs_host_double:.3e} (tolerance {r.tolerance:g}): {'PASS' if r.passed else 'FAIL'}",
-        f"  statuses: {st.counts_text(r.statuses)} (host double: {st.counts_text(r.host_statuses)})",
+        f"  statuses: {st.counts_text(r.statuses)} (host double: {st.counts_text(r.host_statuses)})"
+        + (f"; not solved where the host double build solved at steps {r.unconverged_steps}"
+           if r.unconverged_steps else ""),
         f"  instructions per solve (QEMU -icount): start-up {i['startup']:,}, steady median {i['median']:,}, "
         f"max {i['max']:,}",
         f"  flash {r.flash_bytes:,} B, RAM {r.ram_bytes:,} B, stack {r.stack_bytes:,} B (measured), "
@@ -67,8 +69,12 @@ def cmd_target_test(args) -> int:
         print(json.dumps(data[0] if len(data) == 1 else data))
     failed = [r for r in reports if not r.passed]
     for r in failed:
-        log(f"pacgen target-test: {r.label} on {r.target} ({r.real}) differs from the host double build by "
-            f"max |du| = {r.max_abs_du_vs_host_double:.3e} > {r.tolerance:g}")
+        if not r.agrees:
+            log(f"pacgen target-test: {r.label} on {r.target} ({r.real}) differs from the host double build by "
+                f"max |du| = {r.max_abs_du_vs_host_double:.3e} > {r.tolerance:g}")
+        if r.unconverged_steps:
+            log(f"pacgen target-test: {r.label} on {r.target} ({r.real}) did not solve at steps {r.unconverged_steps} "
+                "where the host double build did (iteration limit or fallback)")
     over = [r for r in reports if not r.within_bound]
     for r in over:
         log(f"pacgen target-test: {r.backend} on {r.target} ({r.real}): a solve took "
