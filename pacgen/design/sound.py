@@ -11,6 +11,10 @@
     + (1 + a) x~' diag(d) x~, d the row sums of Jr^T Jr, and m - (1 + 1/a) Jc^T Jc - (1 + a) diag(d)
     >= 0 for some a > 0 proves the box (this form is what works near the reference, where both
     sides of (23a) vanish).
+  What the bound trusts beyond the interval arithmetic: the eigendecomposition of m and the
+  smallest eigenvalues of the mean-value test (floating point, with relative slack 1e-10 and
+  1e-12), the bounding box of Z_f from LPs (widened by 1e-7 relative), and R-bar = 0 at x~ = 0,
+  which holds to the residual of F_f that the certificate's (13) row checks.
   Where Lambda depends on (x, u) and Sigma^r varies over Z_f (sensing that involves xe, or a set
   of references), R-bar involves the fixed point Sigma^r of (22), which has no SX expression: the
   check is then not available.
