@@ -193,12 +193,15 @@ class Certificate:
                 + (f", failed: {', '.join(self.failed)}" if self.failed else "") + f", {len(self.notes)} notes)")
 
 
-def certify(problem: Problem) -> Certificate:
+def certify(problem: Problem, *, boxes: int | None = None) -> Certificate:
     """The stabilizing design and its certificate (terminal controller (13), O_inf (14), (23a)-(23c)).
 
     Parameters
     ----------
     problem : Problem
+    boxes : int, optional
+        Where the synthesis's interval bound of (23a) did not close in its budget, search again
+        with this many boxes (``pacgen design --boxes``).
 
     Returns
     -------
@@ -210,10 +213,12 @@ def certify(problem: Problem) -> Certificate:
     ------
     DesignError
         No stabilizing design exists for the problem.
+    SpecError
+        ``boxes`` is not a positive integer.
     """
     from pacgen.design import certificate
 
-    design, conditions, notes = certificate(problem)
+    design, conditions, notes = certificate(problem, boxes=boxes)
     return Certificate(design, list(conditions), list(notes))
 
 

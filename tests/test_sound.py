@@ -151,3 +151,22 @@ def test_assumptions_are_exact_by_structure_only_where_the_structure_holds():
     assert sound.assumption3(k).proven == bool(np.all(np.asarray(k.Sigma_y) == 0))
     noisy = k.replace(Sigma_y=0.01 * np.eye(k.Sigma_y.shape[0]))
     assert sound.assumption2(noisy).proven and not sound.assumption3(noisy).proven
+
+
+def test_a_larger_budget_closes_the_bound_where_the_synthesis_left_it_open():
+    """Family seed 141: the synthesis's 60,000 boxes leave (23a) sampled; 300,000 prove it."""
+    import pacgen
+    from pacgen import family
+
+    p = family.load(141)
+    first = next(c for c in pacgen.certify(p).conditions if c.name.startswith("(23a)"))
+    assert first.passed and first.check == "sampled" and "no bound within" in first.detail
+    more = next(c for c in pacgen.certify(p, boxes=300_000).conditions if c.name.startswith("(23a)"))
+    assert more.passed and more.check == "bound", more.detail
+
+
+def test_design_boxes_must_be_positive(capsys):
+    from pacgen import cli
+
+    assert cli.main(["design", "paper_input", "--boxes", "0"]) == 2
+    assert "--boxes" in capsys.readouterr().err

@@ -13,7 +13,7 @@ import numpy as np
 
 from pacgen.cli.commands import help_of
 from pacgen.cli.common import add_spec
-from pacgen.errors import DesignError
+from pacgen.errors import DesignError, SpecError
 from pacgen.problem import spec
 
 
@@ -21,6 +21,9 @@ def register(subparsers):
     p = subparsers.add_parser("design", help=help_of("design"))
     add_spec(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--boxes", type=int, default=None, metavar="N",
+                   help="where the interval bound of (23a) did not close in the synthesis's budget, search "
+                        "again with N boxes (a larger N proves more; default: the synthesis's result)")
     p.set_defaults(func=cmd_design)
 
 
@@ -33,8 +36,10 @@ def cmd_design(args) -> int:
     from pacgen import design
 
     problem = spec.load(args.spec)
+    if args.boxes is not None and args.boxes < 1:
+        raise SpecError("--boxes", f"must be a positive integer, got {args.boxes}")
     t0 = time.perf_counter()
-    d, conds, notes = design.certificate(problem)
+    d, conds, notes = design.certificate(problem, boxes=args.boxes)
     elapsed = time.perf_counter() - t0
     failed = [c for c in conds if not c.passed]
     risk = design.reference_risk(problem)
@@ -56,8 +61,8 @@ def cmd_design(args) -> int:
         print(f"  Corollary 3: theta_Lambda = {d.theta_Lambda:.6g}, rho = {d.rho:.6g}, "
               f"W_c = {d.W_c:.6g} ({d.sources['W']}), S_c = {d.S_c:.6g}")
         print(f"               M_c = {_m(d.M_c)}, P_c = {_m(d.P_c)} ({d.sources['P']})")
-        print("  conditions (margin >= 0 passes; exact: an LP or eigenvalue check on the whole set, "
-              "sampled: evidence from points of it):")
+        print("  conditions (margin >= 0 passes; exact: an LP, eigenvalue or structural check on the whole set, "
+              "bound: an interval bound on the whole set, sampled: evidence from points of it):")
         for c in conds:
             print(f"    {'PASS' if c.passed else 'FAIL'}  {c.margin:+.4e}  {c.check:7s}  {c.name}"
                   + (f"  [{c.detail}]" if c.detail else ""))

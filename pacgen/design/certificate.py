@@ -159,10 +159,16 @@ class Condition:
                 "check": self.check}
 
 
-def certificate(problem: Problem) -> tuple[Design, list[Condition], list[str]]:
-    """Every condition of the stabilizing design with its numerical margin (>= 0 passes)."""
+def certificate(problem: Problem, boxes: int | None = None) -> tuple[Design, list[Condition], list[str]]:
+    """Every condition of the stabilizing design with its numerical margin (>= 0 passes).
+
+    ``boxes``: where the synthesis's interval bound of (23a) ran out of boxes without closing,
+    search again with this many (a larger budget proves more, or finds points where (23a) fails,
+    which then fail the certificate)."""
     p = problem
     d = synthesize(p)
+    if boxes is not None and (not isinstance(boxes, int) or boxes < 1):
+        raise SpecError("boxes", f"must be a positive integer, got {boxes!r}")
     o, K = d.o_inf, d.K_f
     A_K = p.A + p.B @ K
     conds = []
@@ -196,6 +202,8 @@ def certificate(problem: Problem) -> tuple[Design, list[Condition], list[str]]:
         w = np.linalg.eigvalsh(d.M_c)
         psd = w[0] >= -1e-12 * max(abs(w[-1]), 1e-300)
         bound_a = d.bound_23a
+        if boxes and bound_a is not None and not bound_a.proven and bound_a.counterexamples is None:
+            bound_a = sound.bound_23a(p, sym, dom, d.m_unit, d.lambda_constant, boxes)
         worst3 = 0.0
         if bound_a is not None and bound_a.counterexamples is not None:   # points the interval search found
             worst3 = verify_23a(p, sym, dom, d.m_unit, bound_a.counterexamples)
