@@ -51,8 +51,12 @@ typedef double pg_qp_real;
 
 #if defined(__GNUC__)
 #define PG_QP_FN static __attribute__((unused))
+/* The one-line helpers of the inner loops: inlined also at -Os (a call per side and iteration
+ * otherwise costs more than the helper's work on a Cortex-M4). */
+#define PGQP_INLINE static inline __attribute__((always_inline))
 #else
 #define PG_QP_FN static
+#define PGQP_INLINE static inline
 #endif
 
 /* Status codes of pg_qp_solve (pg_qp_message gives the text). */
@@ -471,21 +475,21 @@ PG_QP_FN const char *pg_qp_message(int status) {
 }
 
 /* Bound k-th stage arrays, NULL where absent. */
-static const pg_qp_real *pgqp_at(const pg_qp_real *const *a, int k) { return a == NULL ? NULL : a[k]; }
+PGQP_INLINE const pg_qp_real *pgqp_at(const pg_qp_real *const *a, int k) { return a == NULL ? NULL : a[k]; }
 
-static int pgqp_rows_on(const pg_qp_data *d, int k, int ng) {
+PGQP_INLINE int pgqp_rows_on(const pg_qp_data *d, int k, int ng) {
     return ng > 0 && (d->rows_off == NULL || d->rows_off[k] == 0);
 }
 
 /* 1 when side i of stage k (m sides, n = nx + nu) is elastic in this solve: the soft mode is on, the
  * side is present and it is a row side or a state bound (the input bounds stay constraints). */
-static int pgqp_soft(const pg_qp_ws *ws, const pgqp_stage *st, int i) {
+PGQP_INLINE int pgqp_soft(const pg_qp_ws *ws, const pgqp_stage *st, int i) {
     int n = st->nx + st->nu, j = i < n ? i : i - n;
     return ws->soft > PGQP_R(0.0) && st->act[i] && (i >= 2 * n || j < st->nx);
 }
 
 /* The weight of side i in the Newton matrix: lambda / s, or 1 / (s / lambda + t / eta) when elastic. */
-static pg_qp_real pgqp_weight(const pg_qp_ws *ws, const pgqp_stage *st, int i) {
+PGQP_INLINE pg_qp_real pgqp_weight(const pg_qp_ws *ws, const pgqp_stage *st, int i) {
     if (pgqp_soft(ws, st, i)) return PGQP_R(1.0) / (st->s[i] / st->lam[i] + st->t[i] / st->eta[i]);
     return st->lam[i] / st->s[i];
 }
@@ -608,7 +612,7 @@ static void pgqp_j(const pgqp_stage *st, const pg_qp_data *d, int k, const pg_qp
 
 /* Column j of the lower triangle of H from its diagonal on: entry (i, j), i >= j, is at [i - j]
  * (H full column-major, or packed column by column). */
-static const pg_qp_real *pgqp_hcol(const pg_qp_real *H, int n, int packed, int j) {
+PGQP_INLINE const pg_qp_real *pgqp_hcol(const pg_qp_real *H, int n, int packed, int j) {
     return packed ? H + (size_t)j * (size_t)n - (size_t)j * (size_t)(j - 1) / 2 : H + (size_t)j * (size_t)n + (size_t)j;
 }
 
@@ -635,7 +639,7 @@ typedef struct {
     pg_qp_real slack; /* the elastic mode's sum of t */
 } pgqp_res;
 
-static pg_qp_real pgqp_maxabs(pg_qp_real m, pg_qp_real v) {
+PGQP_INLINE pg_qp_real pgqp_maxabs(pg_qp_real m, pg_qp_real v) {
     pg_qp_real a = PGQP_FABS(v);
     return (a > m || isnan(a)) ? a : m;
 }
@@ -1079,7 +1083,7 @@ static void pgqp_update(pg_qp_ws *ws, pg_qp_real alpha) {
     }
 }
 
-static pg_qp_real pgqp_max1(pg_qp_real v) { return v > PGQP_R(1.0) ? v : PGQP_R(1.0); }
+PGQP_INLINE pg_qp_real pgqp_max1(pg_qp_real v) { return v > PGQP_R(1.0) ? v : PGQP_R(1.0); }
 
 /* The largest relative residual (NaN propagates: a NaN merit fails every comparison). */
 static pg_qp_real pgqp_merit(const pgqp_res *r) {
