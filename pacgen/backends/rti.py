@@ -59,7 +59,11 @@ BUDGET_MAX = 10_000_000         # P_set_budget's range
 
 # Single precision (`--float`): float keeps about 7 digits, so OSQP's residuals cannot reach the double
 # build's 1e-6 on values of order 10 and every QP would run into its iteration cap (docs/embedded.md).
-FLOAT_SETTINGS = {"eps_abs": 1e-4, "eps_rel": 1e-4, "eps_prim_inf": 1e-4, "eps_dual_inf": 1e-4, "startup_tol": 1e-4}
+# The further QPs' threshold on the relative step is ten times the float QPs' feasibility tolerance
+# (1e-4, OSQP's eps and the QP core's float default): a float QP's step is only known to about that,
+# so with the double build's 1e-4 a further QP ran at nearly every step on the rounding of the first.
+FLOAT_SETTINGS = {"eps_abs": 1e-4, "eps_rel": 1e-4, "eps_prim_inf": 1e-4, "eps_dual_inf": 1e-4, "startup_tol": 1e-4,
+                  "rti_extra_tol": 1e-3}
 
 
 @dataclasses.dataclass(frozen=True)
