@@ -240,7 +240,8 @@ static int solve_sqp_qp(${prefix}_workspace *ws, const pg_qp_opts *opts, pg_qp_w
 }
 
 /* The QP of one SQP iteration at z_bar (stage_qps): in the current mode (*elastic, penalty *rho),
- * warm from the last QP's multipliers when there was one; where that QP is not solved (infeasible,
+ * warm from the last QP's multipliers when the QP core's block holds them (the last QP of this SQP,
+ * or of the last solve's, shifted with the plan); where that QP is not solved (infeasible,
  * or stopped by its iteration bound, as an infeasible QP often is before its certificate), the same
  * QP from a cold start, and where the strict QP is still not solved, the elastic QP of the same
  * linearization from a cold start (the strict QP's iterate is a certificate, not a point), which
@@ -248,7 +249,7 @@ static int solve_sqp_qp(${prefix}_workspace *ws, const pg_qp_opts *opts, pg_qp_w
 static int step_qp(${prefix}_workspace *ws, pg_qp_ws **q, pg_qp_info *info, int *elastic, pg_real *rho,
                    pg_real sigma) {
     pg_qp_opts opts;
-    int st, warm = *q != NULL && ws->qp_warm;
+    int st, warm = ws->qp_warm;
     sqp_qp_opts(ws, &opts, warm, *elastic ? *rho : 0);
     st = solve_sqp_qp(ws, &opts, q, info);
     if (st == PG_QP_SOLVED || st == PG_QP_BAD_INPUT || st == PG_QP_NUMERICAL) return st;
@@ -284,7 +285,10 @@ static int run_sqp(${prefix}_workspace *ws, int warm) {
     } else {
         clear_multipliers(ws);
     }
-    ws->qp_warm = 0; /* the first QP of an SQP starts cold */
+    /* the first QP of the first SQP from the shifted plan starts from the last solve's QP
+     * multipliers, shifted with it (shift_multipliers); the others start cold (the attempt without
+     * (8h) follows one at this sampling time, whose QPs the core's block then holds) */
+    if (!warm || ws->relax) ws->qp_warm = 0;
     for (k = 0; k < (N + 1) * NZS; ++k) ws->yb[k] = 0.0;
     ws->sqp_iterations = 0;
     r = stage_qps(ws, 0.0);
