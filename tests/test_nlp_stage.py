@@ -176,10 +176,18 @@ def test_float(paper_kalman, kalman_float):
         (rep.max_abs_du, rep.statuses)
 
 
-@pytest.mark.xfail(strict=True, reason="the float stage SQP stops at its iteration limit on 2 of the 10 steps "
-                   "of paper_kalman where IPOPT converges")
 def test_float_converges_where_ipopt_does(kalman_float):
-    assert kalman_float[1].passed
+    """The float build passes validate: no step stops at its iteration limit where IPOPT converged,
+    and every converged step's KKT residual and violation are within the float tolerances."""
+    from pacgen.backends.structured import stage_sqp
+
+    rep = kalman_float[1]
+    assert rep.passed, (rep.statuses, rep.extra["details"], rep.extra["criteria"])
+    assert "ITERATION_LIMIT" not in rep.extra["details"], rep.extra["details"]
+    tol = stage_sqp.TOLERANCES["float"]
+    ok = [r for r in rep.replay if r.status == st.OK]
+    assert ok and all(r.kkt_residual <= tol["kkt"] and r.violation <= tol["primal"] for r in ok), \
+        [(r.step, r.kkt_residual, r.violation) for r in ok]
 
 
 @pytest.mark.parametrize("key, value", [("solver", "stage"), ("budget", 77), ("max_iter", 7),

@@ -597,7 +597,7 @@ static void initial_guess(paper_input_nlp_workspace *ws, const pg_real *x, int m
  *     phi(z) = sum_k l_k + sigma (sum_k |F(s_k, u_k) - s_{k+1}|_1 + sum_k |max(0, c_k - ubc_k)|_1),
  * sigma >= 1.1 max |multiplier of the QP| (Powell's rule: at least that, else halfway down to it; Armijo
  * on the directional derivative g'd - sigma (phi_v - the QP's linearized violation), nonmonotone
- * against the last NONMONOTONE iterates); z_bar <- z_bar + alpha d, multipliers <- multipliers +
+ * against the last NONMONOTONE iterates, up to the merit's rounding error merit_noise); z_bar <- z_bar + alpha d, multipliers <- multipliers +
  * alpha (QP's - multipliers), until one of the convergence tests below holds.
  * Elastic mode: where the QP of an iteration is not solved (infeasible: its linearization has no
  * point, e.g. far from the solution), it is solved again cold, then with an l1 penalty rho of the
@@ -652,6 +652,12 @@ static void initial_guess(paper_input_nlp_workspace *ws, const pg_real *x, int m
  * of the current and the last NONMONOTONE iterates, so that a full step that raises phi for a
  * moment (the Maratos effect of the l1 merit near the solution, or a curved valley) is kept. */
 #define NONMONOTONE 3
+/* The unit roundoff of the arithmetic, for the merit's rounding error (merit_noise). */
+#ifdef PACGEN_FLOAT
+#define REAL_EPS FLT_EPSILON
+#else
+#define REAL_EPS DBL_EPSILON
+#endif
 
 /* Hooks of the shared part. */
 static void backend_init(paper_input_nlp_workspace *ws) {
@@ -791,6 +797,26 @@ static pg_real kkt_residual(const paper_input_nlp_workspace *ws) {
     return stat > comp ? stat : comp;
 }
 
+/* A bound of the rounding error of phi(z_try) - phi(z_bar) (the merit above) at a merit value f0 +
+ * sigma v: each stage cost is computed to about REAL_EPS |l_k| (the costs are not negative, so their
+ * sum is about |f0|), each entry of a dynamics residual F(s_k, u_k) - s_{k+1} to about REAL_EPS
+ * (|F| + |s_{k+1}|), about 2 REAL_EPS |s_{k+1}|, which the l1 norm adds up instead of cancelling; two
+ * evaluations, twice that. In float it is of the order of the decrease the QP predicts near a solution
+ * (the cost's valley is flat to sqrt(REAL_EPS) in z while the gradients, and so the QP's step, are
+ * accurate to REAL_EPS): an Armijo test that ignores it rejects every step there and stalls at a point
+ * whose KKT residual is far above its tolerance. The line search tolerates an increase of phi up to it
+ * (the noise-tolerant Armijo condition of Berahas, Byrd and Nocedal, "Derivative-free optimization of
+ * noisy functions via quasi-Newton methods", 2019). */
+static pg_real merit_noise(paper_input_nlp_workspace *ws, pg_real f0, pg_real sigma) {
+    pg_real s1 = 0.0;
+    int k, i;
+    for (k = 1; k <= N; ++k) {
+        const pg_real *s = stage_s(ws, ws->z_bar, k);
+        for (i = 0; i < NXS; ++i) s1 += PGRT_FABS(s[i]);
+    }
+    return PGRT_R(2.0) * REAL_EPS * (PGRT_FABS(f0) + PGRT_R(2.0) * sigma * s1);
+}
+
 /* Charges a QP of iter interior-point iterations to the solve's and the attempt's budget: at least
  * one unit, so that the budget bounds the QPs (their stage functions) too. */
 static void charge(paper_input_nlp_workspace *ws, int iter) {
@@ -876,7 +902,7 @@ static int run_sqp(paper_input_nlp_workspace *ws, int warm) {
     if (r) return r;
     for (it = 0; it < SQP_MAX_ITER; ++it) {
         pg_qp_info info;
-        pg_real f0, v0, f1, v1, slope = 0.0, alpha = 1.0, ymax, step, ref;
+        pg_real f0, v0, f1, v1, slope = 0.0, alpha = 1.0, ymax, step, ref, noise;
         if (ws->attempt_left < 1) return paper_input_nlp_DETAIL_ITERATION_LIMIT; /* this attempt's budget is spent */
         st = step_qp(ws, &q, &info, &elastic, &rho, sigma);
         ws->info.iterations += 1;
@@ -897,11 +923,12 @@ static int run_sqp(paper_input_nlp_workspace *ws, int warm) {
         for (k = 0; k < nh; ++k) {
             if (fh[k] + sigma * vh[k] > ref) ref = fh[k] + sigma * vh[k];
         }
+        noise = merit_noise(ws, f0, sigma);
         for (;;) {
             trial_point(ws, alpha);
             f1 = cost_of(ws, ws->z_try);
             v1 = violation(ws, ws->z_try);
-            if (f1 + sigma * v1 <= ref + ARMIJO * alpha * slope || alpha < MIN_ALPHA) break;
+            if (f1 + sigma * v1 <= ref + ARMIJO * alpha * slope + noise || alpha < MIN_ALPHA) break;
             alpha *= PGRT_R(0.5);
         }
         if (elastic && (!(slope < 0) || alpha < MIN_ALPHA)) {
