@@ -53,12 +53,18 @@ def default_budget(max_iter: int) -> int:
     """
     return 2 * max_iter * QP_MAX_ITER
 
-# Convergence (templates/nlp_stage_glue.c): the l1 violation of (8) below "primal" and the relative QP
-# step |d|_inf / (1 + |z|_inf) below "step" or the QP's predicted decrease of the cost below
-# "decrease" (1 + |cost|); the violation also decides whether an early stop's point is used. Float
-# carries about 7 digits, and its QP core's tolerances are 1e-4..1e-3.
-TOLERANCES = {"double": {"step": 1e-8, "decrease": 1e-12, "kkt": 1e-9, "primal": 1e-7},
-              "float": {"step": 1e-5, "decrease": 1e-9, "kkt": 1e-5, "primal": 1e-4}}
+# Convergence (templates/nlp_stage_glue.c): the l1 violation of (8) below "primal" and the KKT residual
+# of (8) below "kkt", the relative QP step |d|_inf / (1 + |z|_inf) below "step" or the QP's predicted
+# decrease of the cost below "decrease" (1 + |cost|); the violation also decides whether an early
+# stop's point is used. "qp_comp" is the mean complementarity the QPs are solved to: a weakly active
+# bound of multiplier lambda keeps a slack of about qp_comp / lambda, which leaves a stationarity
+# residual of about |H| qp_comp / lambda, so qp_comp = kkt^2 keeps it below kkt for every multiplier
+# above kkt (a smaller one is below kkt in the stationarity whatever its bound's slack). In float the
+# Newton matrix bounds it: lambda / s of an O(1) multiplier at 1e9 is about what float's 7 digits
+# factorize (the QP core raises its regularization beyond), so float keeps 1e-9 there. Float carries
+# about 7 digits, and its QP core's other tolerances are 1e-4..1e-3.
+TOLERANCES = {"double": {"step": 1e-8, "decrease": 1e-12, "kkt": 1e-9, "primal": 1e-7, "qp_comp": 1e-18},
+              "float": {"step": 1e-5, "decrease": 1e-9, "kkt": 1e-5, "primal": 1e-4, "qp_comp": 1e-9}}
 
 
 def check_options(options: dict) -> dict:
@@ -127,7 +133,8 @@ def generate(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, r
     files = {f"{prefix}.h": cg.render("header.h", **values)}
     glue = dict(stage_qp.glue_values(b, values, rules, tol["primal"]), sqp_max_iter=max_iter,
                 qp_max_iter=QP_MAX_ITER, step_tol="%.17g" % tol["step"],
-                decrease_tol="%.17g" % tol["decrease"], kkt_tol="%.17g" % tol["kkt"])
+                decrease_tol="%.17g" % tol["decrease"], kkt_tol="%.17g" % tol["kkt"],
+                qp_comp_tol="%.17g" % tol["qp_comp"])
     files[f"{prefix}.c"] = cg.glue_source(GLUE_TEMPLATES, glue)
     return stage_qp.write(b, out_dir, files, values, "nlp", "stage", {
         "solver": "stage", "sqp_options": opts, "solve_bound": wcet.as_json(),

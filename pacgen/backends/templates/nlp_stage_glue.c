@@ -12,8 +12,9 @@
  *     phi(z) = sum_k l_k + sigma (sum_k |F(s_k, u_k) - s_{k+1}|_1 + sum_k |max(0, c_k - ubc_k)|_1),
  * sigma >= 1.1 max |multiplier of the QP| (Powell's rule: at least that, else halfway down to it; Armijo
  * on the directional derivative g'd - sigma (phi_v - the QP's linearized violation), nonmonotone
- * against the last NONMONOTONE iterates, up to the merit's rounding error merit_noise); z_bar <- z_bar + alpha d, multipliers <- multipliers +
- * alpha (QP's - multipliers), until one of the convergence tests below holds.
+ * against the last NONMONOTONE iterates, up to the merit's rounding error merit_noise); z_bar <- z_bar +
+ * alpha d, multipliers <- the QP's (a full step in the duals), until one of the convergence tests
+ * below holds.
  * Elastic mode: where the QP of an iteration is not solved (infeasible: its linearization has no
  * point, e.g. far from the solution), it is solved again cold, then with an l1 penalty rho of the
  * rows and state bounds (pg_qp_opts.soft, docs/qp_core.md), the merit's sigma raised to at least
@@ -37,21 +38,21 @@
 #else
 #define QP_USABLE ((pg_real)1e-6)
 #endif
-#ifdef PACGEN_FLOAT
-#define QP_TOL_COMP 1e-9f
-#else
-#define QP_TOL_COMP 1e-13
-#endif
-/* Convergence, with the violation below PRIMAL_TOL: the relative QP step below STEP_TOL, or, where
- * the QP was made at a point that satisfies (8) to PRIMAL_TOL too, the decrease of the cost it
- * predicts, -(g'd + 1/2 d'H d), below DECREASE_TOL (1 + |cost|) (at a feasible point of (8) it is of
- * the order of the squared KKT residual: where a bound is weakly active the interior point leaves a
- * step that changes nothing; from an infeasible point the QP's step restores feasibility, raising
- * the cost, and is not a converged one). */
+/* The QP's mean complementarity (stage_sqp.TOLERANCES "qp_comp"): the interior point leaves a weakly
+ * active bound or row of multiplier lambda at a slack of about QP_TOL_COMP / lambda, a step d away
+ * from z_bar whose stationarity residual -H d at z_bar no later iterate removes (the line search cuts
+ * a step that leaves an active bound, since it raises the cost). */
+#define QP_TOL_COMP ((pg_real)${qp_comp_tol})
+/* Convergence, with the violation below PRIMAL_TOL: the KKT residual below KKT_TOL (below), or, at two
+ * iterations in a row, the relative QP step below STEP_TOL, or, where
+ * the QP was made at a point that satisfies (8) to PRIMAL_TOL too, the change of the cost it
+ * predicts, |g'd + 1/2 d'H d|, below DECREASE_TOL (1 + |cost|) (at a feasible point of (8) it is of
+ * the order of the squared KKT residual; from a point that violates (8), even within PRIMAL_TOL, the
+ * QP's step restores feasibility, raising the cost: a predicted increase is not a converged step). */
 #define STEP_TOL ((pg_real)${step_tol})
 #define DECREASE_TOL ((pg_real)${decrease_tol})
-/* or the KKT residual of (8) at the new point with the blended multipliers below KKT_TOL
- * (kkt_residual): then no further QP is needed to confirm it. */
+/* The KKT residual of (8) at the new point with the QP's multipliers below KKT_TOL
+ * (kkt_residual) needs no further QP to confirm it. */
 #define KKT_TOL ((pg_real)${kkt_tol})
 /* The line search: sufficient decrease (Armijo) and the smallest step, below which it is taken anyway. */
 #define ARMIJO ((pg_real)1e-4)
@@ -301,7 +302,7 @@ static int run_sqp(${prefix}_workspace *ws, int warm) {
     pg_real sigma = 1.0, rho = 0.0;
     pg_qp_ws *q = NULL;
     pg_real fh[NONMONOTONE], vh[NONMONOTONE];
-    int it, k, st, r, elastic = 0, raises = 0, nh = 0;
+    int it, k, st, r, elastic = 0, raises = 0, nh = 0, stalled = 0;
     if (warm) {
         pgrt_copy(ws->pi_plan, ws->pi, N * NXS);
         pgrt_copy(ws->nu_plan, ws->nu, NROWS);
@@ -360,17 +361,31 @@ static int run_sqp(${prefix}_workspace *ws, int warm) {
         vh[it % NONMONOTONE] = v0;
         if (nh < NONMONOTONE) ++nh;
         pgrt_copy(ws->z_try, ws->z_bar, NW);
-        for (k = 0; k < N * NXS; ++k) ws->pi[k] += alpha * (ws->pi_qp[k] - ws->pi[k]);
-        for (k = 0; k < NROWS; ++k) ws->nu[k] += alpha * (ws->nu_qp[k] - ws->nu[k]);
-        for (k = 0; k < (N + 1) * NZS; ++k) ws->yb[k] += alpha * (ws->yb_qp[k] - ws->yb[k]);
+        /* the multipliers: the QP's, whatever alpha (a full step in the duals): they are the QP's
+         * estimate of (8)'s at z_bar + d, and a blend alpha of them with the last ones (the shifted
+         * plan's at the first iteration, wrong at the last stages) keeps a KKT residual of the size
+         * of that error after a cut step */
+        pgrt_copy(ws->pi_qp, ws->pi, N * NXS);
+        pgrt_copy(ws->nu_qp, ws->nu, NROWS);
+        pgrt_copy(ws->yb_qp, ws->yb, (N + 1) * NZS);
         ws->sqp_iterations = it + 1;
         /* the stage QPs at the new point: the next QP's data, and the KKT residual's */
         r = stage_qps(ws, 0.0);
         if (r) return r;
         step = pgrt_max_abs(ws->d, (N + 1) * NZS - NU);
+        if (v1 <= PRIMAL_TOL && kkt_residual(ws) <= KKT_TOL) return ${prefix}_DETAIL_NONE;
+        /* the step and decrease tests do not measure optimality (a small step of a fast-converging
+         * SQP still leaves a KKT residual of its size): they stop the SQP where they hold at two
+         * iterations in a row, the second QP, made where the first one's step ended, confirming
+         * that no further progress is made (a degenerate or badly scaled point whose KKT residual
+         * stays above KKT_TOL) */
         if (v1 <= PRIMAL_TOL && (step <= STEP_TOL * (1 + pgrt_max_abs(ws->z_bar, NW)) ||
-                                 (v0 <= PRIMAL_TOL && info.obj >= -DECREASE_TOL * (1 + PGRT_FABS(f0))) || kkt_residual(ws) <= KKT_TOL))
-            return ${prefix}_DETAIL_NONE;
+                                 (v0 <= PRIMAL_TOL && PGRT_FABS(info.obj) <= DECREASE_TOL * (1 + PGRT_FABS(f0))))) {
+            if (stalled) return ${prefix}_DETAIL_NONE;
+            stalled = 1;
+        } else {
+            stalled = 0;
+        }
         if (elastic && v1 > PRIMAL_TOL && step <= STEP_TOL * (1 + pgrt_max_abs(ws->z_bar, NW))) {
             /* a stationary point of the elastic merit that violates (8): a larger penalty, or (8) is
              * locally infeasible */
