@@ -240,7 +240,8 @@ def test_the_convergence_measures_at_exit(tmp_path_factory, name):
     converged step (status OK) the l1 violation of (8) is within the stated primal tolerance
     (stage_sqp.TOLERANCES) and not below the largest violation of the plan's own rollout on (8)
     computed independently (candidates.Judge, CasADi's OCP) less the rollout's difference; the KKT
-    residual is reported (finite, non-negative); after a fallback neither is."""
+    residual is reported and within the stated KKT tolerance at every usable step (the KKT test is
+    what ends the steps); after a fallback neither is."""
     from pacgen import design
     from pacgen.analysis import candidates
     from pacgen.backends.structured import stage_sqp
@@ -249,7 +250,7 @@ def test_the_convergence_measures_at_exit(tmp_path_factory, name):
     p = problem_of(name)
     c = runtime.load_controller(build(tmp_path_factory, name).directory)
     judge = candidates.Judge(OCP(p, design.terminal(p)))
-    primal = stage_sqp.TOLERANCES["double"]["primal"]
+    primal, kkt = stage_sqp.TOLERANCES["double"]["primal"], stage_sqp.TOLERANCES["double"]["kkt"]
     for _, ref in validate.reference_runs(p, 10, 1):
         c.reset()
         for k in range(ref.u.shape[0]):
@@ -257,7 +258,8 @@ def test_the_convergence_measures_at_exit(tmp_path_factory, name):
             if r.status < 0:
                 assert np.isnan(r.kkt_residual) and np.isnan(r.violation)
                 continue
-            assert np.isfinite(r.kkt_residual) and r.kkt_residual >= 0 and np.isfinite(r.violation), r
+            assert np.isfinite(r.kkt_residual) and 0 <= r.kkt_residual <= kkt and np.isfinite(r.violation), \
+                (k, r.kkt_residual)
             if r.status == st.OK:
                 assert r.violation <= primal, (k, r.violation)
                 ev = judge.evaluate(r.plan_u, validate.step_params(judge, ref, k, c), resolve=False)

@@ -6,8 +6,8 @@ every stage (``<prefix>_st_stages.c``, N-free): the dynamics (8b)-(8d), the cost
 (12), (8g) with the tightening (9), the terminal set (8h) and the Lagrangian Hessian blocks with the
 blockwise convexification. The SQP loop is pacgen's C (templates/nlp_stage_glue.c): exact
 convexified Hessian at the QP multipliers, the QP of docs/stages.md in the step, an l1
-exact-penalty merit with a backtracking line search, convergence on the step and the violation
-(docs/nlp.md); the starts, the (8h)-relaxation, the fallback and the statuses of the sqpmethod
+exact-penalty merit with a backtracking line search, convergence on the KKT residual of (8) and the
+violation (docs/backends.md); the starts, the (8h)-relaxation, the fallback and the statuses of the sqpmethod
 solver; the solve budget counts the QP core's interior-point iterations (one Riccati factorization
 each). The whole-horizon sqpmethod grows with N in code, data and compile time; this controller's
 code does not, only its data per stage.
