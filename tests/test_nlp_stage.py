@@ -176,10 +176,18 @@ def test_float(paper_kalman, kalman_float):
         (rep.max_abs_du, rep.statuses)
 
 
-@pytest.mark.xfail(strict=True, reason="the float stage SQP stops at its iteration limit on 2 of the 10 steps "
-                   "of paper_kalman where IPOPT converges")
 def test_float_converges_where_ipopt_does(kalman_float):
-    assert kalman_float[1].passed
+    """The float build passes validate: no step stops at its iteration limit where IPOPT converged,
+    and every converged step's KKT residual and violation are within the float tolerances."""
+    from pacgen.backends.structured import stage_sqp
+
+    rep = kalman_float[1]
+    assert rep.passed, (rep.statuses, rep.extra["details"], rep.extra["criteria"])
+    assert "ITERATION_LIMIT" not in rep.extra["details"], rep.extra["details"]
+    tol = stage_sqp.TOLERANCES["float"]
+    ok = [r for r in rep.replay if r.status == st.OK]
+    assert ok and all(r.kkt_residual <= tol["kkt"] and r.violation <= tol["primal"] for r in ok), \
+        [(r.step, r.kkt_residual, r.violation) for r in ok]
 
 
 @pytest.mark.parametrize("key, value", [("solver", "stage"), ("budget", 77), ("max_iter", 7),
@@ -232,7 +240,8 @@ def test_the_convergence_measures_at_exit(tmp_path_factory, name):
     converged step (status OK) the l1 violation of (8) is within the stated primal tolerance
     (stage_sqp.TOLERANCES) and not below the largest violation of the plan's own rollout on (8)
     computed independently (candidates.Judge, CasADi's OCP) less the rollout's difference; the KKT
-    residual is reported (finite, non-negative); after a fallback neither is."""
+    residual is reported and within the stated KKT tolerance at every usable step (the KKT test is
+    what ends the steps); after a fallback neither is."""
     from pacgen import design
     from pacgen.analysis import candidates
     from pacgen.backends.structured import stage_sqp
@@ -241,7 +250,7 @@ def test_the_convergence_measures_at_exit(tmp_path_factory, name):
     p = problem_of(name)
     c = runtime.load_controller(build(tmp_path_factory, name).directory)
     judge = candidates.Judge(OCP(p, design.terminal(p)))
-    primal = stage_sqp.TOLERANCES["double"]["primal"]
+    primal, kkt = stage_sqp.TOLERANCES["double"]["primal"], stage_sqp.TOLERANCES["double"]["kkt"]
     for _, ref in validate.reference_runs(p, 10, 1):
         c.reset()
         for k in range(ref.u.shape[0]):
@@ -249,7 +258,8 @@ def test_the_convergence_measures_at_exit(tmp_path_factory, name):
             if r.status < 0:
                 assert np.isnan(r.kkt_residual) and np.isnan(r.violation)
                 continue
-            assert np.isfinite(r.kkt_residual) and r.kkt_residual >= 0 and np.isfinite(r.violation), r
+            assert np.isfinite(r.kkt_residual) and 0 <= r.kkt_residual <= kkt and np.isfinite(r.violation), \
+                (k, r.kkt_residual)
             if r.status == st.OK:
                 assert r.violation <= primal, (k, r.violation)
                 ev = judge.evaluate(r.plan_u, validate.step_params(judge, ref, k, c), resolve=False)
