@@ -285,7 +285,7 @@ def test_design_warns_when_the_reference_violates_more_than_eps(capsys, monkeypa
 
     memo = {}
     real = design.certificate
-    monkeypatch.setattr(design, "certificate", lambda p: memo.setdefault(p.name, real(p)))  # one design, two outputs
+    monkeypatch.setattr(design, "certificate", lambda p, **kw: memo.setdefault(p.name, real(p, **kw)))  # one design, two outputs
     assert cli.main(["design", f"{SPECS}/cart3.toml"]) == 0
     text = capsys.readouterr().out
     assert "probability 0.1587 (constraint 0, eps = 0.1)" in text

@@ -74,11 +74,13 @@ class TargetReport:
     @property
     def unconverged_steps(self) -> list:
         """Steps where the target build did not solve where the host double build did: a fallback
-        (negative status) against a non-negative host status, and for the exact controller (nlp)
-        also its iteration limit against a host step that converged."""
+        (negative status) against a non-negative host status, and for an exact controller (one
+        whose validation rule is |du| alone: no ``closed_loop`` rule in the registry) also its
+        iteration limit against a host step that converged."""
+        exact = backends.get(self.backend).closed_loop is None
         out = []
         for k, (t, h) in enumerate(zip(self.statuses, self.host_statuses)):
-            if t < 0 <= h or (self.backend == "nlp" and t == st.ITERATION_LIMIT and h >= 0 and h != st.ITERATION_LIMIT):
+            if t < 0 <= h or (exact and t == st.ITERATION_LIMIT and h >= 0 and h != st.ITERATION_LIMIT):
                 out.append(k)
         return out
 
