@@ -166,9 +166,9 @@ def certificate(problem: Problem, boxes: int | None = None) -> tuple[Design, lis
     search again with this many (a larger budget proves more, or finds points where (23a) fails,
     which then fail the certificate)."""
     p = problem
-    d = synthesize(p)
     if boxes is not None and (not isinstance(boxes, int) or boxes < 1):
         raise SpecError("boxes", f"must be a positive integer, got {boxes!r}")
+    d = synthesize(p)
     o, K = d.o_inf, d.K_f
     A_K = p.A + p.B @ K
     conds = []
@@ -237,12 +237,11 @@ def certificate(problem: Problem, boxes: int | None = None) -> tuple[Design, lis
         float(np.min(np.linalg.eigvalsh(0.5 * ((d.P_c - Z) + (d.P_c - Z).T)))))
     add("(23c) P_c > 0 (min eigenvalue)", float(np.min(np.linalg.eigvalsh(d.P_c))) - 0.0,
         passed=bool(np.min(np.linalg.eigvalsh(d.P_c)) > 0))
-    for label, margin, proof in (("Assumption 2", assumption2_margin(p), sound.assumption2(p)),
-                                 ("Assumption 3", assumption3_margin(p), sound.assumption3(p))):
-        what = ("gamma(g-hat) >= gamma(g), covariance part" if label == "Assumption 2"
-                else "gamma(g-hat) monotone in Sigma (Loewner)")
-        add(f"{label} ({proof.how.split(':')[0] if proof.proven else 'sampled'}; sampled check on {N_ASSUME} "
-            f"points): {what}", margin, proof.how, check=EXACT if proof.proven else SAMPLED)
+    for label, what, margin, proof in (
+            ("Assumption 2", "gamma(g-hat) >= gamma(g), covariance part", assumption2_margin(p), sound.assumption2(p)),
+            ("Assumption 3", "gamma(g-hat) monotone in Sigma (Loewner)", assumption3_margin(p), sound.assumption3(p))):
+        kind = EXACT if proof.proven else SAMPLED
+        add(f"{label} ({kind}; sampled check on {N_ASSUME} points): {what}", margin, proof.how, check=kind)
     for c in conds:
         if not c.passed:
             c.remedy = remedy(p, d, c)

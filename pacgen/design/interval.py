@@ -219,14 +219,14 @@ class Proof:
     witnesses: np.ndarray | None = None  # points where the property is false, when found
 
 
-def branch_and_bound(H, h, lo, hi, test, max_boxes=200_000, batch=4_096, split=None, witness=None,
-                     max_witnesses=64):
+def branch_and_bound(H, h, lo, hi, test, max_boxes=200_000, batch=4_096, witness=None, max_witnesses=64):
     """Prove ``test`` on every point of {y : H y <= h} inside [lo, hi].
 
-    ``test(lo, hi)`` gets boxes (rows) and returns a mask of those it proves for all their points.
-    Unproven boxes are halved along the side ``split(lo, hi)`` scores highest (boxes x sides; by
-    default the side's width relative to the starting box) until every box is proven, outside the
-    polytope, or ``max_boxes`` were tested. ``witness(points)``, where given, marks the centers of
+    ``test(lo, hi)`` gets boxes (rows) and returns a mask of those it proves for all their points,
+    or (mask, scores): scores (boxes x sides) rank the sides to split, from what the test computed
+    anyway (by default the side's width relative to the starting box). Unproven boxes are halved
+    along their highest-scored side until every box is proven, outside the polytope, or
+    ``max_boxes`` were tested. ``witness(points)``, where given, marks the centers of
     unproven boxes at which the property is false; the search then stops with those points."""
     width0 = np.maximum(hi - lo, 1e-300)
     vol0 = float(np.prod(width0))
@@ -243,7 +243,10 @@ def branch_and_bound(H, h, lo, hi, test, max_boxes=200_000, batch=4_096, split=N
         if tested + len(L) > max_boxes:
             share = float(np.sum(np.prod(np.maximum(U - L, 0.0), axis=1))) / vol0
             return Proof(False, tested, len(L), min(share, 1.0), "box budget spent")
-        ok = np.concatenate([test(L[i:i + batch], U[i:i + batch]) for i in range(0, len(L), batch)])
+        out = [test(L[i:i + batch], U[i:i + batch]) for i in range(0, len(L), batch)]
+        scored = isinstance(out[0], tuple)
+        ok = np.concatenate([o[0] for o in out] if scored else out)
+        score = np.vstack([o[1] for o in out])[~ok] if scored else None
         tested += len(L)
         L, U = L[~ok], U[~ok]
         if not len(L):
@@ -258,8 +261,8 @@ def branch_and_bound(H, h, lo, hi, test, max_boxes=200_000, batch=4_096, split=N
                 share = float(np.sum(np.prod(U - L, axis=1))) / vol0
                 return Proof(False, tested, len(L), min(share, 1.0), "false at points of the set",
                              cen[bad][:max_witnesses])
-        score = (U - L) / width0 if split is None else np.vstack(
-            [split(L[i:i + batch], U[i:i + batch]) for i in range(0, len(L), batch)])
+        if score is None:
+            score = (U - L) / width0
         k = np.argmax(score, axis=1)
         mid = 0.5 * (L[np.arange(len(L)), k] + U[np.arange(len(L)), k])
         U1 = U.copy()

@@ -67,7 +67,7 @@ def _frame(dom):
     return T, c
 
 
-def _coordinates(problem: Problem, dom):
+def _coordinates(dom):
     """The domain's rows in y = (x~, theta, mu), and its bounding box."""
     T, c = _frame(dom)
     Hy, hy = dom.H @ T, dom.h - dom.H @ c
@@ -76,18 +76,23 @@ def _coordinates(problem: Problem, dom):
     return Hy, hy, lo - pad, hi + pad
 
 
+def _in_y(problem: Problem, dom):
+    """The symbol y = (x~, theta, mu) and x, r, mu of the domain's points as SX expressions of it."""
+    nx, nth, nmu = dom.nx, dom.nth, dom.nmu
+    y = ca.SX.sym("y", nx + nth + nmu)
+    r = ca.DM(dom.o.ref.r0) + (ca.DM(dom.o.ref.G) @ y[nx:nx + nth] if nth else 0)
+    mu = y[nx + nth:] if nmu else ca.DM(problem.mu0)
+    return y, y[:nx] + r[:nx], r, mu
+
+
 def _rbar_in_y(problem: Problem, sym, dom, lambda_constant: bool):
     """R-bar (as a vector) as an SX expression of y, or None where Sigma^r varies over Z_f."""
     p = problem
-    nx, nth, nmu = dom.nx, dom.nth, dom.nmu
-    y = ca.SX.sym("y", nx + nth + nmu)
-    xt, th = y[:nx], y[nx:nx + nth]
-    r = ca.DM(dom.o.ref.r0) + (ca.DM(dom.o.ref.G) @ th if nth else 0)
-    x = xt + r[:nx]
-    mu = y[nx + nth:] if nmu else ca.DM(p.mu0)
+    y, x, r, mu = _in_y(p, dom)
+    xt = y[:dom.nx]
     if lambda_constant:
         Sr = ca.DM.zeros(p.ne * p.ne)
-    elif nmu or nth:
+    elif dom.nmu or dom.nth:
         return None, None, None
     else:
         Sr = ca.DM(sym.sigma_r(np.asarray(dom.o.ref.r0), p.mu0).T.ravel())
@@ -126,6 +131,7 @@ def bound_23a(problem: Problem, sym, dom, m_unit, lambda_constant: bool,
         El, Eh = e_val([cen], [cen])[0]
         Jl, Jh = jac_y([L], [U])[0]
         Jabs = np.maximum(np.abs(Jl), np.abs(Jh)).reshape(len(L), dim, mE)   # column-major entries
+        score = split_score(L, U, Jabs)
         spread = np.einsum("bjk,bj->bk", Jabs, r_y) * (1.0 + 1e-12)
         F_c = np.sum(np.maximum((El - spread) ** 2, (Eh + spread) ** 2), axis=1) * (1.0 + 1e-12)
         F_hi = np.minimum(F_hi, F_c)
@@ -154,12 +160,11 @@ def bound_23a(problem: Problem, sym, dom, m_unit, lambda_constant: bool,
                 scale = m_scale + np.max(np.abs(G), axis=(1, 2)) + np.max(dvec, axis=1)
                 emin = np.linalg.eigvalsh(Mt)[..., 0]
                 ok[todo] = np.any(emin >= -_EIG_TOL * scale[:, None], axis=1)
-        return ok
+        return ok, score
 
-    def split(L, U):
-        """A side's width times how much either side of (23a) can change along it."""
-        Jl, Jh = jac_y([L], [U])[0]
-        Jabs = np.maximum(np.abs(Jl), np.abs(Jh)).reshape(len(L), dim, mE)
+    def split_score(L, U, Jabs):
+        """A side's width times how much either side of (23a) can change along it over the box
+        (Jabs: the largest |dR-bar/dy| over it)."""
         El, Eh = e_val([L], [U])[0]
         dF = 2.0 * np.einsum("bjk,bk->bj", Jabs, np.maximum(np.abs(El), np.abs(Eh)))
         xmax = np.maximum(np.abs(L[:, :nx]), np.abs(U[:, :nx]))
@@ -176,8 +181,8 @@ def bound_23a(problem: Problem, sym, dom, m_unit, lambda_constant: bool,
         q = np.sum((Y[:, :nx] @ m) * Y[:, :nx], axis=1)
         return F > q * (1.0 + 1e-9) + 1e-300
 
-    Hy, hy, lo, hi = _coordinates(p, dom)
-    proof = interval.branch_and_bound(Hy, hy, lo, hi, test, max_boxes, split=split, witness=witness)
+    Hy, hy, lo, hi = _coordinates(dom)
+    proof = interval.branch_and_bound(Hy, hy, lo, hi, test, max_boxes, witness=witness)
     if proof.proven:
         return SoundCheck(True, f"interval bound on all of Z_f ({proof.boxes} boxes)")
     if proof.witnesses is not None:
@@ -193,17 +198,12 @@ def bound_23a(problem: Problem, sym, dom, m_unit, lambda_constant: bool,
 
 def bound_theta_lambda(problem: Problem, sym, dom, limit: float, max_boxes: int = MAX_BOXES) -> SoundCheck:
     """max over Z_f of ||Lambda(x, kappa_f(x, r))||_F^2 <= limit, on all of Z_f."""
-    p = problem
-    nx, nth, nmu = dom.nx, dom.nth, dom.nmu
-    y = ca.SX.sym("y", nx + nth + nmu)
-    th = y[nx:nx + nth]
-    r = ca.DM(dom.o.ref.r0) + (ca.DM(dom.o.ref.G) @ th if nth else 0)
-    mu = y[nx + nth:] if nmu else ca.DM(p.mu0)
+    y, x, r, mu = _in_y(problem, dom)
     try:
-        f = interval.IntervalFunction(ca.Function("lam_y", [y], [sym.lam_fro(y[:nx] + r[:nx], r, mu)]))
+        f = interval.IntervalFunction(ca.Function("lam_y", [y], [sym.lam_fro(x, r, mu)]))
     except interval.Unsupported as exc:
         return SoundCheck(False, f"no bound: {exc}")
-    Hy, hy, lo, hi = _coordinates(p, dom)
+    Hy, hy, lo, hi = _coordinates(dom)
     proof = interval.bound_max(f, Hy, hy, lo, hi, limit, max_boxes)
     if proof.proven:
         return SoundCheck(True, f"theta_Lambda <= {limit:.6g} on all of Z_f (interval bound, {proof.boxes} boxes)")
@@ -220,7 +220,7 @@ def assumption3(problem: Problem) -> SoundCheck:
     """Assumption 3 (Loewner monotonicity of the predictor) by structure."""
     if problem.gain == "luenberger":
         return SoundCheck(True, "exact: g-hat(Sigma + Delta) - g-hat(Sigma) = Lambda Delta Lambda^T >= 0")
-    if np.allclose(np.asarray(problem.Sigma_y, float), 0.0, rtol=0.0, atol=0.0):
+    if not np.any(np.asarray(problem.Sigma_y, float)):
         return SoundCheck(True, "exact: with Sigma^y = 0 the Kalman predictor is the Riccati map, monotone")
     return SoundCheck(False, "the Kalman gain with Sigma^y != 0: L(Sigma) Sigma^y L(Sigma)^T need not be "
                              "monotone; sampled only")

@@ -562,13 +562,18 @@ def _quadratic_bound(problem, sym: "Symbols", dom: "Domain", V_verify, seed=1):
     return M, V, rounds, converged
 
 
+def _trace_weight(dom: "Domain"):
+    """Y = sum_k A_K^k A_K^k^T: tr(Y M) is the trace of the P_c that M adds through (23c)."""
+    return scipy.linalg.solve_discrete_lyapunov(dom.o.A_K, np.eye(dom.nx))
+
+
 def _fit_psd(dom: "Domain", Xt, F, cuts):
     """:func:`_fit_lp` with cutting planes d^T M d >= 0 along negative eigenvectors (added to
     ``cuts``) until M >= 0 up to 1e-6 of its scale; what is left negative is clipped, which only
     enlarges M, so the bound still holds at every point."""
     nx = Xt.shape[1]
     iu = np.triu_indices(nx)
-    Y = scipy.linalg.solve_discrete_lyapunov(dom.o.A_K, np.eye(nx))
+    Y = _trace_weight(dom)
     cY = np.where(iu[0] == iu[1], Y[iu], 2.0 * Y[iu])
     for _ in range(MAX_FIT_ROUNDS):
         M = _fit_lp(Xt, F, cY, cuts, iu, 1.0 + 2.0 * REL_MARGIN)
@@ -589,7 +594,7 @@ def _sound_refit(problem, sym: "Symbols", dom: "Domain", M, V, lambda_constant):
     zero), at most SOUND_ROUNDS times. Returns (M, the fit points with those found, the last
     bound's outcome)."""
     p = problem
-    Y = scipy.linalg.solve_discrete_lyapunov(dom.o.A_K, np.eye(p.nx))
+    Y = _trace_weight(dom)
     for _ in range(SOUND_ROUNDS):
         check = sound.bound_23a(p, sym, dom, M, lambda_constant, SYNTHESIS_BOXES)
         if check.counterexamples is None:
