@@ -15,7 +15,7 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from pacgen import cli
+from pacgen import backends, cli
 from pacgen.analysis import html, report
 from pacgen.problem import spec
 
@@ -67,6 +67,9 @@ def test_the_page_has_every_section_its_commands_and_inlined_figures(page):
     # a proof sentence only where the verdict is not VIOLATED
     assert ("The data prove P[violation] &lt;= eps" in text) == ("NOT SHOWN VIOLATED</span>" in text)
     assert "Fallbacks: " in text
+    # the Monte Carlo runs the registry's real-time backend, whatever the timings said
+    assert f"pacgen montecarlo paper_input --backend {backends.REAL_TIME}" in text
+    assert backends.REGISTRY[backends.REAL_TIME].real_time
     assert [m for m in messages if m.startswith("report [")][-1].startswith("report [6/6]")
 
 

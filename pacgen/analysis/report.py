@@ -508,8 +508,7 @@ def write_checked(problem: Problem, spec_arg: str, out_dir: str | Path, runs: in
         checks += validation_checks
         sections.append(("bench", "Timing and horizon scaling", bench_section(bench_report, spec_arg, settings, flags)))
         evidence("bench", "Timing", "solve times, memory and horizon scaling")
-        mc_backend = min(backends.NAMES, key=lambda b: next(
-            r["median_us"] for r in bench_report["results"] if r["backend"] == b and r["horizon"] == problem.horizon))
+        mc_backend = backends.REAL_TIME
         stage(5, f"Monte Carlo, {settings.runs} runs of {backends.label(mc_backend, options.get(mc_backend))}")
         mc_html, mc_check = montecarlo_section(problem, spec_arg, mc_backend, directories[mc_backend], settings, log,
                                                options.get(mc_backend), max_fallback)

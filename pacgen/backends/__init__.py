@@ -85,7 +85,9 @@ class Backend:
     ``cli_options`` the command-line flags of its own options; ``closed_loop`` its validation
     rule when the per-step |du| alone does not decide (None: |du| <= ``du_tolerance``);
     ``variant_key`` the build option that picks the solver stack (its value names the variant in
-    every table, legend, JSON record and report: ``label``).
+    every table, legend, JSON record and report: ``label``); ``real_time`` whether a step does a
+    fixed number of QPs, as a controller run at a sampling rate must: the report's Monte Carlo runs
+    the first such backend (a choice that no machine's load or speed changes).
     """
 
     name: str
@@ -98,6 +100,7 @@ class Backend:
     cli_options: tuple = ()
     closed_loop: ClosedLoopRule | None = None
     variant_key: str = ""
+    real_time: bool = False
 
     def generator(self):
         """The backend's ``generate`` function (its module is imported on first use)."""
@@ -169,9 +172,10 @@ REGISTRY = {
                                           "(OSQP's generated ADMM on the whole-horizon QP)", kind="choice",
                                           choices=("riccati", "osqp"))),
                    closed_loop=ClosedLoopRule(final_tolerance=1e-3, cost_margin=0.05, du_iterations=20),
-                   variant_key="qp"),
+                   variant_key="qp", real_time=True),
 }
 NAMES = tuple(REGISTRY)
+REAL_TIME = next((n for n, b in REGISTRY.items() if b.real_time), NAMES[0])
 REFERENCE = "reference"
 CONTROLLERS = (REFERENCE,) + NAMES   # what bench / montecarlo / validate can run
 FLOAT_DU_TOLERANCE = 1e-3            # precision="float": about 7 significant digits through the SQP
