@@ -200,8 +200,9 @@ def certify(problem: Problem, *, boxes: int | None = None) -> Certificate:
     ----------
     problem : Problem
     boxes : int, optional
-        Where the synthesis's interval bound of (23a) did not close in its budget, search again
-        with this many boxes (``pacgen design --boxes``).
+        The design with this box budget for the interval bound of (23a), as the spec's
+        ``options.design_boxes`` (``pacgen design --boxes``): a larger one proves more, or finds
+        points where (23a) fails, on which M_c is refitted.
 
     Returns
     -------

@@ -137,6 +137,29 @@ def test_an_infeasible_linearization_is_solved_elastic(tmp_path_factory, paper_i
             assert np.isnan(r.kkt_residual) and np.isnan(r.violation)   # the rti does not measure them
 
 
+def test_an_elastic_step_keeps_the_first_stage_rows_where_an_input_can(tmp_path_factory, paper_input):
+    """Where the horizon's linearization has no point but some admissible input keeps x_1 within
+    the state bounds (12) (a closed form from A, B and the bounds), the elastic plan's first input
+    is projected onto the first-stage rows, as a fallback's is: the next state is within (12)."""
+    p = paper_input
+    c = runtime.load_controller(build(tmp_path_factory, "paper_input", "riccati").directory)
+    rng = np.random.default_rng(3)
+    states = np.column_stack([rng.uniform(-12, 12, 3000), rng.uniform(-12, 12, 3000)])
+    lo = states @ p.A.T + np.minimum(p.B * p.u_min, p.B * p.u_max).sum(axis=1)
+    hi = states @ p.A.T + np.maximum(p.B * p.u_min, p.B * p.u_max).sum(axis=1)
+    elastic, outside = 0, []
+    for x in states[~((lo > p.x_max) | (hi < p.x_min)).any(axis=1)]:
+        c.reset()
+        r = c.solve(x, p.mu0, p.Sigma0)
+        if r.detail != st.DETAIL_SLACK_USED:
+            continue
+        elastic += 1
+        x1 = p.A @ x + p.B @ r.u
+        if np.any(x1 > p.x_max + 1e-6) or np.any(x1 < p.x_min - 1e-6):
+            outside.append((x, r.u, x1))
+    assert elastic >= 100 and not outside, (elastic, outside[:3])
+
+
 def test_two_workspaces_interleaved(tmp_path_factory, paper_kalman):
     """Two workspaces of one library stepped alternately give bit for bit what each gives alone:
     every mutable byte is in the workspace."""

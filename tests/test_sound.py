@@ -154,15 +154,21 @@ def test_assumptions_are_exact_by_structure_only_where_the_structure_holds():
 
 
 def test_a_larger_budget_closes_the_bound_where_the_synthesis_left_it_open():
-    """Family seed 141: the synthesis's 60,000 boxes leave (23a) sampled; 300,000 prove it."""
+    """Family seed 141: the synthesis's 60,000 boxes leave (23a) sampled; 300,000 prove it. The
+    budget is the spec's options.design_boxes: certify(boxes=N) is the design a build of the spec
+    with that option gets."""
     import pacgen
     from pacgen import family
 
     p = family.load(141)
     first = next(c for c in pacgen.certify(p).conditions if c.name.startswith("(23a)"))
     assert first.passed and first.check == "sampled" and "no bound within" in first.detail
-    more = next(c for c in pacgen.certify(p, boxes=300_000).conditions if c.name.startswith("(23a)"))
+    cert = pacgen.certify(p, boxes=300_000)
+    more = next(c for c in cert.conditions if c.name.startswith("(23a)"))
     assert more.passed and more.check == "bound", more.detail
+    spec_boxes = p.replace(options={**p.options, "design_boxes": 300_000})
+    assert np.array_equal(synthesize(spec_boxes).M_c, cert.design.M_c)
+    assert synthesize(spec_boxes).bound_23a.proven and not synthesize(p).bound_23a.proven
 
 
 def test_design_boxes_must_be_positive(capsys):
@@ -170,3 +176,30 @@ def test_design_boxes_must_be_positive(capsys):
 
     assert cli.main(["design", "paper_input", "--boxes", "0"]) == 2
     assert "--boxes" in capsys.readouterr().err
+
+
+def test_a_failing_23a_gets_the_larger_budget_as_its_computed_remedy(monkeypatch):
+    """Where (23a) fails (the stand-in: a synthesis at the spec's budget whose search missed the
+    points where its bound is exceeded, m_unit at half the fitted one), the remedy is the design
+    with 4 x the boxes, certified before it is named: applied to the spec, the certificate passes."""
+    import dataclasses
+    import importlib
+
+    cert_module = importlib.import_module("pacgen.design.certificate")   # the package exports the function
+    real = cert_module.synthesize
+    p = load("paper_state")
+    base = p.options["design_boxes"]
+
+    def missed(problem):
+        d = real(problem)
+        if problem.options["design_boxes"] > base:
+            return d
+        return dataclasses.replace(d, m_unit=0.5 * d.m_unit, bound_23a=None)
+
+    monkeypatch.setattr(cert_module, "synthesize", missed)
+    _, conds, _ = certificate(p)
+    a = next(c for c in conds if c.name.startswith("(23a)"))
+    assert not a.passed
+    assert f"options.design_boxes = {cert_module.BOX_REMEDY * base}" in a.remedy and "holds" in a.remedy, a.remedy
+    fixed = p.replace(options={**p.options, "design_boxes": cert_module.BOX_REMEDY * base})
+    assert all(c.passed for c in certificate(fixed)[1])

@@ -1155,6 +1155,6 @@ API const char *paper_input_nlp_detail_message(int detail) {
     }
 }
 
-API const char *paper_input_nlp_problem_digest(void) { return "b77cd34892676f7016ff7706179f20f4068e6e74a8d608bbe25cb75067a2b3b1"; }
+API const char *paper_input_nlp_problem_digest(void) { return "8f7b8a0e8d04f85b2f69188712ad8bc9832277951bfe3dcaec3bfb26fb266d90"; }
 
 API const char *paper_input_nlp_variant(void) { return "nlp (stage)"; }

@@ -6,7 +6,9 @@ few trajectories, the campaign's clock (wall and solve time of every session) an
 that decide the numbers: a file written by another campaign is refused, naming what differs,
 because merging counts of two different campaigns would give a number that belongs to neither.
 
-It is rewritten atomically (a temporary file in the same folder, flushed to disk, then renamed
+The arrays are deflated (``numpy.savez_compressed``): the packed records are mostly zero bits (a cell
+is violated in a few per cent of the runs), so the file is a fraction of their 11 bytes a run at
+K = 40, nc = 2 and a long campaign's file can be committed as it grows. It is rewritten atomically (a temporary file in the same folder, flushed to disk, then renamed
 over the old one), so a campaign killed at any moment leaves either the previous or the new state,
 never a torn one. Run i always draws from ``run_seed(seed, i)``, so the runs still missing can be
 run later, by any engine and in any chunks, and give what an uninterrupted campaign gives.
@@ -133,7 +135,7 @@ def save(path, campaign: Campaign) -> None:
         os.umask(umask)
         os.fchmod(fd, 0o666 & ~umask)          # the permissions of any new file, not mkstemp's 0600
         with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
+            np.savez_compressed(f, **arrays)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)

@@ -22,8 +22,9 @@ def register(subparsers):
     add_spec(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--boxes", type=int, default=None, metavar="N",
-                   help="where the interval bound of (23a) did not close in the synthesis's budget, search "
-                        "again with N boxes (a larger N proves more; default: the synthesis's result)")
+                   help=f"the design with N boxes for the interval bound of (23a), as options.design_boxes = N "
+                        "in the spec (a larger N proves more, or finds points where (23a) fails, on which M_c "
+                        f"is refitted; default: the spec's options.design_boxes, {spec.OPTION_DEFAULTS['design_boxes']} unless set)")
     p.set_defaults(func=cmd_design)
 
 

@@ -159,15 +159,28 @@ class Condition:
                 "check": self.check}
 
 
-def certificate(problem: Problem, boxes: int | None = None) -> tuple[Design, list[Condition], list[str]]:
+BOX_REMEDY = 4   # the (23a) remedy's box budget, in multiples of the spec's options.design_boxes
+
+
+def with_boxes(problem: Problem, boxes: int) -> Problem:
+    """``problem`` with ``options.design_boxes = boxes`` (itself when it has them already)."""
+    if problem.options["design_boxes"] == boxes:
+        return problem
+    return problem.replace(options={**problem.options, "design_boxes": int(boxes)})
+
+
+def certificate(problem: Problem, boxes: int | None = None, *,
+                remedies: bool = True) -> tuple[Design, list[Condition], list[str]]:
     """Every condition of the stabilizing design with its numerical margin (>= 0 passes).
 
-    ``boxes``: where the synthesis's interval bound of (23a) ran out of boxes without closing,
-    search again with this many (a larger budget proves more, or finds points where (23a) fails,
-    which then fail the certificate)."""
-    p = problem
-    if boxes is not None and (not isinstance(boxes, int) or boxes < 1):
+    ``boxes``: the design with this box budget of the interval bound of (23a) instead of the
+    spec's ``options.design_boxes`` (a larger one proves more, or finds points where (23a) fails, on
+    which the synthesis refits M_c): the certificate of the spec with ``options.design_boxes =
+    boxes``, which is what a build of that spec gets. ``remedies``: compute the remedy of each
+    failing condition (``remedy``; False where a remedy's own check runs)."""
+    if boxes is not None and (isinstance(boxes, bool) or not isinstance(boxes, int) or boxes < 1):
         raise SpecError("boxes", f"must be a positive integer, got {boxes!r}")
+    p = problem if boxes is None else with_boxes(problem, boxes)
     d = synthesize(p)
     o, K = d.o_inf, d.K_f
     A_K = p.A + p.B @ K
@@ -202,8 +215,6 @@ def certificate(problem: Problem, boxes: int | None = None) -> tuple[Design, lis
         w = np.linalg.eigvalsh(d.M_c)
         psd = w[0] >= -1e-12 * max(abs(w[-1]), 1e-300)
         bound_a = d.bound_23a
-        if boxes and bound_a is not None and not bound_a.proven and bound_a.counterexamples is None:
-            bound_a = sound.bound_23a(p, sym, dom, d.m_unit, d.lambda_constant, boxes)
         worst3 = 0.0
         if bound_a is not None and bound_a.counterexamples is not None:   # points the interval search found
             worst3 = verify_23a(p, sym, dom, d.m_unit, bound_a.counterexamples)
@@ -243,7 +254,7 @@ def certificate(problem: Problem, boxes: int | None = None) -> tuple[Design, lis
         kind = EXACT if proof.proven else SAMPLED
         add(f"{label} ({kind}; sampled check on {N_ASSUME} points): {what}", margin, proof.how, check=kind)
     for c in conds:
-        if not c.passed:
+        if not c.passed and remedies:
             c.remedy = remedy(p, d, c)
     notes = list(d.notes)
     try:
@@ -270,6 +281,25 @@ def _gain_remedy(problem: Problem) -> str:
         f"{text} (the best gain of this form still has theta_Lambda = {theta:.4g} >= 1: C^e cannot contract the covariance)"
 
 
+def _bound_remedy(problem: Problem) -> str:
+    """(23a) fails where M_c, fitted and searched on Z_f, is exceeded (at fresh samples or at points
+    the interval bound found): the synthesis with BOX_REMEDY times the spec's box budget, whose
+    search finds such points and refits M_c on them, is tried, and named if its (23a) holds."""
+    boxes = BOX_REMEDY * int(problem.options["design_boxes"])
+    text = (f"options.design_boxes = {boxes} (the interval search of (23a) with {BOX_REMEDY} x the boxes, on whose "
+            "points M_c is refitted)")
+    try:
+        _, conds, _ = certificate(with_boxes(problem, boxes), remedies=False)
+    except (DesignError, SpecError) as exc:
+        return f"{text} was tried: its design fails ({exc})"
+    a = next(c for c in conds if c.name.startswith("(23a)"))
+    if a.passed:
+        return f"{text}: computed, with it (23a) holds ({a.check}, relative margin {a.margin:.3g})"
+    return (f"{text} was tried and (23a) still fails (relative margin {a.margin:.3g}): no spec entry decides it "
+            "then; a smaller design region helps (tighter state bounds, or a smaller Sigma0 where C^e/D^e involve "
+            "xe, whose box mu0 +- 3 sqrt(diag Sigma0) Z_f covers)")
+
+
 def remedy(problem: Problem, d: Design, c: Condition) -> str:
     """The change to the spec that would make the failing condition ``c`` hold, computed where a
     spec entry decides it: the estimator gain for (23b) with theta_Lambda >= 1 and for a Kalman gain
@@ -287,9 +317,7 @@ def remedy(problem: Problem, d: Design, c: Condition) -> str:
     if name.startswith("(23c)") and d.sources["P"] == "given":
         return "cost.P = \"auto\" (the Lyapunov solution of (23c) with the synthesized M_c)"
     if name.startswith("(23a)"):
-        return ("no spec entry decides it: the quadratic bound M_c was fitted and searched on Z_f but is exceeded "
-                "on the fresh samples; a smaller design region helps (tighter state bounds, or a smaller Sigma0 "
-                "where C^e/D^e involve xe, whose box mu0 +- 3 sqrt(diag Sigma0) Z_f covers)")
+        return _bound_remedy(p)
     if name.startswith("Assumption"):
         return (_gain_remedy(p) if p.gain == "kalman" else
                 "the sensing model (19b) and estimator.Sigma_y decide it: a D^e that grows less over X x U")

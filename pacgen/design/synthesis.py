@@ -53,12 +53,13 @@ REL_MARGIN = 2e-2    # (23a): the fit stops when no point of Z_f found has x~' m
 MAX_FIT_ROUNDS = 20  # fit / adversarial search / refit rounds of (23a)
 ADVERSARIAL_STARTS = 6  # local maximizations of the (23a) ratio per round, from the batch and from the fit set
 SEARCH_BATCH = 2_000  # new points of Z_f drawn each round of the adversarial search
+N_CONFIRM = 50_000   # points of Z_f that confirm a round without new points before the fit stops
 N_VERIFY = 10_000    # sampled points of Z_f for (23a) and theta_Lambda verification
 VERIFY_SEED = 2024   # their seed (design and certificate use the same points)
 N_FRESH = 10_000     # fresh samples of the certificate's second, independent sampled check of (23a)
 FRESH_SEED = 7919    # their seed
+CONFIRM_SEED = 104729  # seeds of the fit's confirmation samples (CONFIRM_SEED + round; neither VERIFY nor FRESH)
 N_ASSUME = 2_000     # sampled (x, u, M) for Assumptions 2-3
-SYNTHESIS_BOXES = 60_000  # boxes of the interval bound of (23a) per fit (pacgen.design.sound)
 SOUND_ROUNDS = 4     # refits on the points of Z_f where the interval bound found (23a) false
 MU_SIGMAS = 3.0      # design box of estimates: mu0 +- MU_SIGMAS sqrt(diag Sigma0)
 CHECK_TOL = 1e-9     # a margin >= -CHECK_TOL passes (LP / eigenvalue rounding)
@@ -522,7 +523,7 @@ def _quadratic_bound(problem, sym: "Symbols", dom: "Domain", V_verify, seed=1):
     (:func:`_eigen_probes`) and maximizes the ratio ||R-bar||^2 / x~^T m_unit x~ over the polytope
     (SLSQP) from the worst points of the batch and of the fit set; every point whose relative
     margin is below REL_MARGIN joins the fit set and the LP is solved again, until a round finds
-    none (at most MAX_FIT_ROUNDS).
+    none, confirmed on N_CONFIRM further points of Z_f (at most MAX_FIT_ROUNDS).
 
     The LP is scaled by the ratios (:func:`_fit_lp`), so a flatter noise (a smaller ||R-bar||)
     never gets a looser fit; on the same points its feasible set only grows when ||R-bar||
@@ -552,13 +553,29 @@ def _quadratic_bound(problem, sym: "Symbols", dom: "Domain", V_verify, seed=1):
         new = [batch[rb > target]] + [np.array(v)[None] for v in _worst_points(p, sym, dom, M, starts, target)]
         new = np.vstack(new)
         if not len(new):
+            # a round without new points is confirmed on a large sample before the fit stops: the
+            # ratio can exceed the bound on a small part of Z_f (near a face of the estimate box)
+            # that a batch misses and the certificate's fresh samples then hit
+            wide = dom.sample(N_CONFIRM, seed=CONFIRM_SEED + rounds)
+            rw = _ratio(p, sym, dom, M, wide)
+            over = wide[rw > target]
+            if len(over):
+                found = _worst_points(p, sym, dom, M, over[np.argsort(-rw[rw > target])[:ADVERSARIAL_STARTS]], target)
+                new = np.vstack([over] + [np.array(v)[None] for v in found])
+        if not len(new):
             converged = True
             break
         xn, rn, mun = dom.split(new)
         V, x, r, mu = np.vstack([V, new]), np.vstack([x, xn]), np.vstack([r, rn]), np.vstack([mu, mun])
         F = np.concatenate([F, sym.rbar(p, xn, rn, mun)])
-    if not converged:                                       # the last round's points join the fit
+    if not converged:
+        # the last round's points join the fit, and the bound is enlarged (scaled or a ridge added)
+        # to cover the points of a last confirmation sample above it: the fit stopped at its round
+        # limit while still finding points, which the LP's points alone then leave uncovered
         M = _fit_psd(dom, x - r[:, :nx], F, cuts)
+        wide = dom.sample(N_CONFIRM, seed=CONFIRM_SEED + rounds + 1)
+        V = np.vstack([V, wide])
+        M = _cover(p, sym, dom, M, V, _trace_weight(dom))
     return M, V, rounds, converged
 
 
@@ -591,29 +608,38 @@ def _sound_refit(problem, sym: "Symbols", dom: "Domain", M, V, lambda_constant):
     are found and M is enlarged to cover them all with the design margin, by the cheaper (in the
     trace of the P_c it adds through (23c)) of a scaling k M (the LP's shape kept) and a ridge
     M + delta I (for points along directions M hardly weighs, where ||R-bar|| is small but not
-    zero), at most SOUND_ROUNDS times. Returns (M, the fit points with those found, the last
-    bound's outcome)."""
+    zero), at most SOUND_ROUNDS times, each bound with the spec's options.design_boxes boxes. Returns
+    (M, the fit points with those found, the last bound's outcome)."""
     p = problem
     Y = _trace_weight(dom)
+    boxes = int(p.options["design_boxes"])
     for _ in range(SOUND_ROUNDS):
-        check = sound.bound_23a(p, sym, dom, M, lambda_constant, SYNTHESIS_BOXES)
+        check = sound.bound_23a(p, sym, dom, M, lambda_constant, boxes)
         if check.counterexamples is None:
             return M, V, check
         new = check.counterexamples
         found = _worst_points(p, sym, dom, M, new[:ADVERSARIAL_STARTS], 0.0)
         new = np.vstack([new] + [np.asarray(v)[None] for v in found])
         V = np.vstack([V, new])
-        x, r, mu = dom.split(new)
-        Xt = x - r[:, :p.nx]
-        need = (1.0 + 2.0 * REL_MARGIN) * sym.rbar(p, x, r, mu)
-        q = np.sum((Xt @ M) * Xt, axis=1)
-        scale = float(np.max(need / np.maximum(q, 1e-300)))
-        ridge = float(np.max((need - q) / np.maximum(np.sum(Xt ** 2, axis=1), 1e-300)))
-        if (scale - 1.0) * np.trace(Y @ M) <= ridge * np.trace(Y):
-            M = scale * M
-        else:
-            M = M + ridge * np.eye(p.nx)
-    return M, V, sound.bound_23a(p, sym, dom, M, lambda_constant, SYNTHESIS_BOXES)
+        M = _cover(p, sym, dom, M, new, Y)
+    return M, V, sound.bound_23a(p, sym, dom, M, lambda_constant, boxes)
+
+
+def _cover(problem, sym: "Symbols", dom: "Domain", M, points, Y):
+    """M enlarged to hold (23a) at ``points`` with the design margin, by the cheaper (in tr(Y M),
+    the trace of the P_c it adds through (23c)) of a scaling k M (the fitted shape kept) and a
+    ridge M + delta I (for points along directions M hardly weighs, where ||R-bar|| is small but
+    not zero)."""
+    p = problem
+    x, r, mu = dom.split(points)
+    Xt = x - r[:, :p.nx]
+    need = (1.0 + 2.0 * REL_MARGIN) * sym.rbar(p, x, r, mu)
+    q = np.sum((Xt @ M) * Xt, axis=1)
+    scale = max(1.0, float(np.max(need / np.maximum(q, 1e-300))))
+    ridge = max(0.0, float(np.max((need - q) / np.maximum(np.sum(Xt ** 2, axis=1), 1e-300))))
+    if (scale - 1.0) * np.trace(Y @ M) <= ridge * np.trace(Y):
+        return scale * M
+    return M + ridge * np.eye(p.nx)
 
 
 def verify_23a(problem, sym: "Symbols", dom: "Domain", m_unit, V) -> float:

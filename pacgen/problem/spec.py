@@ -40,15 +40,18 @@ SCHEMA = {
     "chance_constraints": {"h_s", "h_e", "h_b", "epsilon"},
     "cost": {"Q", "R", "S", "W", "P"},
     "reference": {"x", "u", "x_min", "x_max", "u_min", "u_max"},
-    "options": {"tightening", "ipopt_tol", "ipopt_max_iter", "sigma_floor", "terminal_set"},
+    "options": {"tightening", "ipopt_tol", "ipopt_max_iter", "sigma_floor", "terminal_set", "design_boxes"},
     "simulation": {"x0", "mu0", "Sigma0", "xe", "steps", "seed"},
     "terminal": {"K_f"},
 }
 # "none" drops the back-off of (9) (certainty equivalence: (8g) on the mean): a controller that is
 # known to break the chance constraints (4), the negative control of a Monte Carlo check
 TIGHTENINGS = ("predicted", "causal", "none")
+# design_boxes: the box budget of the interval bound of (23a) per fit of the synthesis
+# (pacgen.design.sound): it decides the design (M_c is refitted on the points the search finds), so
+# it is part of the spec, as the design and the controller built from it must agree
 OPTION_DEFAULTS = {"tightening": "predicted", "ipopt_tol": 1e-10, "ipopt_max_iter": 500,
-                   "sigma_floor": 1e-6, "terminal_set": True}
+                   "sigma_floor": 1e-6, "terminal_set": True, "design_boxes": 60_000}
 # Size limits, checked before any computation so that a hostile spec fails fast: rows or columns of
 # any matrix, the environment states (PGRT_MAX_NE of the C runtime), the horizon, steps and seed.
 MAX_ENTRIES = 256
@@ -509,6 +512,9 @@ def _check_options(opts):
         raise SpecError("options.ipopt_max_iter", "must be a positive integer")
     if not isinstance(opts["terminal_set"], bool):
         raise SpecError("options.terminal_set", "must be true or false")
+    if isinstance(opts["design_boxes"], bool) or not isinstance(opts["design_boxes"], int) \
+            or opts["design_boxes"] < 1:
+        raise SpecError("options.design_boxes", f"must be a positive integer, got {opts['design_boxes']!r}")
 
 
 def _check_keys(table: dict, schema: str, where: str | None = None):

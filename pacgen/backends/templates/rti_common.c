@@ -161,7 +161,7 @@ static void further_iterations(${prefix}_workspace *ws, int done) {
 API int ${prefix}_solve(${prefix}_workspace *ws, const pg_real x[${prefix}_NX], const pg_real mu_e[${prefix}_NE],
                    const pg_real Sigma_e[${prefix}_NE * ${prefix}_NE], pg_real u[${prefix}_NU]) {
     pgrt_ticks t0 = pgrt_now();
-    int status, iters, startup, worst = 0, first_detail, qps, partial;
+    int status, iters, startup, worst = 0, first_detail, qps, partial, elastic = 0;
     if (!solve_begin(ws, t0, x, mu_e, Sigma_e, u, &status)) return status;
     /* start-up QPs only on the first solve after init/set_reference; after a lost plan (N
      * failures in a row) the usual QP count from the terminal controller keeps the step bounded */
@@ -207,6 +207,7 @@ API int ${prefix}_solve(${prefix}_workspace *ws, const pg_real x[${prefix}_NX], 
         ws->relax = 0;
         qps = 1;
         worst = rti_iterations(ws, 0, 1);
+        elastic = 1;
     }
     if (worst < 0) return finish(ws, t0, fallback(ws, x, ${prefix}_SOLVER_FAILED, u), first_detail);
     if (!startup) {
@@ -218,6 +219,12 @@ API int ${prefix}_solve(${prefix}_workspace *ws, const pg_real x[${prefix}_NX], 
     ws->fresh = 0;
     ws->info.cost = plan_cost(ws);
     keep_plan(ws, ws->z, u);
+    if (elastic && worst > 0 && ws->qp_detail == ${prefix}_DETAIL_SLACK_USED && project_first_stage(ws, u)) {
+        /* the elastic plan violates rows of its linearization: its first input is projected onto
+         * the first-stage rows, as a fallback's is, so that x_1 meets (8g) with (9) and (12) as after
+         * a fallback; an input that moved is not the plan's, which is dropped (as a fallback drops it) */
+        ws->has_plan = 0;
+    }
     if (ws->relax) return finish(ws, t0, ${prefix}_TERMINAL_RELAXED, ${prefix}_DETAIL_TERMINAL_RELAXED);
     return finish(ws, t0, worst ? ${prefix}_ITERATION_LIMIT : ${prefix}_OK, worst ? ws->qp_detail : ${prefix}_DETAIL_NONE);
 }
