@@ -3,6 +3,7 @@ a CI-sized slice that fails when a backend falls back where IPOPT solved."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -136,6 +137,29 @@ def test_a_build_failure_is_a_failed_problem_with_its_reason(monkeypatch):
     assert b.failures[0]["reason"].startswith("build: compiling x took longer")
     s = conformance.summarize_backend("nlp", [out])
     assert s["problems_failed"] == [{"seed": 1, "why": "compiling x took longer than 1 s (stopped)"}]
+
+
+def test_the_reference_closed_loop_is_computed_once_per_problem_with_a_cache(tmp_path, monkeypatch):
+    """With a build cache, a problem's IPOPT closed loop is kept there: a second check of the same
+    problem (another variant, or a rerun) takes it from the cache and gives the same outcome; a
+    different step count is another entry."""
+    from pacgen.analysis import validate
+
+    calls = []
+    real = validate.reference_runs
+
+    def counted(problem, steps, seeds, *a, **k):
+        calls.append(steps)
+        return real(problem, steps, seeds, *a, **k)
+
+    monkeypatch.setattr(validate, "reference_runs", counted)
+    first = conformance.check_problem(1, 4, ("rti",), scale="small", cache=tmp_path)
+    again = conformance.check_problem(1, 4, ("rti",), scale="small", cache=tmp_path)
+    assert calls == [4] and first.discarded is None
+    assert json.dumps(dataclasses.asdict(first)) == json.dumps(dataclasses.asdict(again))
+    conformance.check_problem(1, 3, ("rti",), scale="small", cache=tmp_path)
+    assert calls == [4, 3]
+    assert len([p for p in tmp_path.iterdir() if p.name.startswith("reference-")]) == 2
 
 
 def test_log_keeps_every_outcome_as_it_arrives(tmp_path):

@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
 import json
 import multiprocessing
+import pickle
 import tempfile
 import time
 from collections import Counter
@@ -31,7 +33,8 @@ import numpy as np
 from pacgen import backends, family
 from pacgen.analysis import candidates, engines
 from pacgen.analysis.progress import ProgressBar
-from pacgen.analysis.resume import other_code
+from pacgen.analysis.resume import other_code, problem_digest
+from pacgen.backends import cache as build_cache
 from pacgen.backends.cache import controller_digest
 from pacgen.controllers import status as st
 from pacgen.errors import PacgenError, SpecError
@@ -70,16 +73,42 @@ class ProblemOutcome:
     backends: list = dataclasses.field(default_factory=list)
 
 
+def campaign_reference(problem, steps: int, cache=None):
+    """IPOPT's closed loop of a campaign problem (``validate.reference_runs``, one run), computed
+    once per problem, step count and solver code where a build cache folder is given: kept there
+    as an entry of its own (``pacgen.backends.cache``: trimmed and cleared with the builds), so that
+    a campaign's other variants and a rerun of the same code take it from there. An entry that
+    does not load is computed again."""
+    from pacgen.analysis.validate import RETRY_IPOPT, TIGHT_IPOPT, reference_runs
+
+    if cache is None:
+        return reference_runs(problem, steps, 1)
+    key = {"reference": problem_digest(problem), "steps": int(steps), "runs": 1, "solvers": controller_digest(),
+           "ipopt": TIGHT_IPOPT, "retry": RETRY_IPOPT}
+    digest = "reference-" + hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
+    folder = build_cache.check_dir(cache)
+    with tempfile.TemporaryDirectory(prefix="pacgen-ref-") as tmp:
+        out = Path(tmp) / "reference"
+        if build_cache.fetch(folder, digest, out) is not None:
+            try:
+                return pickle.loads((out / "runs.pickle").read_bytes())
+            except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError):
+                pass
+        runs = reference_runs(problem, steps, 1)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "runs.pickle").write_bytes(pickle.dumps(runs))
+        build_cache.store(folder, digest, out, {"reference": problem.name, "steps": int(steps)})
+    return runs
+
+
 def check_problem(seed: int, steps: int, names: tuple, build_timeout: float | None = None,
                   scale: str = "full", cache=None, options: dict | None = None) -> ProblemOutcome:
     """Draw problem ``seed``, run the reference closed loop and every backend of ``names`` on it,
     each built with its ``options[name]`` (``backends.build``; default options where none)."""
-    from pacgen.analysis.validate import reference_runs
-
     problem, reason = family.keep(seed, scale)
     if problem is None:
         return ProblemOutcome(seed, reason)
-    runs = reference_runs(problem, steps, 1)
+    runs = campaign_reference(problem, steps, cache)
     out = ProblemOutcome(seed, None)
     with tempfile.TemporaryDirectory(prefix=f"pacgen-conf-{seed}-") as tmp:
         for name in names:
