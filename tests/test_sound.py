@@ -203,3 +203,33 @@ def test_a_failing_23a_gets_the_larger_budget_as_its_computed_remedy(monkeypatch
     assert f"options.design_boxes = {cert_module.BOX_REMEDY * base}" in a.remedy and "holds" in a.remedy, a.remedy
     fixed = p.replace(options={**p.options, "design_boxes": cert_module.BOX_REMEDY * base})
     assert all(c.passed for c in certificate(fixed)[1])
+
+
+def test_a_failing_23a_on_an_estimate_box_gets_a_smaller_box_as_its_remedy(monkeypatch):
+    """paper_state's D^e involves xe, so Z_f's domain has the estimate box mu0 +- 3 sqrt(Sigma0) as
+    a side. Where (23a) fails on it and more boxes do not help (the stand-in: the synthesis on the
+    spec's box misses the points where its bound is exceeded, whatever its budget), the remedy is the
+    certificate over a box of 2/3 the width, options.design_sigmas = 2, certified before it is named;
+    applied to the spec, the certificate passes and says which estimates it covers."""
+    import dataclasses
+    import importlib
+
+    cert_module = importlib.import_module("pacgen.design.certificate")
+    real = cert_module.synthesize
+    p = load("paper_state")
+
+    def missed(problem):
+        d = real(problem)
+        if problem.options["design_sigmas"] < p.options["design_sigmas"]:
+            return d
+        return dataclasses.replace(d, m_unit=0.5 * d.m_unit, bound_23a=None)
+
+    monkeypatch.setattr(cert_module, "synthesize", missed)
+    a = next(c for c in certificate(p)[1] if c.name.startswith("(23a)"))
+    assert not a.passed
+    assert "options.design_sigmas = 2 " in a.remedy and "holds" in a.remedy and "fewer estimates" in a.remedy, a.remedy
+    fixed = p.replace(options={**p.options, "design_sigmas": 2.0})
+    d, conds, notes = certificate(fixed)
+    assert all(c.passed for c in conds)
+    assert any("mu0 +- 2 sqrt(diag Sigma0)" in n for n in notes), notes
+    assert np.all(d.mu_box[1] - d.mu_box[0] < real(p).mu_box[1] - real(p).mu_box[0])

@@ -184,6 +184,8 @@ BAD = [
     ("design-boxes-zero", _set(("options", "design_boxes"), 0), "options.design_boxes", "positive integer"),
     ("design-boxes-float", _set(("options", "design_boxes"), 1e5), "options.design_boxes", "positive integer"),
     ("design-boxes-bool", _set(("options", "design_boxes"), True), "options.design_boxes", "positive integer"),
+    ("design-sigmas-zero", _set(("options", "design_sigmas"), 0.0), "options.design_sigmas", "positive"),
+    ("design-sigmas-string", _set(("options", "design_sigmas"), "3"), "options.design_sigmas", "positive"),
     ("horizon-zero", _set(("horizon",), 0), "horizon", "positive"),
     ("horizon-float", _set(("horizon",), 2.5), "horizon", "positive integer"),
     ("steps-negative", _set(("simulation", "steps"), -1), "simulation.steps", "positive"),

@@ -1155,6 +1155,6 @@ API const char *paper_input_nlp_detail_message(int detail) {
     }
 }
 
-API const char *paper_input_nlp_problem_digest(void) { return "8f7b8a0e8d04f85b2f69188712ad8bc9832277951bfe3dcaec3bfb26fb266d90"; }
+API const char *paper_input_nlp_problem_digest(void) { return "09d98f95bef978110b8da1902efb7015a9b23b724798597f1969b4d019b88158"; }
 
 API const char *paper_input_nlp_variant(void) { return "nlp (stage)"; }

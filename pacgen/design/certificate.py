@@ -160,6 +160,7 @@ class Condition:
 
 
 BOX_REMEDY = 4   # the (23a) remedy's box budget, in multiples of the spec's options.design_boxes
+SIGMA_REMEDY = 2.0 / 3.0   # the (23a) remedy's box of estimates, as a fraction of options.design_sigmas
 
 
 def with_boxes(problem: Problem, boxes: int) -> Problem:
@@ -281,23 +282,39 @@ def _gain_remedy(problem: Problem) -> str:
         f"{text} (the best gain of this form still has theta_Lambda = {theta:.4g} >= 1: C^e cannot contract the covariance)"
 
 
-def _bound_remedy(problem: Problem) -> str:
-    """(23a) fails where M_c, fitted and searched on Z_f, is exceeded (at fresh samples or at points
-    the interval bound found): the synthesis with BOX_REMEDY times the spec's box budget, whose
-    search finds such points and refits M_c on them, is tried, and named if its (23a) holds."""
-    boxes = BOX_REMEDY * int(problem.options["design_boxes"])
-    text = (f"options.design_boxes = {boxes} (the interval search of (23a) with {BOX_REMEDY} x the boxes, on whose "
-            "points M_c is refitted)")
+def _tried(problem: Problem) -> tuple:
+    """The certificate's (23a) condition for ``problem`` (no remedies), or the design's error."""
     try:
-        _, conds, _ = certificate(with_boxes(problem, boxes), remedies=False)
+        _, conds, _ = certificate(problem, remedies=False)
     except (DesignError, SpecError) as exc:
-        return f"{text} was tried: its design fails ({exc})"
-    a = next(c for c in conds if c.name.startswith("(23a)"))
-    if a.passed:
-        return f"{text}: computed, with it (23a) holds ({a.check}, relative margin {a.margin:.3g})"
-    return (f"{text} was tried and (23a) still fails (relative margin {a.margin:.3g}): no spec entry decides it "
-            "then; a smaller design region helps (tighter state bounds, or a smaller Sigma0 where C^e/D^e involve "
-            "xe, whose box mu0 +- 3 sqrt(diag Sigma0) Z_f covers)")
+        return None, str(exc)
+    return next(c for c in conds if c.name.startswith("(23a)")), ""
+
+
+def _bound_remedy(problem: Problem, d: Design) -> str:
+    """(23a) fails where M_c, fitted and searched on Z_f, is exceeded (at fresh samples or at points
+    the interval bound found). Tried in turn, each certified before it is named: the synthesis with
+    BOX_REMEDY times the spec's box budget (its search finds such points and refits M_c on them);
+    where C^e/D^e involve xe, the certificate over a smaller box of estimates (options.design_sigmas
+    at SIGMA_REMEDY of the spec's: a smaller Z_f domain, so a certificate over fewer estimates)."""
+    p = problem
+    boxes = BOX_REMEDY * int(p.options["design_boxes"])
+    tried = [(with_boxes(p, boxes), f"options.design_boxes = {boxes} (the interval search of (23a) with "
+                                     f"{BOX_REMEDY} x the boxes, on whose points M_c is refitted)")]
+    if d.mu_box is not None:
+        sigmas = round(SIGMA_REMEDY * float(p.options["design_sigmas"]), 6)
+        tried.append((p.replace(options={**p.options, "design_sigmas": sigmas}),
+                      f"options.design_sigmas = {sigmas:g} (Corollary 3 certified for the estimates in mu0 +- "
+                      f"{sigmas:g} sqrt(diag Sigma0) instead of +- {p.options['design_sigmas']:g}: the trade is a "
+                      "certificate over fewer estimates)"))
+    failed = []
+    for q, text in tried:
+        a, error = _tried(q)
+        if a is not None and a.passed:
+            return f"{text}: computed, with it (23a) holds ({a.check}, relative margin {a.margin:.3g})"
+        failed.append(f"{text.split(' (')[0]} ({error or f'relative margin {a.margin:.3g}'})")
+    return ("tried and not enough: " + "; ".join(failed) + ". No spec entry the remedy searches decides it; "
+            "tighter state bounds (a smaller O_inf) or a flatter D^e over X x U change R-bar itself")
 
 
 def remedy(problem: Problem, d: Design, c: Condition) -> str:
@@ -317,7 +334,7 @@ def remedy(problem: Problem, d: Design, c: Condition) -> str:
     if name.startswith("(23c)") and d.sources["P"] == "given":
         return "cost.P = \"auto\" (the Lyapunov solution of (23c) with the synthesized M_c)"
     if name.startswith("(23a)"):
-        return _bound_remedy(p)
+        return _bound_remedy(p, d)
     if name.startswith("Assumption"):
         return (_gain_remedy(p) if p.gain == "kalman" else
                 "the sensing model (19b) and estimator.Sigma_y decide it: a D^e that grows less over X x U")

@@ -12,7 +12,7 @@ its statements only hold with care, are documented at the function that makes th
   covariances is O_inf(h_e mu) (or O_inf(eta_lo) when the sensing model does not involve xe).
 * When C^e or D^e involve xe, the predictor evaluates them at mu^e, so R, Sigma^r and Lambda
   depend on the estimate; Corollary 3 is then certified on the design box of estimates
-  ``mu0 +- 3 sqrt(diag Sigma0)`` (:func:`mu_box`), an assumption the report states.
+  ``mu0 +- options.design_sigmas sqrt(diag Sigma0)`` (default 3; :func:`mu_box`), an assumption the report states.
 * R-bar of (23a): the paper's proof of (18b) uses Sigma-bar+ = Lambda Sigma-bar Lambda^T + R-bar,
   true when Lambda does not depend on (x, u). In general we take
   R-bar = Lambda Sigma^r Lambda^T + Q + R(x, u) - Sigma^r (the one-step deviation of (20b) from
@@ -61,7 +61,6 @@ FRESH_SEED = 7919    # their seed
 CONFIRM_SEED = 104729  # seeds of the fit's confirmation samples (CONFIRM_SEED + round; neither VERIFY nor FRESH)
 N_ASSUME = 2_000     # sampled (x, u, M) for Assumptions 2-3
 SOUND_ROUNDS = 4     # refits on the points of Z_f where the interval bound found (23a) false
-MU_SIGMAS = 3.0      # design box of estimates: mu0 +- MU_SIGMAS sqrt(diag Sigma0)
 CHECK_TOL = 1e-9     # a margin >= -CHECK_TOL passes (LP / eigenvalue rounding)
 NOTE_PROBABILITY = ("Theorems 1-2 (and Corollaries 1-3): the probability of recursive feasibility at each "
                     "step is prod_i (1 - eps_i); the paper's prod_i eps_i is a typo.")
@@ -253,10 +252,11 @@ def terminal(problem: Problem) -> Terminal:
 
 
 def mu_box(problem: Problem):
-    """Design box of estimates when C^e/D^e involve xe: mu0 +- 3 sqrt(diag Sigma0) (None otherwise)."""
+    """Design box of estimates when C^e/D^e involve xe: mu0 +- options.design_sigmas sqrt(diag Sigma0)
+    (None otherwise)."""
     if not Model(problem).sensing_uses_xe:
         return None
-    s = MU_SIGMAS * np.sqrt(np.diag(problem.Sigma0))
+    s = float(problem.options["design_sigmas"]) * np.sqrt(np.diag(problem.Sigma0))
     return problem.mu0 - s, problem.mu0 + s
 
 
@@ -729,7 +729,8 @@ def _synthesize(problem: Problem) -> Design:
     notes = [NOTE_PROBABILITY]
     if box is not None:
         notes.append("C^e/D^e involve xe (evaluated at mu^e): Corollary 3 is certified for estimates in "
-                     f"mu0 +- {MU_SIGMAS:g} sqrt(diag Sigma0) = [{_fmt(box[0])}, {_fmt(box[1])}]")
+                     f"mu0 +- {p.options['design_sigmas']:g} sqrt(diag Sigma0) = [{_fmt(box[0])}, {_fmt(box[1])}] "
+                     "(options.design_sigmas)")
     sources = {"W": "auto" if isinstance(p.W, str) else "given", "P": "auto" if isinstance(p.P, str) else "given"}
     if not sym.luenberger:
         reason = ("Corollary 3 needs the estimator (20) with a gain L = L(x, u); with estimator.gain = 'kalman' "

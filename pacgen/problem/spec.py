@@ -40,7 +40,8 @@ SCHEMA = {
     "chance_constraints": {"h_s", "h_e", "h_b", "epsilon"},
     "cost": {"Q", "R", "S", "W", "P"},
     "reference": {"x", "u", "x_min", "x_max", "u_min", "u_max"},
-    "options": {"tightening", "ipopt_tol", "ipopt_max_iter", "sigma_floor", "terminal_set", "design_boxes"},
+    "options": {"tightening", "ipopt_tol", "ipopt_max_iter", "sigma_floor", "terminal_set", "design_boxes",
+                "design_sigmas"},
     "simulation": {"x0", "mu0", "Sigma0", "xe", "steps", "seed"},
     "terminal": {"K_f"},
 }
@@ -49,9 +50,11 @@ SCHEMA = {
 TIGHTENINGS = ("predicted", "causal", "none")
 # design_boxes: the box budget of the interval bound of (23a) per fit of the synthesis
 # (pacgen.design.sound): it decides the design (M_c is refitted on the points the search finds), so
-# it is part of the spec, as the design and the controller built from it must agree
+# it is part of the spec, as the design and the controller built from it must agree; design_sigmas:
+# where C^e/D^e involve xe, Corollary 3 is certified for the estimates in mu0 +- design_sigmas
+# sqrt(diag Sigma0) (a smaller box is a smaller Z_f domain: a certificate over fewer estimates)
 OPTION_DEFAULTS = {"tightening": "predicted", "ipopt_tol": 1e-10, "ipopt_max_iter": 500,
-                   "sigma_floor": 1e-6, "terminal_set": True, "design_boxes": 60_000}
+                   "sigma_floor": 1e-6, "terminal_set": True, "design_boxes": 60_000, "design_sigmas": 3.0}
 # Size limits, checked before any computation so that a hostile spec fails fast: rows or columns of
 # any matrix, the environment states (PGRT_MAX_NE of the C runtime), the horizon, steps and seed.
 MAX_ENTRIES = 256
@@ -504,7 +507,7 @@ def _check_options(opts):
     if opts["tightening"] not in TIGHTENINGS:
         raise SpecError("options.tightening", f"must be one of {', '.join(map(repr, TIGHTENINGS))}, "
                         f"got {opts['tightening']!r}")
-    for key in ("ipopt_tol", "sigma_floor"):
+    for key in ("ipopt_tol", "sigma_floor", "design_sigmas"):
         if isinstance(opts[key], bool) or not isinstance(opts[key], (int, float)) or not 0 < opts[key] < math.inf:
             raise SpecError(f"options.{key}", "must be a positive finite number")
     if isinstance(opts["ipopt_max_iter"], bool) or not isinstance(opts["ipopt_max_iter"], int) \
