@@ -164,7 +164,8 @@ def test_conformance_with_the_cache_gives_the_same_results(tmp_path):
             for _ in range(2)]
     plain = conformance.run(1, seed=3, steps=3, names=("nlp",), scale="small")
     assert outcome(runs[0]) == outcome(runs[1]) == outcome(plain)
-    assert len(cache.entries(tmp_path / "c")) == 1
+    names = sorted(path.name for _, _, path in cache.entries(tmp_path / "c"))
+    assert len(names) == 2 and names[1].startswith("reference-"), names   # one build, one IPOPT closed loop
     assert json.dumps(outcome(plain))   # plain data
 
 
