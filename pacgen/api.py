@@ -514,7 +514,7 @@ def with_options(problem: Problem, tightening: str | None = None, terminal_set: 
         opts["tightening"] = tightening
     if terminal_set is not None:
         opts["terminal_set"] = bool(terminal_set)
-    return problem if opts == problem.options else problem.replace(options=opts)
+    return problem.with_options(**opts)
 
 
 @dataclasses.dataclass

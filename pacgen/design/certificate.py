@@ -163,13 +163,6 @@ BOX_REMEDY = 4   # the (23a) remedy's box budget, in multiples of the spec's opt
 SIGMA_REMEDY = 2.0 / 3.0   # the (23a) remedy's box of estimates, as a fraction of options.design_sigmas
 
 
-def with_boxes(problem: Problem, boxes: int) -> Problem:
-    """``problem`` with ``options.design_boxes = boxes`` (itself when it has them already)."""
-    if problem.options["design_boxes"] == boxes:
-        return problem
-    return problem.replace(options={**problem.options, "design_boxes": int(boxes)})
-
-
 def certificate(problem: Problem, boxes: int | None = None, *,
                 remedies: bool = True) -> tuple[Design, list[Condition], list[str]]:
     """Every condition of the stabilizing design with its numerical margin (>= 0 passes).
@@ -181,7 +174,7 @@ def certificate(problem: Problem, boxes: int | None = None, *,
     failing condition (``remedy``; False where a remedy's own check runs)."""
     if boxes is not None and (isinstance(boxes, bool) or not isinstance(boxes, int) or boxes < 1):
         raise SpecError("boxes", f"must be a positive integer, got {boxes!r}")
-    p = problem if boxes is None else with_boxes(problem, boxes)
+    p = problem if boxes is None else problem.with_options(design_boxes=boxes)
     d = synthesize(p)
     o, K = d.o_inf, d.K_f
     A_K = p.A + p.B @ K
@@ -299,20 +292,21 @@ def _bound_remedy(problem: Problem, d: Design) -> str:
     at SIGMA_REMEDY of the spec's: a smaller Z_f domain, so a certificate over fewer estimates)."""
     p = problem
     boxes = BOX_REMEDY * int(p.options["design_boxes"])
-    tried = [(with_boxes(p, boxes), f"options.design_boxes = {boxes} (the interval search of (23a) with "
-                                     f"{BOX_REMEDY} x the boxes, on whose points M_c is refitted)")]
+    tried = [({"design_boxes": boxes}, f"the interval search of (23a) with {BOX_REMEDY} x the boxes, on whose "
+                                       "points M_c is refitted")]
     if d.mu_box is not None:
         sigmas = round(SIGMA_REMEDY * float(p.options["design_sigmas"]), 6)
-        tried.append((p.replace(options={**p.options, "design_sigmas": sigmas}),
-                      f"options.design_sigmas = {sigmas:g} (Corollary 3 certified for the estimates in mu0 +- "
-                      f"{sigmas:g} sqrt(diag Sigma0) instead of +- {p.options['design_sigmas']:g}: the trade is a "
-                      "certificate over fewer estimates)"))
+        tried.append(({"design_sigmas": sigmas}, f"Corollary 3 certified for the estimates in mu0 +- {sigmas:g} "
+                                                 f"sqrt(diag Sigma0) instead of +- {p.options['design_sigmas']:g}: "
+                                                 "the trade is a certificate over fewer estimates"))
     failed = []
-    for q, text in tried:
-        a, error = _tried(q)
+    for change, why in tried:
+        (key, value), = change.items()
+        setting = f"options.{key} = {value if isinstance(value, int) else format(value, 'g')}"
+        a, error = _tried(p.with_options(**change))
         if a is not None and a.passed:
-            return f"{text}: computed, with it (23a) holds ({a.check}, relative margin {a.margin:.3g})"
-        failed.append(f"{text.split(' (')[0]} ({error or f'relative margin {a.margin:.3g}'})")
+            return f"{setting} ({why}): computed, with it (23a) holds ({a.check}, relative margin {a.margin:.3g})"
+        failed.append(f"{setting} ({error or f'relative margin {a.margin:.3g}'})")
     return ("tried and not enough: " + "; ".join(failed) + ". No spec entry the remedy searches decides it; "
             "tighter state bounds (a smaller O_inf) or a flatter D^e over X x U change R-bar itself")
 

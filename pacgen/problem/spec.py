@@ -169,6 +169,11 @@ class Problem:
         data.update(changes)
         return _checked(data)
 
+    def with_options(self, **changes) -> "Problem":
+        """This problem with some ``options`` entries changed (itself when none changes)."""
+        opts = {**self.options, **changes}
+        return self if opts == self.options else self.replace(options=opts)
+
     def to_dict(self) -> dict:
         """A JSON-ready canonical form (floats as numbers, sensing entries as strings)."""
         out = {}
