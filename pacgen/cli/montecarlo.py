@@ -28,9 +28,9 @@ def cmd_montecarlo(args):
     check_arguments(args)
     problem = spec.load(args.spec)
     if args.tightening:
-        problem = problem.replace(options={**problem.options, "tightening": args.tightening})
+        problem = problem.with_options(tightening=args.tightening)
     if args.no_terminal_set:
-        problem = problem.replace(options={**problem.options, "terminal_set": False})
+        problem = problem.with_options(terminal_set=False)
     backend = backends.select(args.backend, with_reference=True)
     if len(backend) != 1:
         raise SpecError("--backend", "montecarlo checks one controller at a time: "
