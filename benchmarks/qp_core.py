@@ -70,7 +70,7 @@ int main(int argc, char **argv) {
     int R = argc > 1 ? atoi(argv[1]) : 100, r, k, i, status = 0;
     int RF = argc > 2 ? atoi(argv[2]) : 0;
     pg_qp_dims d = {QB_N, qb_nx, qb_nu, qb_ng};
-    pg_qp_data q = {qb_H, qb_g, qb_AB, qb_b, qb_lb, qb_ub, qb_G, qb_lg, qb_ug, qb_x0, NULL};
+    pg_qp_data q = {qb_H, qb_g, qb_AB, qb_b, qb_lb, qb_ub, qb_G, qb_lg, qb_ug, qb_x0, NULL, NULL};
     pg_qp_opts o;
     pg_qp_info info;
     pg_qp_ws *ws = pg_qp_create(&d, mem, sizeof mem);

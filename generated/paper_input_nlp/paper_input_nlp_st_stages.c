@@ -39,6 +39,8 @@ extern "C" {
 #define casadi_f15 CASADI_PREFIX(f15)
 #define casadi_f16 CASADI_PREFIX(f16)
 #define casadi_f17 CASADI_PREFIX(f17)
+#define casadi_f18 CASADI_PREFIX(f18)
+#define casadi_f19 CASADI_PREFIX(f19)
 #define casadi_f2 CASADI_PREFIX(f2)
 #define casadi_f3 CASADI_PREFIX(f3)
 #define casadi_f4 CASADI_PREFIX(f4)
@@ -51,6 +53,15 @@ extern "C" {
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s10 CASADI_PREFIX(s10)
+#define casadi_s11 CASADI_PREFIX(s11)
+#define casadi_s12 CASADI_PREFIX(s12)
+#define casadi_s13 CASADI_PREFIX(s13)
+#define casadi_s14 CASADI_PREFIX(s14)
+#define casadi_s15 CASADI_PREFIX(s15)
+#define casadi_s16 CASADI_PREFIX(s16)
+#define casadi_s17 CASADI_PREFIX(s17)
+#define casadi_s18 CASADI_PREFIX(s18)
+#define casadi_s19 CASADI_PREFIX(s19)
 #define casadi_s2 CASADI_PREFIX(s2)
 #define casadi_s3 CASADI_PREFIX(s3)
 #define casadi_s4 CASADI_PREFIX(s4)
@@ -107,6 +118,31 @@ static const casadi_int casadi_s7[3] = {2, 5, 1};
 static const casadi_int casadi_s8[3] = {2, 2, 1};
 static const casadi_int casadi_s9[3] = {23, 1, 1};
 static const casadi_int casadi_s10[3] = {23, 5, 1};
+static const casadi_int casadi_s11[38] = 
+  {7, 7, 0, 7, 13, 18, 22, 25,
+  27, 28, 0, 1, 2, 3, 4, 5,
+  6, 1, 2, 3, 4, 5, 6, 2,
+  3, 4, 5, 6, 3, 4, 5, 6,
+  4, 5, 6, 5, 6, 6};
+static const casadi_int casadi_s12[3] = {7, 1, 1};
+static const casadi_int casadi_s13[3] = {2, 7, 1};
+static const casadi_int casadi_s14[3] = {5, 7, 1};
+static const casadi_int casadi_s15[23] = 
+  {5, 5, 0, 1, 3, 6, 10, 15,
+  0, 0, 1, 0, 1, 2, 0, 1,
+  2, 3, 0, 1, 2, 3, 4};
+static const casadi_int casadi_s16[38] = 
+  {7, 7, 0, 1, 3, 6, 10, 15,
+  21, 28, 0, 0, 1, 0, 1, 2,
+  0, 1, 2, 3, 0, 1, 2, 3,
+  4, 0, 1, 2, 3, 4, 5, 0,
+  1, 2, 3, 4, 5, 6};
+static const casadi_int casadi_s17[23] = 
+  {5, 5, 0, 5, 9, 12, 14, 15,
+  0, 1, 2, 3, 4, 1, 2, 3,
+  4, 2, 3, 4, 3, 4, 4};
+static const casadi_int casadi_s18[3] = {0, 5, 1};
+static const casadi_int casadi_s19[3] = {0, 0, 1};
 
 /* paper_input_nlp_st_mean_step:(mu[2])->(mu_next[2]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
@@ -3037,6 +3073,979 @@ CASADI_SYMBOL_EXPORT int paper_input_nlp_st_hess_cvx_N_work_bytes(casadi_int *sz
   if (sz_res) *sz_res = 2*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 75*sizeof(casadi_real);
+  return 0;
+}
+
+/* paper_input_nlp_st_qp_factor:(H[7x7,28nz],w_box[7],w_g[2],G[2x7],AB[5x7],Lxx_next[5x5,15nz],pivot)->(L[7x7,28nz]) */
+static int casadi_f18(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
+  casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
+  casadi_real a36, a37, a38, a39, a40, a41, a42, a43, a44, a45, a46, a47;
+  a00=arg[0][25];
+  a01=arg[1][5];
+  a00=(a00+a01);
+  a01=arg[5][0];
+  a02=arg[4][25];
+  a02=(a01*a02);
+  a03=arg[5][1];
+  a04=arg[4][26];
+  a05=(a03*a04);
+  a02=(a02+a05);
+  a05=casadi_sq(a02);
+  a06=arg[5][2];
+  a04=(a06*a04);
+  a07=casadi_sq(a04);
+  a05=(a05+a07);
+  a00=(a00+a05);
+  a05=arg[6][0];
+  a07=(a05*a00);
+  a00=casadi_fmax(a00,a07);
+  a00=sqrt(a00);
+  res[0][0]=a00;
+  a07=arg[5][3];
+  a08=arg[4][32];
+  a09=(a07*a08);
+  a10=arg[5][10];
+  a11=arg[4][34];
+  a12=(a10*a11);
+  a09=(a09+a12);
+  a12=(a09*a02);
+  a13=arg[5][4];
+  a14=(a13*a08);
+  a15=arg[5][11];
+  a16=(a15*a11);
+  a14=(a14+a16);
+  a16=(a14*a04);
+  a12=(a12+a16);
+  a12=(a12/a00);
+  res[0][1]=a12;
+  a16=arg[0][27];
+  a17=arg[1][6];
+  a16=(a16+a17);
+  a17=casadi_sq(a09);
+  a18=casadi_sq(a14);
+  a17=(a17+a18);
+  a18=arg[5][5];
+  a08=(a18*a08);
+  a19=arg[5][12];
+  a20=(a19*a11);
+  a08=(a08+a20);
+  a20=casadi_sq(a08);
+  a17=(a17+a20);
+  a20=arg[5][13];
+  a21=(a20*a11);
+  a22=casadi_sq(a21);
+  a17=(a17+a22);
+  a22=arg[5][14];
+  a11=(a22*a11);
+  a23=casadi_sq(a11);
+  a17=(a17+a23);
+  a16=(a16+a17);
+  a17=casadi_sq(a12);
+  a17=(a16-a17);
+  a16=(a05*a16);
+  a17=casadi_fmax(a17,a16);
+  a17=sqrt(a17);
+  res[0][2]=a17;
+  a16=arg[4][0];
+  a16=(a01*a16);
+  a23=(a16*a02);
+  a23=(a23/a00);
+  res[0][3]=a23;
+  a24=(a16*a09);
+  a25=(a23*a12);
+  a24=(a24-a25);
+  a24=(a24/a17);
+  res[0][4]=a24;
+  a25=arg[0][0];
+  a26=arg[1][0];
+  a25=(a25+a26);
+  a26=arg[3][0];
+  a27=arg[2][0];
+  a28=(a26*a27);
+  a28=(a28*a26);
+  a25=(a25+a28);
+  a28=casadi_sq(a16);
+  a25=(a25+a28);
+  a28=casadi_sq(a23);
+  a28=(a25-a28);
+  a29=casadi_sq(a24);
+  a28=(a28-a29);
+  a25=(a05*a25);
+  a28=casadi_fmax(a28,a25);
+  a28=sqrt(a28);
+  res[0][5]=a28;
+  a25=arg[4][5];
+  a01=(a01*a25);
+  a25=arg[4][6];
+  a03=(a03*a25);
+  a01=(a01+a03);
+  a03=(a01*a02);
+  a06=(a06*a25);
+  a25=(a06*a04);
+  a03=(a03+a25);
+  a03=(a03/a00);
+  res[0][6]=a03;
+  a25=(a01*a09);
+  a29=(a06*a14);
+  a25=(a25+a29);
+  a29=(a03*a12);
+  a25=(a25-a29);
+  a25=(a25/a17);
+  res[0][7]=a25;
+  a29=(a01*a16);
+  a30=(a03*a23);
+  a29=(a29-a30);
+  a30=(a25*a24);
+  a29=(a29-a30);
+  a29=(a29/a28);
+  res[0][8]=a29;
+  a30=arg[0][7];
+  a31=arg[1][1];
+  a30=(a30+a31);
+  a31=arg[3][3];
+  a32=arg[2][1];
+  a33=(a31*a32);
+  a33=(a33*a31);
+  a30=(a30+a33);
+  a33=casadi_sq(a01);
+  a34=casadi_sq(a06);
+  a33=(a33+a34);
+  a30=(a30+a33);
+  a33=casadi_sq(a03);
+  a33=(a30-a33);
+  a34=casadi_sq(a25);
+  a33=(a33-a34);
+  a34=casadi_sq(a29);
+  a33=(a33-a34);
+  a30=(a05*a30);
+  a33=casadi_fmax(a33,a30);
+  a33=sqrt(a33);
+  res[0][9]=a33;
+  a30=arg[4][12];
+  a07=(a07*a30);
+  a34=(a07*a02);
+  a13=(a13*a30);
+  a35=(a13*a04);
+  a34=(a34+a35);
+  a34=(a34/a00);
+  res[0][10]=a34;
+  a35=(a07*a09);
+  a36=(a13*a14);
+  a35=(a35+a36);
+  a18=(a18*a30);
+  a30=(a18*a08);
+  a35=(a35+a30);
+  a30=(a34*a12);
+  a35=(a35-a30);
+  a35=(a35/a17);
+  res[0][11]=a35;
+  a30=arg[3][4];
+  a27=(a30*a27);
+  a26=(a27*a26);
+  a36=(a07*a16);
+  a26=(a26+a36);
+  a36=(a34*a23);
+  a26=(a26-a36);
+  a36=(a35*a24);
+  a26=(a26-a36);
+  a26=(a26/a28);
+  res[0][12]=a26;
+  a36=(a07*a01);
+  a37=(a13*a06);
+  a36=(a36+a37);
+  a37=(a34*a03);
+  a36=(a36-a37);
+  a37=(a35*a25);
+  a36=(a36-a37);
+  a37=(a26*a29);
+  a36=(a36-a37);
+  a36=(a36/a33);
+  res[0][13]=a36;
+  a37=arg[0][13];
+  a38=arg[1][2];
+  a37=(a37+a38);
+  a27=(a27*a30);
+  a37=(a37+a27);
+  a27=casadi_sq(a07);
+  a30=casadi_sq(a13);
+  a27=(a27+a30);
+  a30=casadi_sq(a18);
+  a27=(a27+a30);
+  a37=(a37+a27);
+  a27=casadi_sq(a34);
+  a27=(a37-a27);
+  a30=casadi_sq(a35);
+  a27=(a27-a30);
+  a30=casadi_sq(a26);
+  a27=(a27-a30);
+  a30=casadi_sq(a36);
+  a27=(a27-a30);
+  a37=(a05*a37);
+  a27=casadi_fmax(a27,a37);
+  a27=sqrt(a27);
+  res[0][14]=a27;
+  a37=arg[5][6];
+  a30=arg[4][18];
+  a37=(a37*a30);
+  a38=(a37*a02);
+  a39=arg[5][7];
+  a39=(a39*a30);
+  a40=(a39*a04);
+  a38=(a38+a40);
+  a38=(a38/a00);
+  res[0][15]=a38;
+  a40=(a37*a09);
+  a41=(a39*a14);
+  a40=(a40+a41);
+  a41=arg[5][8];
+  a41=(a41*a30);
+  a42=(a41*a08);
+  a40=(a40+a42);
+  a42=arg[5][9];
+  a42=(a42*a30);
+  a30=(a42*a21);
+  a40=(a40+a30);
+  a30=(a38*a12);
+  a40=(a40-a30);
+  a40=(a40/a17);
+  res[0][16]=a40;
+  a30=(a37*a16);
+  a43=(a38*a23);
+  a30=(a30-a43);
+  a43=(a40*a24);
+  a30=(a30-a43);
+  a30=(a30/a28);
+  res[0][17]=a30;
+  a43=(a37*a01);
+  a44=(a39*a06);
+  a43=(a43+a44);
+  a44=(a38*a03);
+  a43=(a43-a44);
+  a44=(a40*a25);
+  a43=(a43-a44);
+  a44=(a30*a29);
+  a43=(a43-a44);
+  a43=(a43/a33);
+  res[0][18]=a43;
+  a44=(a37*a07);
+  a45=(a39*a13);
+  a44=(a44+a45);
+  a45=(a41*a18);
+  a44=(a44+a45);
+  a45=(a38*a34);
+  a44=(a44-a45);
+  a45=(a40*a35);
+  a44=(a44-a45);
+  a45=(a30*a26);
+  a44=(a44-a45);
+  a45=(a43*a36);
+  a44=(a44-a45);
+  a44=(a44/a27);
+  res[0][19]=a44;
+  a45=arg[0][18];
+  a46=arg[1][3];
+  a45=(a45+a46);
+  a46=casadi_sq(a37);
+  a47=casadi_sq(a39);
+  a46=(a46+a47);
+  a47=casadi_sq(a41);
+  a46=(a46+a47);
+  a47=casadi_sq(a42);
+  a46=(a46+a47);
+  a45=(a45+a46);
+  a46=casadi_sq(a38);
+  a46=(a45-a46);
+  a47=casadi_sq(a40);
+  a46=(a46-a47);
+  a47=casadi_sq(a30);
+  a46=(a46-a47);
+  a47=casadi_sq(a43);
+  a46=(a46-a47);
+  a47=casadi_sq(a44);
+  a46=(a46-a47);
+  a45=(a05*a45);
+  a46=casadi_fmax(a46,a45);
+  a46=sqrt(a46);
+  res[0][20]=a46;
+  a45=arg[4][24];
+  a10=(a10*a45);
+  a02=(a10*a02);
+  a15=(a15*a45);
+  a04=(a15*a04);
+  a02=(a02+a04);
+  a02=(a02/a00);
+  res[0][21]=a02;
+  a09=(a10*a09);
+  a14=(a15*a14);
+  a09=(a09+a14);
+  a19=(a19*a45);
+  a08=(a19*a08);
+  a09=(a09+a08);
+  a20=(a20*a45);
+  a21=(a20*a21);
+  a09=(a09+a21);
+  a22=(a22*a45);
+  a11=(a22*a11);
+  a09=(a09+a11);
+  a12=(a02*a12);
+  a09=(a09-a12);
+  a09=(a09/a17);
+  res[0][22]=a09;
+  a16=(a10*a16);
+  a23=(a02*a23);
+  a16=(a16-a23);
+  a24=(a09*a24);
+  a16=(a16-a24);
+  a16=(a16/a28);
+  res[0][23]=a16;
+  a28=arg[3][9];
+  a32=(a28*a32);
+  a31=(a32*a31);
+  a01=(a10*a01);
+  a06=(a15*a06);
+  a01=(a01+a06);
+  a31=(a31+a01);
+  a03=(a02*a03);
+  a31=(a31-a03);
+  a25=(a09*a25);
+  a31=(a31-a25);
+  a29=(a16*a29);
+  a31=(a31-a29);
+  a31=(a31/a33);
+  res[0][24]=a31;
+  a07=(a10*a07);
+  a13=(a15*a13);
+  a07=(a07+a13);
+  a18=(a19*a18);
+  a07=(a07+a18);
+  a34=(a02*a34);
+  a07=(a07-a34);
+  a35=(a09*a35);
+  a07=(a07-a35);
+  a26=(a16*a26);
+  a07=(a07-a26);
+  a36=(a31*a36);
+  a07=(a07-a36);
+  a07=(a07/a27);
+  res[0][25]=a07;
+  a37=(a10*a37);
+  a39=(a15*a39);
+  a37=(a37+a39);
+  a41=(a19*a41);
+  a37=(a37+a41);
+  a42=(a20*a42);
+  a37=(a37+a42);
+  a38=(a02*a38);
+  a37=(a37-a38);
+  a40=(a09*a40);
+  a37=(a37-a40);
+  a30=(a16*a30);
+  a37=(a37-a30);
+  a43=(a31*a43);
+  a37=(a37-a43);
+  a44=(a07*a44);
+  a37=(a37-a44);
+  a37=(a37/a46);
+  res[0][26]=a37;
+  a46=arg[0][22];
+  a44=arg[1][4];
+  a46=(a46+a44);
+  a32=(a32*a28);
+  a46=(a46+a32);
+  a10=casadi_sq(a10);
+  a15=casadi_sq(a15);
+  a10=(a10+a15);
+  a19=casadi_sq(a19);
+  a10=(a10+a19);
+  a20=casadi_sq(a20);
+  a10=(a10+a20);
+  a22=casadi_sq(a22);
+  a10=(a10+a22);
+  a46=(a46+a10);
+  a02=casadi_sq(a02);
+  a02=(a46-a02);
+  a09=casadi_sq(a09);
+  a02=(a02-a09);
+  a16=casadi_sq(a16);
+  a02=(a02-a16);
+  a31=casadi_sq(a31);
+  a02=(a02-a31);
+  a07=casadi_sq(a07);
+  a02=(a02-a07);
+  a37=casadi_sq(a37);
+  a02=(a02-a37);
+  a05=(a05*a46);
+  a02=casadi_fmax(a02,a05);
+  a02=sqrt(a02);
+  res[0][27]=a02;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_factor(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f18(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_factor_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_factor_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_factor_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_factor_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_factor_n_in(void) { return 7;}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_factor_n_out(void) { return 1;}
+
+CASADI_SYMBOL_EXPORT casadi_real paper_input_nlp_st_qp_factor_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_factor_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "H";
+    case 1: return "w_box";
+    case 2: return "w_g";
+    case 3: return "G";
+    case 4: return "AB";
+    case 5: return "Lxx_next";
+    case 6: return "pivot";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_factor_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "L";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_factor_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s11;
+    case 1: return casadi_s12;
+    case 2: return casadi_s0;
+    case 3: return casadi_s13;
+    case 4: return casadi_s14;
+    case 5: return casadi_s15;
+    case 6: return casadi_s3;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_factor_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s16;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_factor_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 7;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_factor_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 7*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* paper_input_nlp_st_qp_factor_N:(H[5x5,15nz],w_box[5],w_g[23],G[23x5],AB[0x5],Lxx_next[],pivot)->(L[5x5,15nz]) */
+static int casadi_f19(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
+  casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
+  casadi_real a36, a37, a38, a39, a40, a41, a42, a43, a44, a45, a46, a47;
+  casadi_real a48, a49, a50, a51, a52, a53, a54, a55, a56, a57, a58, a59;
+  casadi_real a60, a61, a62, a63, a64;
+  a00=arg[0][0];
+  a01=arg[1][0];
+  a00=(a00+a01);
+  a01=arg[3][0];
+  a02=arg[2][0];
+  a03=(a01*a02);
+  a03=(a03*a01);
+  a04=arg[3][4];
+  a05=arg[2][4];
+  a05=(a04*a05);
+  a05=(a05*a04);
+  a03=(a03+a05);
+  a05=arg[3][5];
+  a04=arg[2][5];
+  a04=(a05*a04);
+  a04=(a04*a05);
+  a03=(a03+a04);
+  a04=arg[3][7];
+  a05=arg[2][7];
+  a06=(a04*a05);
+  a06=(a06*a04);
+  a03=(a03+a06);
+  a06=arg[3][8];
+  a07=arg[2][8];
+  a08=(a06*a07);
+  a08=(a08*a06);
+  a03=(a03+a08);
+  a08=arg[3][9];
+  a09=arg[2][9];
+  a10=(a08*a09);
+  a10=(a10*a08);
+  a03=(a03+a10);
+  a10=arg[3][11];
+  a11=arg[2][11];
+  a12=(a10*a11);
+  a12=(a12*a10);
+  a03=(a03+a12);
+  a12=arg[3][12];
+  a13=arg[2][12];
+  a14=(a12*a13);
+  a14=(a14*a12);
+  a03=(a03+a14);
+  a14=arg[3][13];
+  a15=arg[2][13];
+  a16=(a14*a15);
+  a16=(a16*a14);
+  a03=(a03+a16);
+  a16=arg[3][14];
+  a17=arg[2][14];
+  a18=(a16*a17);
+  a18=(a18*a16);
+  a03=(a03+a18);
+  a18=arg[3][15];
+  a19=arg[2][15];
+  a20=(a18*a19);
+  a20=(a20*a18);
+  a03=(a03+a20);
+  a20=arg[3][16];
+  a21=arg[2][16];
+  a22=(a20*a21);
+  a22=(a22*a20);
+  a03=(a03+a22);
+  a22=arg[3][17];
+  a23=arg[2][17];
+  a24=(a22*a23);
+  a24=(a24*a22);
+  a03=(a03+a24);
+  a24=arg[3][18];
+  a25=arg[2][18];
+  a26=(a24*a25);
+  a26=(a26*a24);
+  a03=(a03+a26);
+  a26=arg[3][19];
+  a27=arg[2][19];
+  a28=(a26*a27);
+  a28=(a28*a26);
+  a03=(a03+a28);
+  a28=arg[3][20];
+  a29=arg[2][20];
+  a30=(a28*a29);
+  a30=(a30*a28);
+  a03=(a03+a30);
+  a30=arg[3][21];
+  a31=arg[2][21];
+  a32=(a30*a31);
+  a32=(a32*a30);
+  a03=(a03+a32);
+  a32=arg[3][22];
+  a33=arg[2][22];
+  a34=(a32*a33);
+  a34=(a34*a32);
+  a03=(a03+a34);
+  a00=(a00+a03);
+  a03=arg[6][0];
+  a34=(a03*a00);
+  a00=casadi_fmax(a00,a34);
+  a00=sqrt(a00);
+  res[0][0]=a00;
+  a34=arg[0][1];
+  a35=arg[3][30];
+  a05=(a35*a05);
+  a04=(a05*a04);
+  a36=arg[3][31];
+  a07=(a36*a07);
+  a06=(a07*a06);
+  a04=(a04+a06);
+  a06=arg[3][34];
+  a37=(a06*a11);
+  a38=(a37*a10);
+  a04=(a04+a38);
+  a38=arg[3][35];
+  a39=(a38*a13);
+  a40=(a39*a12);
+  a04=(a04+a40);
+  a40=arg[3][36];
+  a41=(a40*a15);
+  a42=(a41*a14);
+  a04=(a04+a42);
+  a42=arg[3][37];
+  a43=(a42*a17);
+  a44=(a43*a16);
+  a04=(a04+a44);
+  a44=arg[3][38];
+  a45=(a44*a19);
+  a46=(a45*a18);
+  a04=(a04+a46);
+  a46=arg[3][39];
+  a47=(a46*a21);
+  a48=(a47*a20);
+  a04=(a04+a48);
+  a48=arg[3][40];
+  a49=(a48*a23);
+  a50=(a49*a22);
+  a04=(a04+a50);
+  a50=arg[3][41];
+  a51=(a50*a25);
+  a52=(a51*a24);
+  a04=(a04+a52);
+  a52=arg[3][42];
+  a53=(a52*a27);
+  a54=(a53*a26);
+  a04=(a04+a54);
+  a54=arg[3][43];
+  a55=(a54*a29);
+  a56=(a55*a28);
+  a04=(a04+a56);
+  a56=arg[3][44];
+  a57=(a56*a31);
+  a58=(a57*a30);
+  a04=(a04+a58);
+  a58=arg[3][45];
+  a59=(a58*a33);
+  a60=(a59*a32);
+  a04=(a04+a60);
+  a34=(a34+a04);
+  a34=(a34/a00);
+  res[0][1]=a34;
+  a04=arg[0][5];
+  a60=arg[1][1];
+  a04=(a04+a60);
+  a60=arg[3][24];
+  a61=arg[2][1];
+  a62=(a60*a61);
+  a62=(a62*a60);
+  a63=arg[3][29];
+  a64=arg[2][6];
+  a64=(a63*a64);
+  a64=(a64*a63);
+  a62=(a62+a64);
+  a05=(a05*a35);
+  a62=(a62+a05);
+  a07=(a07*a36);
+  a62=(a62+a07);
+  a07=arg[3][33];
+  a36=arg[2][10];
+  a05=(a07*a36);
+  a05=(a05*a07);
+  a62=(a62+a05);
+  a37=(a37*a06);
+  a62=(a62+a37);
+  a39=(a39*a38);
+  a62=(a62+a39);
+  a41=(a41*a40);
+  a62=(a62+a41);
+  a43=(a43*a42);
+  a62=(a62+a43);
+  a45=(a45*a44);
+  a62=(a62+a45);
+  a47=(a47*a46);
+  a62=(a62+a47);
+  a49=(a49*a48);
+  a62=(a62+a49);
+  a51=(a51*a50);
+  a62=(a62+a51);
+  a53=(a53*a52);
+  a62=(a62+a53);
+  a55=(a55*a54);
+  a62=(a62+a55);
+  a57=(a57*a56);
+  a62=(a62+a57);
+  a59=(a59*a58);
+  a62=(a62+a59);
+  a04=(a04+a62);
+  a62=casadi_sq(a34);
+  a62=(a04-a62);
+  a04=(a03*a04);
+  a62=casadi_fmax(a62,a04);
+  a62=sqrt(a62);
+  res[0][2]=a62;
+  a04=arg[3][46];
+  a02=(a04*a02);
+  a01=(a02*a01);
+  a59=arg[3][55];
+  a09=(a59*a09);
+  a08=(a09*a08);
+  a01=(a01+a08);
+  a08=arg[3][57];
+  a11=(a08*a11);
+  a10=(a11*a10);
+  a01=(a01+a10);
+  a10=arg[3][59];
+  a15=(a10*a15);
+  a14=(a15*a14);
+  a01=(a01+a14);
+  a14=arg[3][61];
+  a19=(a14*a19);
+  a18=(a19*a18);
+  a01=(a01+a18);
+  a18=arg[3][63];
+  a23=(a18*a23);
+  a22=(a23*a22);
+  a01=(a01+a22);
+  a22=arg[3][65];
+  a27=(a22*a27);
+  a26=(a27*a26);
+  a01=(a01+a26);
+  a26=arg[3][67];
+  a31=(a26*a31);
+  a30=(a31*a30);
+  a01=(a01+a30);
+  a01=(a01/a00);
+  res[0][3]=a01;
+  a06=(a11*a06);
+  a40=(a15*a40);
+  a06=(a06+a40);
+  a44=(a19*a44);
+  a06=(a06+a44);
+  a48=(a23*a48);
+  a06=(a06+a48);
+  a52=(a27*a52);
+  a06=(a06+a52);
+  a56=(a31*a56);
+  a06=(a06+a56);
+  a56=(a01*a34);
+  a06=(a06-a56);
+  a06=(a06/a62);
+  res[0][4]=a06;
+  a56=arg[0][9];
+  a52=arg[1][2];
+  a56=(a56+a52);
+  a02=(a02*a04);
+  a04=arg[3][48];
+  a52=arg[2][2];
+  a52=(a04*a52);
+  a52=(a52*a04);
+  a02=(a02+a52);
+  a09=(a09*a59);
+  a02=(a02+a09);
+  a11=(a11*a08);
+  a02=(a02+a11);
+  a15=(a15*a10);
+  a02=(a02+a15);
+  a19=(a19*a14);
+  a02=(a02+a19);
+  a23=(a23*a18);
+  a02=(a02+a23);
+  a27=(a27*a22);
+  a02=(a02+a27);
+  a31=(a31*a26);
+  a02=(a02+a31);
+  a56=(a56+a02);
+  a02=casadi_sq(a01);
+  a02=(a56-a02);
+  a31=casadi_sq(a06);
+  a02=(a02-a31);
+  a56=(a03*a56);
+  a02=casadi_fmax(a02,a56);
+  a02=sqrt(a02);
+  res[0][5]=a02;
+  a56=0.;
+  res[0][6]=a56;
+  res[0][7]=a56;
+  res[0][8]=a56;
+  a31=arg[0][12];
+  a26=arg[1][3];
+  a31=(a31+a26);
+  a26=(a03*a31);
+  a31=casadi_fmax(a31,a26);
+  a31=sqrt(a31);
+  res[0][9]=a31;
+  a31=arg[3][104];
+  a13=(a31*a13);
+  a12=(a13*a12);
+  a26=arg[3][106];
+  a17=(a26*a17);
+  a16=(a17*a16);
+  a12=(a12+a16);
+  a16=arg[3][108];
+  a21=(a16*a21);
+  a20=(a21*a20);
+  a12=(a12+a20);
+  a20=arg[3][110];
+  a25=(a20*a25);
+  a24=(a25*a24);
+  a12=(a12+a24);
+  a24=arg[3][112];
+  a29=(a24*a29);
+  a28=(a29*a28);
+  a12=(a12+a28);
+  a28=arg[3][114];
+  a33=(a28*a33);
+  a32=(a33*a32);
+  a12=(a12+a32);
+  a12=(a12/a00);
+  res[0][10]=a12;
+  a00=arg[3][93];
+  a61=(a00*a61);
+  a60=(a61*a60);
+  a32=arg[3][102];
+  a36=(a32*a36);
+  a07=(a36*a07);
+  a60=(a60+a07);
+  a38=(a13*a38);
+  a60=(a60+a38);
+  a42=(a17*a42);
+  a60=(a60+a42);
+  a46=(a21*a46);
+  a60=(a60+a46);
+  a50=(a25*a50);
+  a60=(a60+a50);
+  a54=(a29*a54);
+  a60=(a60+a54);
+  a58=(a33*a58);
+  a60=(a60+a58);
+  a34=(a12*a34);
+  a60=(a60-a34);
+  a60=(a60/a62);
+  res[0][11]=a60;
+  a01=(a12*a01);
+  a06=(a60*a06);
+  a01=(a01+a06);
+  a01=(a01/a02);
+  a02=(-a01);
+  res[0][12]=a02;
+  res[0][13]=a56;
+  a56=arg[0][14];
+  a02=arg[1][4];
+  a56=(a56+a02);
+  a61=(a61*a00);
+  a00=arg[3][95];
+  a02=arg[2][3];
+  a02=(a00*a02);
+  a02=(a02*a00);
+  a61=(a61+a02);
+  a36=(a36*a32);
+  a61=(a61+a36);
+  a13=(a13*a31);
+  a61=(a61+a13);
+  a17=(a17*a26);
+  a61=(a61+a17);
+  a21=(a21*a16);
+  a61=(a61+a21);
+  a25=(a25*a20);
+  a61=(a61+a25);
+  a29=(a29*a24);
+  a61=(a61+a29);
+  a33=(a33*a28);
+  a61=(a61+a33);
+  a56=(a56+a61);
+  a12=casadi_sq(a12);
+  a12=(a56-a12);
+  a60=casadi_sq(a60);
+  a12=(a12-a60);
+  a01=casadi_sq(a01);
+  a12=(a12-a01);
+  a03=(a03*a56);
+  a12=casadi_fmax(a12,a03);
+  a12=sqrt(a12);
+  res[0][14]=a12;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_factor_N(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f19(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_factor_N_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_factor_N_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_factor_N_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_factor_N_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_factor_N_n_in(void) { return 7;}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_factor_N_n_out(void) { return 1;}
+
+CASADI_SYMBOL_EXPORT casadi_real paper_input_nlp_st_qp_factor_N_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_factor_N_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "H";
+    case 1: return "w_box";
+    case 2: return "w_g";
+    case 3: return "G";
+    case 4: return "AB";
+    case 5: return "Lxx_next";
+    case 6: return "pivot";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_factor_N_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "L";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_factor_N_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s17;
+    case 1: return casadi_s1;
+    case 2: return casadi_s9;
+    case 3: return casadi_s10;
+    case 4: return casadi_s18;
+    case 5: return casadi_s19;
+    case 6: return casadi_s3;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_factor_N_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s15;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_factor_N_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 7;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_factor_N_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 7*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;
 }
 

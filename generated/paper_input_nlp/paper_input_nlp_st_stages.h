@@ -305,6 +305,42 @@ int paper_input_nlp_st_hess_cvx_N_work_bytes(casadi_int *sz_arg, casadi_int* sz_
 #define paper_input_nlp_st_hess_cvx_N_SZ_RES 2
 #define paper_input_nlp_st_hess_cvx_N_SZ_IW 0
 #define paper_input_nlp_st_hess_cvx_N_SZ_W 75
+int paper_input_nlp_st_qp_factor(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int paper_input_nlp_st_qp_factor_checkout(void);
+void paper_input_nlp_st_qp_factor_release(int mem);
+void paper_input_nlp_st_qp_factor_incref(void);
+void paper_input_nlp_st_qp_factor_decref(void);
+casadi_int paper_input_nlp_st_qp_factor_n_in(void);
+casadi_int paper_input_nlp_st_qp_factor_n_out(void);
+casadi_real paper_input_nlp_st_qp_factor_default_in(casadi_int i);
+const char* paper_input_nlp_st_qp_factor_name_in(casadi_int i);
+const char* paper_input_nlp_st_qp_factor_name_out(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_factor_sparsity_in(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_factor_sparsity_out(casadi_int i);
+int paper_input_nlp_st_qp_factor_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int paper_input_nlp_st_qp_factor_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define paper_input_nlp_st_qp_factor_SZ_ARG 7
+#define paper_input_nlp_st_qp_factor_SZ_RES 1
+#define paper_input_nlp_st_qp_factor_SZ_IW 0
+#define paper_input_nlp_st_qp_factor_SZ_W 0
+int paper_input_nlp_st_qp_factor_N(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int paper_input_nlp_st_qp_factor_N_checkout(void);
+void paper_input_nlp_st_qp_factor_N_release(int mem);
+void paper_input_nlp_st_qp_factor_N_incref(void);
+void paper_input_nlp_st_qp_factor_N_decref(void);
+casadi_int paper_input_nlp_st_qp_factor_N_n_in(void);
+casadi_int paper_input_nlp_st_qp_factor_N_n_out(void);
+casadi_real paper_input_nlp_st_qp_factor_N_default_in(casadi_int i);
+const char* paper_input_nlp_st_qp_factor_N_name_in(casadi_int i);
+const char* paper_input_nlp_st_qp_factor_N_name_out(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_factor_N_sparsity_in(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_factor_N_sparsity_out(casadi_int i);
+int paper_input_nlp_st_qp_factor_N_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int paper_input_nlp_st_qp_factor_N_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define paper_input_nlp_st_qp_factor_N_SZ_ARG 7
+#define paper_input_nlp_st_qp_factor_N_SZ_RES 1
+#define paper_input_nlp_st_qp_factor_N_SZ_IW 0
+#define paper_input_nlp_st_qp_factor_N_SZ_W 0
 void paper_input_nlp_st_stages_casadi_version(int* major, int* minor, int* patch);
 int paper_input_nlp_st_stages_casadi_int_size(void);
 int paper_input_nlp_st_stages_casadi_real_size(void);

@@ -66,7 +66,7 @@ int qpf_solve(int N, const int *nx, const int *nu, const int *ng, void *mem, siz
         oA += (size_t)nx1 * (size_t)n;
         ox += (size_t)nx1;
     }
-    q = (pg_qp_data){Hp, gp, ABp, bp, lbp, ubp, Gp, lgp, ugp, x0, rows_off};
+    q = (pg_qp_data){Hp, gp, ABp, bp, lbp, ubp, Gp, lgp, ugp, x0, rows_off, NULL};
     pg_qp_default_opts(&o);
     o.max_iter = max_iter;
     o.warm_start = warm_start;

@@ -84,6 +84,19 @@ typedef struct {
     const int *ng;
 } pg_qp_dims;
 
+/* A generated kernel of the stage factorization, in CasADi's calling convention (casadi_real is
+ * pg_qp_real, casadi_int is int; iw and w are NULL: the kernel keeps its values in locals). The
+ * core calls it at a stage whose H is packed (h_packed = 1) with
+ *   arg[0] H_k (packed lower triangle), arg[1] the n_k box weights with the regularization,
+ *   arg[2] the ng_k row weights, arg[3] G_k, arg[4] [A_k B_k] and arg[5] Lxx of stage k + 1
+ *   packed by rows (nx_{k+1} (nx_{k+1} + 1) / 2 values; arg[4] and arg[5] empty at k = N),
+ *   arg[6] the pivot floor PGQP_PIVOT; res[0] the factor L_k, packed by rows as the loops write
+ *   it (docs/qp_core.md, "Generated kernels"). Every stage is factored in all its columns, so a
+ *   kernel is not used at stage 0 (the loops factor its input columns) nor where its rows are
+ *   dropped (rows_off). It returns 0; a nonzero return or a diagonal entry of L_k that is not
+ *   positive and finite is a lost pivot, as in the loops. */
+typedef int (*pg_qp_kernel)(const pg_qp_real **arg, pg_qp_real **res, int *iw, pg_qp_real *w, int mem);
+
 /* The data of one QP: arrays of N + 1 stage pointers (N for AB and b). Read only, never written.
  * With n_k = nx[k] + nu[k]:
  *   H[k]   n_k x n_k, symmetric: both triangles stored column-major (the lower one is read), or,
@@ -99,7 +112,9 @@ typedef struct {
  *          NULL when ng[k] = 0)
  *   x0     nx[0]
  *   rows_off  NULL, or N + 1 flags: rows_off[k] != 0 drops the general rows of stage k (e.g. the
- *             terminal rows (8h) when re-solving the relaxed problem), as if ng[k] were 0. */
+ *             terminal rows (8h) when re-solving the relaxed problem), as if ng[k] were 0.
+ *   factor    NULL, or N + 1 entries: a generated kernel (pg_qp_kernel) that factors stage k's
+ *             Newton matrix in place of the core's loops, or NULL for the loops at that stage. */
 typedef struct {
     const pg_qp_real *const *H;
     const pg_qp_real *const *g;
@@ -112,6 +127,7 @@ typedef struct {
     const pg_qp_real *const *ug;
     const pg_qp_real *x0;
     const unsigned char *rows_off;
+    const pg_qp_kernel *factor;
 } pg_qp_data;
 
 /* Options (pg_qp_default_opts fills them; double and float defaults differ).
@@ -753,6 +769,49 @@ static int pgqp_chol(const pg_qp_real *M, int n, int ncols, pg_qp_real *L) {
     return 1;
 }
 
+/* Stage k's factor by its generated kernel (pg_qp_data.factor): the box weights with reg and the
+ * row weights into the scratch ws->w (n + ng <= m values), Lxx of stage k + 1 packed by rows into
+ * the scratch ws->T, the kernel, then the loops' pivot test on the diagonal. 0 on a lost pivot. */
+static int pgqp_factor_kernel(pg_qp_ws *ws, const pg_qp_data *d, int k, pg_qp_real reg) {
+    pgqp_stage *st = &ws->st[k];
+    int n = st->nx + st->nu, ng = st->ng, nx1 = k < ws->N ? st->nx1 : 0, i, j;
+    pg_qp_real *w = ws->w, *lxx = ws->T, pivot = PGQP_PIVOT;
+    const pg_qp_real *arg[7];
+    pg_qp_real *res[1];
+    for (j = 0; j < n; ++j) {
+        w[j] = reg;
+        if (st->act[j]) w[j] += pgqp_weight(ws, st, j);
+        if (st->act[n + j]) w[j] += pgqp_weight(ws, st, n + j);
+    }
+    for (j = 0; j < ng; ++j) {
+        w[n + j] = PGQP_R(0.0);
+        if (st->act[2 * n + j]) w[n + j] += pgqp_weight(ws, st, 2 * n + j);
+        if (st->act[2 * n + ng + j]) w[n + j] += pgqp_weight(ws, st, 2 * n + ng + j);
+    }
+    if (nx1 > 0) {
+        const pgqp_stage *nt = &ws->st[k + 1];
+        pg_qp_real *o = lxx;
+        for (i = 0; i < nx1; ++i) {
+            const pg_qp_real *Li = nt->L + PGQP_LP(nt->nu + i, nt->nu);
+            for (j = 0; j <= i; ++j) *o++ = Li[j];
+        }
+    }
+    arg[0] = d->H[k];
+    arg[1] = w;
+    arg[2] = w + n;
+    arg[3] = ng > 0 ? d->G[k] : w;
+    arg[4] = nx1 > 0 ? d->AB[k] : w;
+    arg[5] = lxx;
+    arg[6] = &pivot;
+    res[0] = st->L;
+    if (d->factor[k](arg, res, NULL, NULL, 0) != 0) return 0;
+    for (j = 0; j < n; ++j) {
+        pg_qp_real l = st->L[PGQP_LP(j, j)];
+        if (!(l > PGQP_R(0.0)) || !isfinite(l)) return 0;
+    }
+    return 1;
+}
+
 /* The square-root Riccati factorization of the Newton matrix over the stages, backward. Stage k's
  * matrix M_k = H_k + reg I + J_k' W_k J_k + [A_k B_k]' P_{k+1} [A_k B_k] (W = lambda / s, P_{k+1} =
  * Lxx_{k+1} Lxx_{k+1}') is ordered [u; x] and Cholesky-factored, L_k = [Luu 0; Lxu Lxx]: Luu Luu' is
@@ -765,6 +824,10 @@ static int pgqp_factor(pg_qp_ws *ws, const pg_qp_data *d, pg_qp_real reg) {
         int nx = st->nx, nu = st->nu, n = nx + nu, ng = st->ng, nx1 = st->nx1;
         pg_qp_real *M = ws->M, *T = ws->T;
         const pg_qp_real *H = d->H[k];
+        if (k > 0 && d->factor != NULL && d->factor[k] != NULL && ws->h_packed && (ng == 0 || pgqp_rows_on(d, k, ng))) {
+            if (!pgqp_factor_kernel(ws, d, k, reg)) return 0;
+            continue;
+        }
         /* M (z order, lower triangle) = H + diag(reg + box weights) */
         for (j = 0; j < n; ++j) {
             pg_qp_real w = reg;

@@ -12,6 +12,7 @@ their own work buffers (tests/test_stage_code.py checks the text and runs them f
 from __future__ import annotations
 
 import re
+import tempfile
 from pathlib import Path
 
 import casadi as ca
@@ -25,6 +26,10 @@ WORK = ("arg", "res", "iw", "w")
 # a static object that is not const: what would make the functions non-reentrant
 _MUTABLE_STATIC = re.compile(r"^\s*static\s+(?!const\b)(?!inline\b)(?:casadi_real|casadi_int|int|double|float)\b"
                              r"[^(]*[;=\[]", re.M)
+
+
+# a use of CasADi's integer or real work array in generated code
+_WORK_USE = re.compile(r"\b(?:iw|w)\[")
 
 
 def renamed(functions: dict, prefix: str) -> dict:
@@ -46,7 +51,37 @@ def mutable_statics(c_text: str) -> list:
     return [m.group(0).strip() for m in _MUTABLE_STATIC.finditer(c_text)]
 
 
-def generate(stages: Stages, out_dir: Path, prefix: str, real: str = "double") -> list:
+_ARG_READ = re.compile(r"arg\[(\d+)\]\? arg\[\1\]\[(\d+)\] : 0")
+_RES_WRITE = re.compile(r"if \(res\[(\d+)\]!=0\) (res\[\1\]\[\d+\]=)")
+
+
+def without_null_checks(c_text: str, names) -> str:
+    """``c_text`` with the bodies of the functions ``names`` reading and writing their arguments
+    directly: CasADi's code tests every argument pointer at every entry it reads or writes (a NULL
+    input is zero, a NULL output not wanted), which the QP core's kernels never need (it passes
+    every pointer, pacgen_qp.h's pg_qp_kernel) and which costs a test and a branch per entry."""
+    for name in names:
+        m = re.search(rf"int {re.escape(name)}\(const casadi_real\*\* arg[^{{]*\{{\s*return (casadi_f\d+)\(", c_text)
+        if m is None:
+            raise RuntimeError(f"no generated body of {name}")
+        start = c_text.index(f"static int {m.group(1)}(")
+        end = c_text.index("\n}\n", start)
+        body = _RES_WRITE.sub(r"\2", _ARG_READ.sub(r"arg[\1][\2]", c_text[start:end]))
+        c_text = c_text[:start] + body + c_text[end:]
+    return c_text
+
+
+def kernel_work_free(kernels: dict, real: str) -> None:
+    """Raise unless the generated code of ``kernels`` keeps every value in locals: the QP core
+    calls them with NULL iw and w (pacgen_qp.h, pg_qp_kernel)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        casadi_source(kernels.values(), Path(tmp), "kernels", real)
+        text = (Path(tmp) / "kernels.c").read_text()
+    if _WORK_USE.search(text) or any(int(f.sz_iw()) for f in kernels.values()):
+        raise RuntimeError("CasADi's code of the QP kernels uses its work arrays; the QP core passes none")
+
+
+def generate(stages: Stages, out_dir: Path, prefix: str, real: str = "double", kernels: dict | None = None) -> list:
     """Write ``<prefix>_stages.c`` and ``<prefix>_stages.h`` into ``out_dir``.
 
     Parameters
@@ -57,6 +92,10 @@ def generate(stages: Stages, out_dir: Path, prefix: str, real: str = "double") -
         The output folder and the C symbol prefix.
     real : {"double", "float"}
         CasADi's ``casadi_real``.
+    kernels : dict, optional
+        The QP core's generated kernels by name (qp_kernels.kernels), written into the same file
+        as ``<prefix>_<name>``; they need no work arrays, so the work sizes are the stage
+        functions' alone.
 
     Returns
     -------
@@ -64,15 +103,18 @@ def generate(stages: Stages, out_dir: Path, prefix: str, real: str = "double") -
         The written file names.
     """
     funcs = renamed(stages.functions, prefix)
+    extra = renamed(kernels or {}, prefix)
+    if extra:
+        kernel_work_free(extra, real)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     name = f"{prefix}_stages"
-    casadi_source(funcs.values(), out_dir, name, real, header=True)
+    casadi_source([*funcs.values(), *extra.values()], out_dir, name, real, header=True)
     c_path = out_dir / f"{name}.c"
-    c_text = c_path.read_text()
+    c_text = without_null_checks(c_path.read_text(), extra)
     if real == "float":
         c_text = prec.float_math(c_text)
-        c_path.write_text(c_text)
+    c_path.write_text(c_text)
     bad = mutable_statics(c_text)
     if bad:
         raise RuntimeError(f"CasADi's code of the stage functions has mutable static storage: {bad[:3]}")

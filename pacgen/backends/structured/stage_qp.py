@@ -17,7 +17,7 @@ from pathlib import Path
 
 from pacgen.backends import common as cg
 from pacgen.backends import precision as prec
-from pacgen.backends.structured import stage_code
+from pacgen.backends.structured import qp_kernels, stage_code
 from pacgen.design import Terminal
 from pacgen.errors import SolverError
 from pacgen.ocp import OCP
@@ -105,7 +105,7 @@ def setup(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, real
     funcs = cg.plant_functions(ocp, prefix, rollout=False)
     out_dir.mkdir(parents=True, exist_ok=True)
     cg_name = cg.casadi_file(funcs, out_dir, prefix, real)
-    st_files = stage_code.generate(stages, out_dir, f"{prefix}_st", real)
+    st_files = stage_code.generate(stages, out_dir, f"{prefix}_st", real, qp_kernels.kernels(stages))
     st_funcs = stage_code.renamed(stages.functions, f"{prefix}_st")
     sizes = {k: max(1, max(int(getattr(f, f"sz_{k}")()) for f in list(funcs.values()) + list(st_funcs.values())))
              for k in stage_code.WORK}
@@ -127,6 +127,8 @@ def glue_values(b: StageBuild, values: dict, rules: cg.FallbackRules, primal_tol
                 hat=int(st.separate_hat), lbs=cg.fmt(st.lbs), ubs=cg.fmt(st.ubs), lbu=cg.fmt(st.lbu),
                 ubu=cg.fmt(st.ubu), ubc=cg.fmt(st.ubc), ubc_n=cg.fmt(st.ubc_N), primal_tol="%.17g" % primal_tol,
                 dims_nx=ints(b.dims["nx"]), dims_nu=ints(b.dims["nu"]), dims_ng=ints(b.dims["ng"]),
+                factor_kernels=", ".join("NULL" if kind is None else f"{b.prefix}_st_{kind}"
+                                         for kind in qp_kernels.stage_kinds(b.problem.horizon)),
                 qp_ws_bytes=QP_WS_BYTES[real_size(b.real)], qp_stage_bytes=QP_STAGE_BYTES)
 
 
