@@ -57,8 +57,9 @@ def test_factor_equals_numpy_cholesky(which):
     the order [u; x], assembled here with numpy (P = Lxx Lxx' of the next stage), to rounding."""
     st = _stages(which)
     rng = np.random.default_rng(2)
-    for kind, f in qp_kernels.kernels(st).items():
-        s = qp_kernels.shapes(st)[kind]
+    ks = qp_kernels.kernels(st)
+    for kind, s in qp_kernels.shapes(st).items():
+        f = ks[kind]
         n = s.nx + s.nu
         H = _dense(s.H, rng.normal(size=s.H.nnz()))
         H = H + H.T + n * np.eye(n)
@@ -75,6 +76,47 @@ def test_factor_equals_numpy_cholesky(which):
         L = np.zeros((n, n))
         L[np.tril_indices(n)] = packed
         assert np.abs(L - ref).max() <= 1e-10 * max(1.0, np.abs(ref).max()), kind
+
+
+@pytest.mark.parametrize("which", CASES)
+def test_products_equal_numpy(which):
+    """The product kernels of the path and the terminal stage ([A B] x, [A B]' y, H x, G x, G' y and
+    the cost-to-go P x + p from the packed factor) equal numpy's on data within their patterns."""
+    st = _stages(which)
+    ks, sh = qp_kernels.kernels(st), qp_kernels.shapes(st)
+    rng = np.random.default_rng(3)
+    for tag, s in (("", sh["qp_factor"]), ("_N", sh["qp_factor_N"])):
+        n = s.nx + s.nu
+        H = _dense(s.H, rng.normal(size=s.H.nnz()))
+        H = np.tril(H + H.T)
+        H = H + np.tril(H, -1).T
+        G, AB = _dense(s.G, rng.normal(size=s.G.nnz())), _dense(s.AB, rng.normal(size=s.AB.nnz()))
+        x, y, yg = rng.normal(size=n), rng.normal(size=s.nx1), rng.normal(size=s.ng)
+        hp = ca.DM(ca.Sparsity.lower(n), np.concatenate([H[j:, j] for j in range(n)]))
+        cases = [("h", (hp, x), H @ x), ("g", (G, x), G @ x), ("gt", (G, yg), G.T @ yg)]
+        if tag == "":
+            cases += [("ab", (AB, x), AB @ x), ("abt", (AB, y), AB.T @ y)]
+        L = np.tril(rng.normal(size=(n, n))) + 2 * np.eye(n)
+        Lxx, xs, p = L[s.nu:, s.nu:], rng.normal(size=s.nx), rng.normal(size=s.nx)
+        lp = ca.DM(ca.Sparsity.upper(n), np.concatenate([L[i, :i + 1] for i in range(n)]))
+        cases.append(("pmul", (lp, xs, p), Lxx @ Lxx.T @ xs + p))
+        for member, args, ref in cases:
+            got = np.array(ks[f"qp_{member}{tag}"](*args)).ravel()
+            assert got.shape == ref.shape and np.allclose(got, ref, rtol=1e-12, atol=1e-12), (member, tag)
+
+
+def test_tables_name_generated_kernels():
+    """Every member a stage kind's table names is generated; stage 0 shares the path's dynamics
+    products and nothing else, stage N has no dynamics."""
+    st = _stages("paper_input")
+    names = set(qp_kernels.kernels(st))
+    tables = qp_kernels.tables()
+    for table in tables.values():
+        assert tuple(table) == qp_kernels.MEMBERS
+        assert {v for v in table.values() if v} <= names
+    assert {m for m, v in tables["first"].items() if v} == {"ab", "abt"}
+    assert tables["N"]["ab"] is None and tables["N"]["abt"] is None
+    assert qp_kernels.stage_tables(4) == ["first", "path", "path", "path", "N"]
 
 
 def test_the_pivot_floor_is_the_cores():
@@ -138,6 +180,6 @@ def test_generated_kernels_need_no_work_arrays(tmp_path, real):
     st = _stages("quadrotor")
     files = stage_code.generate(st, tmp_path, "pk", real=real, kernels=qp_kernels.kernels(st))
     text = (tmp_path / files[0]).read_text()
-    for kind in ("qp_factor", "qp_factor_N"):
+    for kind in qp_kernels.kernels(st):
         assert f"int pk_{kind}(" in text
     assert "pk_qp_factor_first" not in text

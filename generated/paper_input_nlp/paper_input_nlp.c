@@ -286,10 +286,12 @@ static const pg_real ubc_n[NC_N > 0 ? NC_N : 1] = {0, 0, -2.0014142135599999, -0
 
 /* The QP core's stage dimensions. */
 static const int nx_dims[N + 1] = {5, 5, 5, 5, 5, 5, 5, 5, 5, 5, 5}, nu_dims[N + 1] = {2, 2, 2, 2, 2, 2, 2, 2, 2, 2, 0}, ng_dims[N + 1] = {0, 2, 2, 2, 2, 2, 2, 2, 2, 2, 23};
-/* The generated factorization of each stage (pacgen_qp.h's pg_qp_kernel, paper_input_nlp_st_stages.c,
- * pacgen/backends/structured/qp_kernels.py): stages 1..N-1 share one, stage N has its own, stage 0
- * is factored by the core's loops. */
-static const pg_qp_kernel factor_kernels[N + 1] = {NULL, paper_input_nlp_st_qp_factor, paper_input_nlp_st_qp_factor, paper_input_nlp_st_qp_factor, paper_input_nlp_st_qp_factor, paper_input_nlp_st_qp_factor, paper_input_nlp_st_qp_factor, paper_input_nlp_st_qp_factor, paper_input_nlp_st_qp_factor, paper_input_nlp_st_qp_factor, paper_input_nlp_st_qp_factor_N};
+/* The generated kernels of each stage kind (pacgen_qp.h's pg_qp_kernels, paper_input_nlp_st_stages.c,
+ * pacgen/backends/structured/qp_kernels.py): stage 0 (the dynamics' products only), stages 1..N-1,
+ * stage N. */
+static const pg_qp_kernels kernels_first = {NULL, paper_input_nlp_st_qp_ab, paper_input_nlp_st_qp_abt, NULL, NULL, NULL, NULL}, kernels_path = {paper_input_nlp_st_qp_factor, paper_input_nlp_st_qp_ab, paper_input_nlp_st_qp_abt, paper_input_nlp_st_qp_h, paper_input_nlp_st_qp_g, paper_input_nlp_st_qp_gt, paper_input_nlp_st_qp_pmul},
+                           kernels_N = {paper_input_nlp_st_qp_factor_N, NULL, NULL, paper_input_nlp_st_qp_h_N, paper_input_nlp_st_qp_g_N, paper_input_nlp_st_qp_gt_N, paper_input_nlp_st_qp_pmul_N};
+static const pg_qp_kernels *const stage_kernels[N + 1] = {&kernels_first, &kernels_path, &kernels_path, &kernels_path, &kernels_path, &kernels_path, &kernels_path, &kernels_path, &kernels_path, &kernels_path, &kernels_N};
 
 /* The QP core's workspace in ws->qpmem: laid out anew (cleared) when the last QP left no usable
  * iterate, else the one holding the last QP's solution, whose multipliers may start the next QP. */
@@ -520,7 +522,7 @@ static int solve_stage_qp(paper_input_nlp_workspace *ws, const pg_qp_opts *opts,
     data.ug = ws->ugp;
     data.x0 = ws->x0;
     data.rows_off = NULL;
-    data.factor = factor_kernels;
+    data.kernels = stage_kernels;
     st = pg_qp_solve(*q, &data, opts, info);
     ws->qp_warm = st == PG_QP_SOLVED || st == PG_QP_MAX_ITER;
     return st;

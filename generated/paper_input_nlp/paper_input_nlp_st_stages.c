@@ -42,6 +42,16 @@ extern "C" {
 #define casadi_f18 CASADI_PREFIX(f18)
 #define casadi_f19 CASADI_PREFIX(f19)
 #define casadi_f2 CASADI_PREFIX(f2)
+#define casadi_f20 CASADI_PREFIX(f20)
+#define casadi_f21 CASADI_PREFIX(f21)
+#define casadi_f22 CASADI_PREFIX(f22)
+#define casadi_f23 CASADI_PREFIX(f23)
+#define casadi_f24 CASADI_PREFIX(f24)
+#define casadi_f25 CASADI_PREFIX(f25)
+#define casadi_f26 CASADI_PREFIX(f26)
+#define casadi_f27 CASADI_PREFIX(f27)
+#define casadi_f28 CASADI_PREFIX(f28)
+#define casadi_f29 CASADI_PREFIX(f29)
 #define casadi_f3 CASADI_PREFIX(f3)
 #define casadi_f4 CASADI_PREFIX(f4)
 #define casadi_f5 CASADI_PREFIX(f5)
@@ -3566,8 +3576,704 @@ CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_factor_work_bytes(casadi_int *sz_
   return 0;
 }
 
-/* paper_input_nlp_st_qp_factor_N:(H[5x5,15nz],w_box[5],w_g[23],G[23x5],AB[0x5],Lxx_next[],pivot)->(L[5x5,15nz]) */
+/* paper_input_nlp_st_qp_ab:(A[5x7],x[7])->(out[5]) */
 static int casadi_f19(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1, a2, a3;
+  a0=arg[0][0];
+  a1=arg[1][0];
+  a0=(a0*a1);
+  a1=arg[0][5];
+  a2=arg[1][1];
+  a1=(a1*a2);
+  a0=(a0+a1);
+  a1=arg[0][25];
+  a3=arg[1][5];
+  a1=(a1*a3);
+  a0=(a0+a1);
+  res[0][0]=a0;
+  a0=arg[0][6];
+  a0=(a0*a2);
+  a2=arg[0][26];
+  a2=(a2*a3);
+  a0=(a0+a2);
+  res[0][1]=a0;
+  a0=arg[0][12];
+  a2=arg[1][2];
+  a0=(a0*a2);
+  a2=arg[0][32];
+  a3=arg[1][6];
+  a2=(a2*a3);
+  a0=(a0+a2);
+  res[0][2]=a0;
+  a0=arg[0][18];
+  a2=arg[1][3];
+  a0=(a0*a2);
+  res[0][3]=a0;
+  a0=arg[0][24];
+  a2=arg[1][4];
+  a0=(a0*a2);
+  a2=arg[0][34];
+  a2=(a2*a3);
+  a0=(a0+a2);
+  res[0][4]=a0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_ab(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f19(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_ab_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_ab_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_ab_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_ab_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_ab_n_in(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_ab_n_out(void) { return 1;}
+
+CASADI_SYMBOL_EXPORT casadi_real paper_input_nlp_st_qp_ab_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_ab_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "A";
+    case 1: return "x";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_ab_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "out";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_ab_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s14;
+    case 1: return casadi_s12;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_ab_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s1;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_ab_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_ab_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* paper_input_nlp_st_qp_abt:(A[5x7],x[5])->(out[7]) */
+static int casadi_f20(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1, a2, a3, a4;
+  a0=arg[0][0];
+  a1=arg[1][0];
+  a0=(a0*a1);
+  res[0][0]=a0;
+  a0=arg[0][5];
+  a0=(a0*a1);
+  a2=arg[0][6];
+  a3=arg[1][1];
+  a2=(a2*a3);
+  a0=(a0+a2);
+  res[0][1]=a0;
+  a0=arg[0][12];
+  a2=arg[1][2];
+  a0=(a0*a2);
+  res[0][2]=a0;
+  a0=arg[0][18];
+  a4=arg[1][3];
+  a0=(a0*a4);
+  res[0][3]=a0;
+  a0=arg[0][24];
+  a4=arg[1][4];
+  a0=(a0*a4);
+  res[0][4]=a0;
+  a0=arg[0][25];
+  a0=(a0*a1);
+  a1=arg[0][26];
+  a1=(a1*a3);
+  a0=(a0+a1);
+  res[0][5]=a0;
+  a0=arg[0][32];
+  a0=(a0*a2);
+  a2=arg[0][34];
+  a2=(a2*a4);
+  a0=(a0+a2);
+  res[0][6]=a0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_abt(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f20(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_abt_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_abt_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_abt_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_abt_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_abt_n_in(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_abt_n_out(void) { return 1;}
+
+CASADI_SYMBOL_EXPORT casadi_real paper_input_nlp_st_qp_abt_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_abt_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "A";
+    case 1: return "x";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_abt_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "out";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_abt_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s14;
+    case 1: return casadi_s1;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_abt_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s12;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_abt_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_abt_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* paper_input_nlp_st_qp_h:(H[7x7,28nz],x[7])->(out[7]) */
+static int casadi_f21(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1;
+  a0=arg[0][0];
+  a1=arg[1][0];
+  a0=(a0*a1);
+  res[0][0]=a0;
+  a0=arg[0][7];
+  a1=arg[1][1];
+  a0=(a0*a1);
+  res[0][1]=a0;
+  a0=arg[0][13];
+  a1=arg[1][2];
+  a0=(a0*a1);
+  res[0][2]=a0;
+  a0=arg[0][18];
+  a1=arg[1][3];
+  a0=(a0*a1);
+  res[0][3]=a0;
+  a0=arg[0][22];
+  a1=arg[1][4];
+  a0=(a0*a1);
+  res[0][4]=a0;
+  a0=arg[0][25];
+  a1=arg[1][5];
+  a0=(a0*a1);
+  res[0][5]=a0;
+  a0=arg[0][27];
+  a1=arg[1][6];
+  a0=(a0*a1);
+  res[0][6]=a0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_h(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f21(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_h_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_h_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_h_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_h_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_h_n_in(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_h_n_out(void) { return 1;}
+
+CASADI_SYMBOL_EXPORT casadi_real paper_input_nlp_st_qp_h_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_h_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "H";
+    case 1: return "x";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_h_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "out";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_h_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s11;
+    case 1: return casadi_s12;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_h_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s12;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_h_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_h_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* paper_input_nlp_st_qp_g:(A[2x7],x[7])->(out[2]) */
+static int casadi_f22(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1, a2;
+  a0=arg[0][0];
+  a1=arg[1][0];
+  a0=(a0*a1);
+  a1=arg[0][4];
+  a2=arg[1][2];
+  a1=(a1*a2);
+  a0=(a0+a1);
+  res[0][0]=a0;
+  a0=arg[0][3];
+  a1=arg[1][1];
+  a0=(a0*a1);
+  a1=arg[0][9];
+  a2=arg[1][4];
+  a1=(a1*a2);
+  a0=(a0+a1);
+  res[0][1]=a0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_g(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f22(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_g_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_g_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_g_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_g_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_g_n_in(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_g_n_out(void) { return 1;}
+
+CASADI_SYMBOL_EXPORT casadi_real paper_input_nlp_st_qp_g_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_g_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "A";
+    case 1: return "x";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_g_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "out";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_g_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s13;
+    case 1: return casadi_s12;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_g_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_g_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_g_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* paper_input_nlp_st_qp_gt:(A[2x7],x[2])->(out[7]) */
+static int casadi_f23(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1, a2;
+  a0=arg[0][0];
+  a1=arg[1][0];
+  a0=(a0*a1);
+  res[0][0]=a0;
+  a0=arg[0][3];
+  a2=arg[1][1];
+  a0=(a0*a2);
+  res[0][1]=a0;
+  a0=arg[0][4];
+  a0=(a0*a1);
+  res[0][2]=a0;
+  a0=0.;
+  res[0][3]=a0;
+  a1=arg[0][9];
+  a1=(a1*a2);
+  res[0][4]=a1;
+  res[0][5]=a0;
+  res[0][6]=a0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_gt(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f23(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_gt_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_gt_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_gt_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_gt_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_gt_n_in(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_gt_n_out(void) { return 1;}
+
+CASADI_SYMBOL_EXPORT casadi_real paper_input_nlp_st_qp_gt_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_gt_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "A";
+    case 1: return "x";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_gt_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "out";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_gt_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s13;
+    case 1: return casadi_s0;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_gt_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s12;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_gt_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_gt_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* paper_input_nlp_st_qp_pmul:(L[7x7,28nz],x[5],p[5])->(out[5]) */
+static int casadi_f24(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13;
+  a00=arg[0][5];
+  a01=arg[1][0];
+  a01=(a00*a01);
+  a02=arg[0][8];
+  a03=arg[1][1];
+  a04=(a02*a03);
+  a01=(a01+a04);
+  a04=arg[0][12];
+  a05=arg[1][2];
+  a06=(a04*a05);
+  a01=(a01+a06);
+  a06=arg[0][17];
+  a07=arg[1][3];
+  a08=(a06*a07);
+  a01=(a01+a08);
+  a08=arg[0][23];
+  a09=arg[1][4];
+  a10=(a08*a09);
+  a01=(a01+a10);
+  a00=(a00*a01);
+  a10=arg[2][0];
+  a00=(a00+a10);
+  res[0][0]=a00;
+  a02=(a02*a01);
+  a00=arg[0][9];
+  a03=(a00*a03);
+  a10=arg[0][13];
+  a11=(a10*a05);
+  a03=(a03+a11);
+  a11=arg[0][18];
+  a12=(a11*a07);
+  a03=(a03+a12);
+  a12=arg[0][24];
+  a13=(a12*a09);
+  a03=(a03+a13);
+  a00=(a00*a03);
+  a02=(a02+a00);
+  a00=arg[2][1];
+  a02=(a02+a00);
+  res[0][1]=a02;
+  a04=(a04*a01);
+  a10=(a10*a03);
+  a04=(a04+a10);
+  a10=arg[0][14];
+  a05=(a10*a05);
+  a02=arg[0][19];
+  a00=(a02*a07);
+  a05=(a05+a00);
+  a00=arg[0][25];
+  a13=(a00*a09);
+  a05=(a05+a13);
+  a10=(a10*a05);
+  a04=(a04+a10);
+  a10=arg[2][2];
+  a04=(a04+a10);
+  res[0][2]=a04;
+  a06=(a06*a01);
+  a11=(a11*a03);
+  a06=(a06+a11);
+  a02=(a02*a05);
+  a06=(a06+a02);
+  a02=arg[0][20];
+  a07=(a02*a07);
+  a11=arg[0][26];
+  a04=(a11*a09);
+  a07=(a07+a04);
+  a02=(a02*a07);
+  a06=(a06+a02);
+  a02=arg[2][3];
+  a06=(a06+a02);
+  res[0][3]=a06;
+  a08=(a08*a01);
+  a12=(a12*a03);
+  a08=(a08+a12);
+  a00=(a00*a05);
+  a08=(a08+a00);
+  a11=(a11*a07);
+  a08=(a08+a11);
+  a11=arg[0][27];
+  a09=(a11*a09);
+  a11=(a11*a09);
+  a08=(a08+a11);
+  a11=arg[2][4];
+  a08=(a08+a11);
+  res[0][4]=a08;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_pmul(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f24(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_pmul_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_pmul_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_pmul_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_pmul_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_pmul_n_in(void) { return 3;}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_pmul_n_out(void) { return 1;}
+
+CASADI_SYMBOL_EXPORT casadi_real paper_input_nlp_st_qp_pmul_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_pmul_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "L";
+    case 1: return "x";
+    case 2: return "p";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_pmul_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "out";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_pmul_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s16;
+    case 1: return casadi_s1;
+    case 2: return casadi_s1;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_pmul_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s1;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_pmul_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 3;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_pmul_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* paper_input_nlp_st_qp_factor_N:(H[5x5,15nz],w_box[5],w_g[23],G[23x5],AB[0x5],Lxx_next[],pivot)->(L[5x5,15nz]) */
+static int casadi_f25(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -3967,7 +4673,7 @@ static int casadi_f19(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_factor_N(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f19(arg, res, iw, w, mem);
+  return casadi_f25(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_factor_N_checkout(void) {
@@ -4043,6 +4749,783 @@ CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_factor_N_work(casadi_int *sz_arg,
 
 CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_factor_N_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 7*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* paper_input_nlp_st_qp_h_N:(H[5x5,15nz],x[5])->(out[5]) */
+static int casadi_f26(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1, a2, a3, a4;
+  a0=arg[0][0];
+  a1=arg[1][0];
+  a0=(a0*a1);
+  a2=arg[0][1];
+  a3=arg[1][1];
+  a4=(a2*a3);
+  a0=(a0+a4);
+  res[0][0]=a0;
+  a2=(a2*a1);
+  a1=arg[0][5];
+  a1=(a1*a3);
+  a2=(a2+a1);
+  res[0][1]=a2;
+  a2=arg[0][9];
+  a1=arg[1][2];
+  a2=(a2*a1);
+  res[0][2]=a2;
+  a2=arg[0][12];
+  a1=arg[1][3];
+  a2=(a2*a1);
+  res[0][3]=a2;
+  a2=arg[0][14];
+  a1=arg[1][4];
+  a2=(a2*a1);
+  res[0][4]=a2;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_h_N(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f26(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_h_N_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_h_N_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_h_N_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_h_N_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_h_N_n_in(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_h_N_n_out(void) { return 1;}
+
+CASADI_SYMBOL_EXPORT casadi_real paper_input_nlp_st_qp_h_N_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_h_N_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "H";
+    case 1: return "x";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_h_N_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "out";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_h_N_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s17;
+    case 1: return casadi_s1;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_h_N_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s1;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_h_N_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_h_N_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* paper_input_nlp_st_qp_g_N:(A[23x5],x[5])->(out[23]) */
+static int casadi_f27(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1, a2, a3, a4, a5;
+  a0=arg[0][0];
+  a1=arg[1][0];
+  a0=(a0*a1);
+  a2=arg[0][46];
+  a3=arg[1][2];
+  a2=(a2*a3);
+  a0=(a0+a2);
+  res[0][0]=a0;
+  a0=arg[0][24];
+  a2=arg[1][1];
+  a0=(a0*a2);
+  a4=arg[0][93];
+  a5=arg[1][4];
+  a4=(a4*a5);
+  a0=(a0+a4);
+  res[0][1]=a0;
+  a0=arg[0][48];
+  a0=(a0*a3);
+  res[0][2]=a0;
+  a0=arg[0][95];
+  a0=(a0*a5);
+  res[0][3]=a0;
+  a0=arg[0][4];
+  a0=(a0*a1);
+  res[0][4]=a0;
+  a0=arg[0][5];
+  a0=(a0*a1);
+  res[0][5]=a0;
+  a0=arg[0][29];
+  a0=(a0*a2);
+  res[0][6]=a0;
+  a0=arg[0][7];
+  a0=(a0*a1);
+  a4=arg[0][30];
+  a4=(a4*a2);
+  a0=(a0+a4);
+  res[0][7]=a0;
+  a0=arg[0][8];
+  a0=(a0*a1);
+  a4=arg[0][31];
+  a4=(a4*a2);
+  a0=(a0+a4);
+  res[0][8]=a0;
+  a0=arg[0][9];
+  a0=(a0*a1);
+  a4=arg[0][55];
+  a4=(a4*a3);
+  a0=(a0+a4);
+  res[0][9]=a0;
+  a0=arg[0][33];
+  a0=(a0*a2);
+  a4=arg[0][102];
+  a4=(a4*a5);
+  a0=(a0+a4);
+  res[0][10]=a0;
+  a0=arg[0][11];
+  a0=(a0*a1);
+  a4=arg[0][34];
+  a4=(a4*a2);
+  a0=(a0+a4);
+  a4=arg[0][57];
+  a4=(a4*a3);
+  a0=(a0+a4);
+  res[0][11]=a0;
+  a0=arg[0][12];
+  a0=(a0*a1);
+  a4=arg[0][35];
+  a4=(a4*a2);
+  a0=(a0+a4);
+  a4=arg[0][104];
+  a4=(a4*a5);
+  a0=(a0+a4);
+  res[0][12]=a0;
+  a0=arg[0][13];
+  a0=(a0*a1);
+  a4=arg[0][36];
+  a4=(a4*a2);
+  a0=(a0+a4);
+  a4=arg[0][59];
+  a4=(a4*a3);
+  a0=(a0+a4);
+  res[0][13]=a0;
+  a0=arg[0][14];
+  a0=(a0*a1);
+  a4=arg[0][37];
+  a4=(a4*a2);
+  a0=(a0+a4);
+  a4=arg[0][106];
+  a4=(a4*a5);
+  a0=(a0+a4);
+  res[0][14]=a0;
+  a0=arg[0][15];
+  a0=(a0*a1);
+  a4=arg[0][38];
+  a4=(a4*a2);
+  a0=(a0+a4);
+  a4=arg[0][61];
+  a4=(a4*a3);
+  a0=(a0+a4);
+  res[0][15]=a0;
+  a0=arg[0][16];
+  a0=(a0*a1);
+  a4=arg[0][39];
+  a4=(a4*a2);
+  a0=(a0+a4);
+  a4=arg[0][108];
+  a4=(a4*a5);
+  a0=(a0+a4);
+  res[0][16]=a0;
+  a0=arg[0][17];
+  a0=(a0*a1);
+  a4=arg[0][40];
+  a4=(a4*a2);
+  a0=(a0+a4);
+  a4=arg[0][63];
+  a4=(a4*a3);
+  a0=(a0+a4);
+  res[0][17]=a0;
+  a0=arg[0][18];
+  a0=(a0*a1);
+  a4=arg[0][41];
+  a4=(a4*a2);
+  a0=(a0+a4);
+  a4=arg[0][110];
+  a4=(a4*a5);
+  a0=(a0+a4);
+  res[0][18]=a0;
+  a0=arg[0][19];
+  a0=(a0*a1);
+  a4=arg[0][42];
+  a4=(a4*a2);
+  a0=(a0+a4);
+  a4=arg[0][65];
+  a4=(a4*a3);
+  a0=(a0+a4);
+  res[0][19]=a0;
+  a0=arg[0][20];
+  a0=(a0*a1);
+  a4=arg[0][43];
+  a4=(a4*a2);
+  a0=(a0+a4);
+  a4=arg[0][112];
+  a4=(a4*a5);
+  a0=(a0+a4);
+  res[0][20]=a0;
+  a0=arg[0][21];
+  a0=(a0*a1);
+  a4=arg[0][44];
+  a4=(a4*a2);
+  a0=(a0+a4);
+  a4=arg[0][67];
+  a4=(a4*a3);
+  a0=(a0+a4);
+  res[0][21]=a0;
+  a0=arg[0][22];
+  a0=(a0*a1);
+  a1=arg[0][45];
+  a1=(a1*a2);
+  a0=(a0+a1);
+  a1=arg[0][114];
+  a1=(a1*a5);
+  a0=(a0+a1);
+  res[0][22]=a0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_g_N(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f27(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_g_N_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_g_N_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_g_N_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_g_N_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_g_N_n_in(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_g_N_n_out(void) { return 1;}
+
+CASADI_SYMBOL_EXPORT casadi_real paper_input_nlp_st_qp_g_N_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_g_N_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "A";
+    case 1: return "x";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_g_N_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "out";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_g_N_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s10;
+    case 1: return casadi_s1;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_g_N_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s9;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_g_N_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_g_N_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* paper_input_nlp_st_qp_gt_N:(A[23x5],x[23])->(out[5]) */
+static int casadi_f28(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19;
+  a00=arg[0][0];
+  a01=arg[1][0];
+  a00=(a00*a01);
+  a02=arg[0][4];
+  a03=arg[1][4];
+  a02=(a02*a03);
+  a00=(a00+a02);
+  a02=arg[0][5];
+  a03=arg[1][5];
+  a02=(a02*a03);
+  a00=(a00+a02);
+  a02=arg[0][7];
+  a03=arg[1][7];
+  a02=(a02*a03);
+  a00=(a00+a02);
+  a02=arg[0][8];
+  a04=arg[1][8];
+  a02=(a02*a04);
+  a00=(a00+a02);
+  a02=arg[0][9];
+  a05=arg[1][9];
+  a02=(a02*a05);
+  a00=(a00+a02);
+  a02=arg[0][11];
+  a06=arg[1][11];
+  a02=(a02*a06);
+  a00=(a00+a02);
+  a02=arg[0][12];
+  a07=arg[1][12];
+  a02=(a02*a07);
+  a00=(a00+a02);
+  a02=arg[0][13];
+  a08=arg[1][13];
+  a02=(a02*a08);
+  a00=(a00+a02);
+  a02=arg[0][14];
+  a09=arg[1][14];
+  a02=(a02*a09);
+  a00=(a00+a02);
+  a02=arg[0][15];
+  a10=arg[1][15];
+  a02=(a02*a10);
+  a00=(a00+a02);
+  a02=arg[0][16];
+  a11=arg[1][16];
+  a02=(a02*a11);
+  a00=(a00+a02);
+  a02=arg[0][17];
+  a12=arg[1][17];
+  a02=(a02*a12);
+  a00=(a00+a02);
+  a02=arg[0][18];
+  a13=arg[1][18];
+  a02=(a02*a13);
+  a00=(a00+a02);
+  a02=arg[0][19];
+  a14=arg[1][19];
+  a02=(a02*a14);
+  a00=(a00+a02);
+  a02=arg[0][20];
+  a15=arg[1][20];
+  a02=(a02*a15);
+  a00=(a00+a02);
+  a02=arg[0][21];
+  a16=arg[1][21];
+  a02=(a02*a16);
+  a00=(a00+a02);
+  a02=arg[0][22];
+  a17=arg[1][22];
+  a02=(a02*a17);
+  a00=(a00+a02);
+  res[0][0]=a00;
+  a00=arg[0][24];
+  a02=arg[1][1];
+  a00=(a00*a02);
+  a18=arg[0][29];
+  a19=arg[1][6];
+  a18=(a18*a19);
+  a00=(a00+a18);
+  a18=arg[0][30];
+  a18=(a18*a03);
+  a00=(a00+a18);
+  a18=arg[0][31];
+  a18=(a18*a04);
+  a00=(a00+a18);
+  a18=arg[0][33];
+  a04=arg[1][10];
+  a18=(a18*a04);
+  a00=(a00+a18);
+  a18=arg[0][34];
+  a18=(a18*a06);
+  a00=(a00+a18);
+  a18=arg[0][35];
+  a18=(a18*a07);
+  a00=(a00+a18);
+  a18=arg[0][36];
+  a18=(a18*a08);
+  a00=(a00+a18);
+  a18=arg[0][37];
+  a18=(a18*a09);
+  a00=(a00+a18);
+  a18=arg[0][38];
+  a18=(a18*a10);
+  a00=(a00+a18);
+  a18=arg[0][39];
+  a18=(a18*a11);
+  a00=(a00+a18);
+  a18=arg[0][40];
+  a18=(a18*a12);
+  a00=(a00+a18);
+  a18=arg[0][41];
+  a18=(a18*a13);
+  a00=(a00+a18);
+  a18=arg[0][42];
+  a18=(a18*a14);
+  a00=(a00+a18);
+  a18=arg[0][43];
+  a18=(a18*a15);
+  a00=(a00+a18);
+  a18=arg[0][44];
+  a18=(a18*a16);
+  a00=(a00+a18);
+  a18=arg[0][45];
+  a18=(a18*a17);
+  a00=(a00+a18);
+  res[0][1]=a00;
+  a00=arg[0][46];
+  a00=(a00*a01);
+  a01=arg[0][48];
+  a18=arg[1][2];
+  a01=(a01*a18);
+  a00=(a00+a01);
+  a01=arg[0][55];
+  a01=(a01*a05);
+  a00=(a00+a01);
+  a01=arg[0][57];
+  a01=(a01*a06);
+  a00=(a00+a01);
+  a01=arg[0][59];
+  a01=(a01*a08);
+  a00=(a00+a01);
+  a01=arg[0][61];
+  a01=(a01*a10);
+  a00=(a00+a01);
+  a01=arg[0][63];
+  a01=(a01*a12);
+  a00=(a00+a01);
+  a01=arg[0][65];
+  a01=(a01*a14);
+  a00=(a00+a01);
+  a01=arg[0][67];
+  a01=(a01*a16);
+  a00=(a00+a01);
+  res[0][2]=a00;
+  a00=0.;
+  res[0][3]=a00;
+  a00=arg[0][93];
+  a00=(a00*a02);
+  a02=arg[0][95];
+  a01=arg[1][3];
+  a02=(a02*a01);
+  a00=(a00+a02);
+  a02=arg[0][102];
+  a02=(a02*a04);
+  a00=(a00+a02);
+  a02=arg[0][104];
+  a02=(a02*a07);
+  a00=(a00+a02);
+  a02=arg[0][106];
+  a02=(a02*a09);
+  a00=(a00+a02);
+  a02=arg[0][108];
+  a02=(a02*a11);
+  a00=(a00+a02);
+  a02=arg[0][110];
+  a02=(a02*a13);
+  a00=(a00+a02);
+  a02=arg[0][112];
+  a02=(a02*a15);
+  a00=(a00+a02);
+  a02=arg[0][114];
+  a02=(a02*a17);
+  a00=(a00+a02);
+  res[0][4]=a00;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_gt_N(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f28(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_gt_N_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_gt_N_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_gt_N_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_gt_N_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_gt_N_n_in(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_gt_N_n_out(void) { return 1;}
+
+CASADI_SYMBOL_EXPORT casadi_real paper_input_nlp_st_qp_gt_N_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_gt_N_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "A";
+    case 1: return "x";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_gt_N_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "out";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_gt_N_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s10;
+    case 1: return casadi_s9;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_gt_N_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s1;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_gt_N_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_gt_N_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* paper_input_nlp_st_qp_pmul_N:(L[5x5,15nz],x[5],p[5])->(out[5]) */
+static int casadi_f29(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13;
+  a00=arg[0][0];
+  a01=arg[1][0];
+  a01=(a00*a01);
+  a02=arg[0][1];
+  a03=arg[1][1];
+  a04=(a02*a03);
+  a01=(a01+a04);
+  a04=arg[0][3];
+  a05=arg[1][2];
+  a06=(a04*a05);
+  a01=(a01+a06);
+  a06=arg[0][6];
+  a07=arg[1][3];
+  a08=(a06*a07);
+  a01=(a01+a08);
+  a08=arg[0][10];
+  a09=arg[1][4];
+  a10=(a08*a09);
+  a01=(a01+a10);
+  a00=(a00*a01);
+  a10=arg[2][0];
+  a00=(a00+a10);
+  res[0][0]=a00;
+  a02=(a02*a01);
+  a00=arg[0][2];
+  a03=(a00*a03);
+  a10=arg[0][4];
+  a11=(a10*a05);
+  a03=(a03+a11);
+  a11=arg[0][7];
+  a12=(a11*a07);
+  a03=(a03+a12);
+  a12=arg[0][11];
+  a13=(a12*a09);
+  a03=(a03+a13);
+  a00=(a00*a03);
+  a02=(a02+a00);
+  a00=arg[2][1];
+  a02=(a02+a00);
+  res[0][1]=a02;
+  a04=(a04*a01);
+  a10=(a10*a03);
+  a04=(a04+a10);
+  a10=arg[0][5];
+  a05=(a10*a05);
+  a02=arg[0][8];
+  a00=(a02*a07);
+  a05=(a05+a00);
+  a00=arg[0][12];
+  a13=(a00*a09);
+  a05=(a05+a13);
+  a10=(a10*a05);
+  a04=(a04+a10);
+  a10=arg[2][2];
+  a04=(a04+a10);
+  res[0][2]=a04;
+  a06=(a06*a01);
+  a11=(a11*a03);
+  a06=(a06+a11);
+  a02=(a02*a05);
+  a06=(a06+a02);
+  a02=arg[0][9];
+  a07=(a02*a07);
+  a11=arg[0][13];
+  a04=(a11*a09);
+  a07=(a07+a04);
+  a02=(a02*a07);
+  a06=(a06+a02);
+  a02=arg[2][3];
+  a06=(a06+a02);
+  res[0][3]=a06;
+  a08=(a08*a01);
+  a12=(a12*a03);
+  a08=(a08+a12);
+  a00=(a00*a05);
+  a08=(a08+a00);
+  a11=(a11*a07);
+  a08=(a08+a11);
+  a11=arg[0][14];
+  a09=(a11*a09);
+  a11=(a11*a09);
+  a08=(a08+a11);
+  a11=arg[2][4];
+  a08=(a08+a11);
+  res[0][4]=a08;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_pmul_N(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f29(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_pmul_N_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_pmul_N_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_pmul_N_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_input_nlp_st_qp_pmul_N_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_pmul_N_n_in(void) { return 3;}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_input_nlp_st_qp_pmul_N_n_out(void) { return 1;}
+
+CASADI_SYMBOL_EXPORT casadi_real paper_input_nlp_st_qp_pmul_N_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_pmul_N_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "L";
+    case 1: return "x";
+    case 2: return "p";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_input_nlp_st_qp_pmul_N_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "out";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_pmul_N_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s15;
+    case 1: return casadi_s1;
+    case 2: return casadi_s1;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_input_nlp_st_qp_pmul_N_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s1;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_pmul_N_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 3;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_input_nlp_st_qp_pmul_N_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);

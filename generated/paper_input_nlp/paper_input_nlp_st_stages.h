@@ -323,6 +323,114 @@ int paper_input_nlp_st_qp_factor_work_bytes(casadi_int *sz_arg, casadi_int* sz_r
 #define paper_input_nlp_st_qp_factor_SZ_RES 1
 #define paper_input_nlp_st_qp_factor_SZ_IW 0
 #define paper_input_nlp_st_qp_factor_SZ_W 0
+int paper_input_nlp_st_qp_ab(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int paper_input_nlp_st_qp_ab_checkout(void);
+void paper_input_nlp_st_qp_ab_release(int mem);
+void paper_input_nlp_st_qp_ab_incref(void);
+void paper_input_nlp_st_qp_ab_decref(void);
+casadi_int paper_input_nlp_st_qp_ab_n_in(void);
+casadi_int paper_input_nlp_st_qp_ab_n_out(void);
+casadi_real paper_input_nlp_st_qp_ab_default_in(casadi_int i);
+const char* paper_input_nlp_st_qp_ab_name_in(casadi_int i);
+const char* paper_input_nlp_st_qp_ab_name_out(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_ab_sparsity_in(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_ab_sparsity_out(casadi_int i);
+int paper_input_nlp_st_qp_ab_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int paper_input_nlp_st_qp_ab_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define paper_input_nlp_st_qp_ab_SZ_ARG 2
+#define paper_input_nlp_st_qp_ab_SZ_RES 1
+#define paper_input_nlp_st_qp_ab_SZ_IW 0
+#define paper_input_nlp_st_qp_ab_SZ_W 0
+int paper_input_nlp_st_qp_abt(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int paper_input_nlp_st_qp_abt_checkout(void);
+void paper_input_nlp_st_qp_abt_release(int mem);
+void paper_input_nlp_st_qp_abt_incref(void);
+void paper_input_nlp_st_qp_abt_decref(void);
+casadi_int paper_input_nlp_st_qp_abt_n_in(void);
+casadi_int paper_input_nlp_st_qp_abt_n_out(void);
+casadi_real paper_input_nlp_st_qp_abt_default_in(casadi_int i);
+const char* paper_input_nlp_st_qp_abt_name_in(casadi_int i);
+const char* paper_input_nlp_st_qp_abt_name_out(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_abt_sparsity_in(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_abt_sparsity_out(casadi_int i);
+int paper_input_nlp_st_qp_abt_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int paper_input_nlp_st_qp_abt_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define paper_input_nlp_st_qp_abt_SZ_ARG 2
+#define paper_input_nlp_st_qp_abt_SZ_RES 1
+#define paper_input_nlp_st_qp_abt_SZ_IW 0
+#define paper_input_nlp_st_qp_abt_SZ_W 0
+int paper_input_nlp_st_qp_h(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int paper_input_nlp_st_qp_h_checkout(void);
+void paper_input_nlp_st_qp_h_release(int mem);
+void paper_input_nlp_st_qp_h_incref(void);
+void paper_input_nlp_st_qp_h_decref(void);
+casadi_int paper_input_nlp_st_qp_h_n_in(void);
+casadi_int paper_input_nlp_st_qp_h_n_out(void);
+casadi_real paper_input_nlp_st_qp_h_default_in(casadi_int i);
+const char* paper_input_nlp_st_qp_h_name_in(casadi_int i);
+const char* paper_input_nlp_st_qp_h_name_out(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_h_sparsity_in(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_h_sparsity_out(casadi_int i);
+int paper_input_nlp_st_qp_h_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int paper_input_nlp_st_qp_h_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define paper_input_nlp_st_qp_h_SZ_ARG 2
+#define paper_input_nlp_st_qp_h_SZ_RES 1
+#define paper_input_nlp_st_qp_h_SZ_IW 0
+#define paper_input_nlp_st_qp_h_SZ_W 0
+int paper_input_nlp_st_qp_g(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int paper_input_nlp_st_qp_g_checkout(void);
+void paper_input_nlp_st_qp_g_release(int mem);
+void paper_input_nlp_st_qp_g_incref(void);
+void paper_input_nlp_st_qp_g_decref(void);
+casadi_int paper_input_nlp_st_qp_g_n_in(void);
+casadi_int paper_input_nlp_st_qp_g_n_out(void);
+casadi_real paper_input_nlp_st_qp_g_default_in(casadi_int i);
+const char* paper_input_nlp_st_qp_g_name_in(casadi_int i);
+const char* paper_input_nlp_st_qp_g_name_out(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_g_sparsity_in(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_g_sparsity_out(casadi_int i);
+int paper_input_nlp_st_qp_g_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int paper_input_nlp_st_qp_g_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define paper_input_nlp_st_qp_g_SZ_ARG 2
+#define paper_input_nlp_st_qp_g_SZ_RES 1
+#define paper_input_nlp_st_qp_g_SZ_IW 0
+#define paper_input_nlp_st_qp_g_SZ_W 0
+int paper_input_nlp_st_qp_gt(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int paper_input_nlp_st_qp_gt_checkout(void);
+void paper_input_nlp_st_qp_gt_release(int mem);
+void paper_input_nlp_st_qp_gt_incref(void);
+void paper_input_nlp_st_qp_gt_decref(void);
+casadi_int paper_input_nlp_st_qp_gt_n_in(void);
+casadi_int paper_input_nlp_st_qp_gt_n_out(void);
+casadi_real paper_input_nlp_st_qp_gt_default_in(casadi_int i);
+const char* paper_input_nlp_st_qp_gt_name_in(casadi_int i);
+const char* paper_input_nlp_st_qp_gt_name_out(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_gt_sparsity_in(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_gt_sparsity_out(casadi_int i);
+int paper_input_nlp_st_qp_gt_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int paper_input_nlp_st_qp_gt_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define paper_input_nlp_st_qp_gt_SZ_ARG 2
+#define paper_input_nlp_st_qp_gt_SZ_RES 1
+#define paper_input_nlp_st_qp_gt_SZ_IW 0
+#define paper_input_nlp_st_qp_gt_SZ_W 0
+int paper_input_nlp_st_qp_pmul(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int paper_input_nlp_st_qp_pmul_checkout(void);
+void paper_input_nlp_st_qp_pmul_release(int mem);
+void paper_input_nlp_st_qp_pmul_incref(void);
+void paper_input_nlp_st_qp_pmul_decref(void);
+casadi_int paper_input_nlp_st_qp_pmul_n_in(void);
+casadi_int paper_input_nlp_st_qp_pmul_n_out(void);
+casadi_real paper_input_nlp_st_qp_pmul_default_in(casadi_int i);
+const char* paper_input_nlp_st_qp_pmul_name_in(casadi_int i);
+const char* paper_input_nlp_st_qp_pmul_name_out(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_pmul_sparsity_in(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_pmul_sparsity_out(casadi_int i);
+int paper_input_nlp_st_qp_pmul_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int paper_input_nlp_st_qp_pmul_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define paper_input_nlp_st_qp_pmul_SZ_ARG 3
+#define paper_input_nlp_st_qp_pmul_SZ_RES 1
+#define paper_input_nlp_st_qp_pmul_SZ_IW 0
+#define paper_input_nlp_st_qp_pmul_SZ_W 0
 int paper_input_nlp_st_qp_factor_N(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int paper_input_nlp_st_qp_factor_N_checkout(void);
 void paper_input_nlp_st_qp_factor_N_release(int mem);
@@ -341,6 +449,78 @@ int paper_input_nlp_st_qp_factor_N_work_bytes(casadi_int *sz_arg, casadi_int* sz
 #define paper_input_nlp_st_qp_factor_N_SZ_RES 1
 #define paper_input_nlp_st_qp_factor_N_SZ_IW 0
 #define paper_input_nlp_st_qp_factor_N_SZ_W 0
+int paper_input_nlp_st_qp_h_N(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int paper_input_nlp_st_qp_h_N_checkout(void);
+void paper_input_nlp_st_qp_h_N_release(int mem);
+void paper_input_nlp_st_qp_h_N_incref(void);
+void paper_input_nlp_st_qp_h_N_decref(void);
+casadi_int paper_input_nlp_st_qp_h_N_n_in(void);
+casadi_int paper_input_nlp_st_qp_h_N_n_out(void);
+casadi_real paper_input_nlp_st_qp_h_N_default_in(casadi_int i);
+const char* paper_input_nlp_st_qp_h_N_name_in(casadi_int i);
+const char* paper_input_nlp_st_qp_h_N_name_out(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_h_N_sparsity_in(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_h_N_sparsity_out(casadi_int i);
+int paper_input_nlp_st_qp_h_N_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int paper_input_nlp_st_qp_h_N_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define paper_input_nlp_st_qp_h_N_SZ_ARG 2
+#define paper_input_nlp_st_qp_h_N_SZ_RES 1
+#define paper_input_nlp_st_qp_h_N_SZ_IW 0
+#define paper_input_nlp_st_qp_h_N_SZ_W 0
+int paper_input_nlp_st_qp_g_N(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int paper_input_nlp_st_qp_g_N_checkout(void);
+void paper_input_nlp_st_qp_g_N_release(int mem);
+void paper_input_nlp_st_qp_g_N_incref(void);
+void paper_input_nlp_st_qp_g_N_decref(void);
+casadi_int paper_input_nlp_st_qp_g_N_n_in(void);
+casadi_int paper_input_nlp_st_qp_g_N_n_out(void);
+casadi_real paper_input_nlp_st_qp_g_N_default_in(casadi_int i);
+const char* paper_input_nlp_st_qp_g_N_name_in(casadi_int i);
+const char* paper_input_nlp_st_qp_g_N_name_out(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_g_N_sparsity_in(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_g_N_sparsity_out(casadi_int i);
+int paper_input_nlp_st_qp_g_N_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int paper_input_nlp_st_qp_g_N_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define paper_input_nlp_st_qp_g_N_SZ_ARG 2
+#define paper_input_nlp_st_qp_g_N_SZ_RES 1
+#define paper_input_nlp_st_qp_g_N_SZ_IW 0
+#define paper_input_nlp_st_qp_g_N_SZ_W 0
+int paper_input_nlp_st_qp_gt_N(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int paper_input_nlp_st_qp_gt_N_checkout(void);
+void paper_input_nlp_st_qp_gt_N_release(int mem);
+void paper_input_nlp_st_qp_gt_N_incref(void);
+void paper_input_nlp_st_qp_gt_N_decref(void);
+casadi_int paper_input_nlp_st_qp_gt_N_n_in(void);
+casadi_int paper_input_nlp_st_qp_gt_N_n_out(void);
+casadi_real paper_input_nlp_st_qp_gt_N_default_in(casadi_int i);
+const char* paper_input_nlp_st_qp_gt_N_name_in(casadi_int i);
+const char* paper_input_nlp_st_qp_gt_N_name_out(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_gt_N_sparsity_in(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_gt_N_sparsity_out(casadi_int i);
+int paper_input_nlp_st_qp_gt_N_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int paper_input_nlp_st_qp_gt_N_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define paper_input_nlp_st_qp_gt_N_SZ_ARG 2
+#define paper_input_nlp_st_qp_gt_N_SZ_RES 1
+#define paper_input_nlp_st_qp_gt_N_SZ_IW 0
+#define paper_input_nlp_st_qp_gt_N_SZ_W 0
+int paper_input_nlp_st_qp_pmul_N(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int paper_input_nlp_st_qp_pmul_N_checkout(void);
+void paper_input_nlp_st_qp_pmul_N_release(int mem);
+void paper_input_nlp_st_qp_pmul_N_incref(void);
+void paper_input_nlp_st_qp_pmul_N_decref(void);
+casadi_int paper_input_nlp_st_qp_pmul_N_n_in(void);
+casadi_int paper_input_nlp_st_qp_pmul_N_n_out(void);
+casadi_real paper_input_nlp_st_qp_pmul_N_default_in(casadi_int i);
+const char* paper_input_nlp_st_qp_pmul_N_name_in(casadi_int i);
+const char* paper_input_nlp_st_qp_pmul_N_name_out(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_pmul_N_sparsity_in(casadi_int i);
+const casadi_int* paper_input_nlp_st_qp_pmul_N_sparsity_out(casadi_int i);
+int paper_input_nlp_st_qp_pmul_N_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int paper_input_nlp_st_qp_pmul_N_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define paper_input_nlp_st_qp_pmul_N_SZ_ARG 3
+#define paper_input_nlp_st_qp_pmul_N_SZ_RES 1
+#define paper_input_nlp_st_qp_pmul_N_SZ_IW 0
+#define paper_input_nlp_st_qp_pmul_N_SZ_W 0
 void paper_input_nlp_st_stages_casadi_version(int* major, int* minor, int* patch);
 int paper_input_nlp_st_stages_casadi_int_size(void);
 int paper_input_nlp_st_stages_casadi_real_size(void);

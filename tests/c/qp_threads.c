@@ -96,7 +96,7 @@ static void make(problem *p, unsigned long seed) {
     p->dims.N = HN; p->dims.nx = p->nx; p->dims.nu = p->nu; p->dims.ng = p->ng;
     p->data.H = p->Hp; p->data.g = p->gp; p->data.AB = p->ABp; p->data.b = p->bp;
     p->data.lb = p->lbp; p->data.ub = p->ubp; p->data.G = p->Gp; p->data.lg = p->lgp; p->data.ug = p->ugp;
-    p->data.x0 = p->x0; p->data.rows_off = NULL; p->data.factor = NULL;
+    p->data.x0 = p->x0; p->data.rows_off = NULL; p->data.kernels = NULL;
     p->ws = pg_qp_create(&p->dims, p->mem, sizeof p->mem);
 }
 

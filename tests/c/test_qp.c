@@ -64,7 +64,7 @@ static void scalar(pg_qp_data *q, double a, double b, double qx, double r, doubl
     s_lg1[0] = -INFINITY; s_ug1[0] = (pg_qp_real)xmax;
     s_x0[0] = (pg_qp_real)x0;
     q->H = s_Hp; q->g = s_gp; q->AB = s_ABp; q->b = s_bp; q->lb = s_lbp; q->ub = s_ubp;
-    q->G = s_Gp; q->lg = s_lgp; q->ug = s_ugp; q->x0 = s_x0; q->rows_off = NULL; q->factor = NULL;
+    q->G = s_Gp; q->lg = s_lgp; q->ug = s_ugp; q->x0 = s_x0; q->rows_off = NULL; q->kernels = NULL;
 }
 
 static void test_scalar_closed_form(void) {
@@ -254,7 +254,7 @@ static void di_setup(pg_qp_dims *d, pg_qp_data *q, int N) {
     }
     d->N = N; d->nx = di_nx; d->nu = di_nu; d->ng = di_ng;
     q->H = di_Hp; q->g = di_gp; q->AB = di_ABp; q->b = di_bp; q->lb = di_lbp; q->ub = di_ubp;
-    q->G = di_Gp; q->lg = di_lgp; q->ug = di_ugp; q->x0 = di_x0; q->rows_off = NULL; q->factor = NULL;
+    q->G = di_Gp; q->lg = di_lgp; q->ug = di_ugp; q->x0 = di_x0; q->rows_off = NULL; q->kernels = NULL;
 }
 
 /* The KKT conditions of the solution in ws, computed here from the data (docs/qp_core.md). */

@@ -84,18 +84,28 @@ typedef struct {
     const int *ng;
 } pg_qp_dims;
 
-/* A generated kernel of the stage factorization, in CasADi's calling convention (casadi_real is
- * pg_qp_real, casadi_int is int; iw and w are NULL: the kernel keeps its values in locals). The
- * core calls it at a stage whose H is packed (h_packed = 1) with
- *   arg[0] H_k (packed lower triangle), arg[1] the n_k box weights with the regularization,
- *   arg[2] the ng_k row weights, arg[3] G_k, arg[4] [A_k B_k] and arg[5] Lxx of stage k + 1
- *   packed by rows (nx_{k+1} (nx_{k+1} + 1) / 2 values; arg[4] and arg[5] empty at k = N),
- *   arg[6] the pivot floor PGQP_PIVOT; res[0] the factor L_k, packed by rows as the loops write
- *   it (docs/qp_core.md, "Generated kernels"). Every stage is factored in all its columns, so a
- *   kernel is not used at stage 0 (the loops factor its input columns) nor where its rows are
- *   dropped (rows_off). It returns 0; a nonzero return or a diagonal entry of L_k that is not
- *   positive and finite is a lost pivot, as in the loops. */
+/* A generated kernel: one stage's dense work at its compile-time size, on the structural nonzeros
+ * of its data (docs/qp_core.md, "Generated kernels"), in CasADi's calling convention (casadi_real
+ * is pg_qp_real, casadi_int is int; iw and w are NULL: the kernel keeps its values in locals, and
+ * no argument aliases another). */
 typedef int (*pg_qp_kernel)(const pg_qp_real **arg, pg_qp_real **res, int *iw, pg_qp_real *w, int mem);
+
+/* The kernels of one stage k (n = nx_k + nu_k); a NULL member is done by the core's loops. The core
+ * uses a table only with h_packed = 1, the products with G_k only where the rows are on.
+ *   factor  res[0] = L_k, the Riccati factor packed by rows as the loops write it, from arg[0] H_k
+ *           (packed lower triangle), arg[1] the n box weights with the regularization, arg[2] the
+ *           ng_k row weights, arg[3] G_k, arg[4] [A_k B_k], arg[5] Lxx of stage k + 1 packed by rows
+ *           (arg[4], arg[5] empty at k = N), arg[6] the pivot floor PGQP_PIVOT. Not used at stage 0
+ *           (only its input columns are factored). A nonzero return or a diagonal entry of L_k
+ *           that is not positive and finite is a lost pivot, as in the loops.
+ *   ab, abt res[0] = [A_k B_k] arg[1] (nx_{k+1} values), [A_k B_k]' arg[1] (n values); arg[0] = [A_k B_k]
+ *   h       res[0] = H_k arg[1]; arg[0] = H_k (packed)
+ *   g, gt   res[0] = G_k arg[1] (ng_k values), G_k' arg[1] (n values); arg[0] = G_k
+ *   pmul    res[0] = P_k arg[1] + arg[2] (nx_k values), P_k = Lxx Lxx' of this stage's factor
+ *           arg[0] = L_k (the cost-to-go the stage before uses) */
+typedef struct {
+    pg_qp_kernel factor, ab, abt, h, g, gt, pmul;
+} pg_qp_kernels;
 
 /* The data of one QP: arrays of N + 1 stage pointers (N for AB and b). Read only, never written.
  * With n_k = nx[k] + nu[k]:
@@ -113,8 +123,8 @@ typedef int (*pg_qp_kernel)(const pg_qp_real **arg, pg_qp_real **res, int *iw, p
  *   x0     nx[0]
  *   rows_off  NULL, or N + 1 flags: rows_off[k] != 0 drops the general rows of stage k (e.g. the
  *             terminal rows (8h) when re-solving the relaxed problem), as if ng[k] were 0.
- *   factor    NULL, or N + 1 entries: a generated kernel (pg_qp_kernel) that factors stage k's
- *             Newton matrix in place of the core's loops, or NULL for the loops at that stage. */
+ *   kernels   NULL, or N + 1 entries: stage k's generated kernels (pg_qp_kernels), or NULL for
+ *             the core's loops at that stage. */
 typedef struct {
     const pg_qp_real *const *H;
     const pg_qp_real *const *g;
@@ -127,7 +137,7 @@ typedef struct {
     const pg_qp_real *const *ug;
     const pg_qp_real *x0;
     const unsigned char *rows_off;
-    const pg_qp_kernel *factor;
+    const pg_qp_kernels *const *kernels;
 } pg_qp_data;
 
 /* Options (pg_qp_default_opts fills them; double and float defaults differ).
@@ -497,6 +507,23 @@ PGQP_INLINE int pgqp_rows_on(const pg_qp_data *d, int k, int ng) {
     return ng > 0 && (d->rows_off == NULL || d->rows_off[k] == 0);
 }
 
+/* Stage k's kernel table: NULL when the loops do its work (no table, or H not packed). */
+PGQP_INLINE const pg_qp_kernels *pgqp_kern(const pg_qp_ws *ws, const pg_qp_data *d, int k) {
+    return d->kernels != NULL && ws->h_packed ? d->kernels[k] : NULL;
+}
+
+/* res[0] = f(arg[0], arg[1], arg[2]) for a product kernel (the kernels cannot fail). */
+PGQP_INLINE void pgqp_call(pg_qp_kernel f, const pg_qp_real *a, const pg_qp_real *x, const pg_qp_real *y,
+                           pg_qp_real *out) {
+    const pg_qp_real *arg[3];
+    pg_qp_real *res[1];
+    arg[0] = a;
+    arg[1] = x;
+    arg[2] = y;
+    res[0] = out;
+    (void)f(arg, res, NULL, NULL, 0);
+}
+
 /* 1 when side i of stage k (m sides, n = nx + nu) is elastic in this solve: the soft mode is on, the
  * side is present and it is a row side or a state bound (the input bounds stay constraints). */
 PGQP_INLINE int pgqp_soft(const pg_qp_ws *ws, const pgqp_stage *st, int i) {
@@ -567,7 +594,8 @@ static int pgqp_check(pg_qp_ws *ws, const pg_qp_data *d, const pg_qp_opts *o) {
 
 /* c(z) of the present sides of stage k into out (m values; 0 on absent sides); the rows' G z is
  * computed and kept in st->gz with refresh = 1, else taken from st->gz (z unchanged since). */
-static void pgqp_constraints(pgqp_stage *st, const pg_qp_data *d, int k, const pg_qp_real *z, int refresh, pg_qp_real *out) {
+static void pgqp_constraints(pgqp_stage *st, const pg_qp_data *d, int k, const pg_qp_kernels *kn, const pg_qp_real *z,
+                             int refresh, pg_qp_real *out) {
     int n = st->nx + st->nu, ng = st->ng, i, j;
     const pg_qp_real *lb = pgqp_at(d->lb, k), *ub = pgqp_at(d->ub, k);
     for (i = 0; i < n; ++i) {
@@ -576,14 +604,17 @@ static void pgqp_constraints(pgqp_stage *st, const pg_qp_data *d, int k, const p
     }
     if (pgqp_rows_on(d, k, ng)) {
         const pg_qp_real *G = d->G[k], *lg = pgqp_at(d->lg, k), *ug = pgqp_at(d->ug, k);
-        for (i = 0; i < ng; ++i) {
-            pg_qp_real gz = PGQP_R(0.0);
-            if (refresh) {
+        if (refresh && kn != NULL && kn->g != NULL) {
+            pgqp_call(kn->g, G, z, NULL, st->gz);
+        } else if (refresh) {
+            for (i = 0; i < ng; ++i) {
+                pg_qp_real gz = PGQP_R(0.0);
                 for (j = 0; j < n; ++j) gz += G[i + ng * j] * z[j];
                 st->gz[i] = gz;
-            } else {
-                gz = st->gz[i];
             }
+        }
+        for (i = 0; i < ng; ++i) {
+            pg_qp_real gz = st->gz[i];
             out[2 * n + i] = st->act[2 * n + i] ? gz - lg[i] : PGQP_R(0.0);
             out[2 * n + ng + i] = st->act[2 * n + ng + i] ? ug[i] - gz : PGQP_R(0.0);
         }
@@ -592,11 +623,17 @@ static void pgqp_constraints(pgqp_stage *st, const pg_qp_data *d, int k, const p
     }
 }
 
-/* out += J' w for stage k (n values): box sides +-e_i, row sides +-G_i. */
-static void pgqp_jt(const pgqp_stage *st, const pg_qp_data *d, int k, const pg_qp_real *w, pg_qp_real *out) {
+/* out += J' w for stage k (n values): box sides +-e_i, row sides +-G_i. scratch: ng + n values
+ * (the kernel's argument and result). */
+static void pgqp_jt(const pgqp_stage *st, const pg_qp_data *d, int k, const pg_qp_kernels *kn, const pg_qp_real *w,
+                    pg_qp_real *out, pg_qp_real *scratch) {
     int n = st->nx + st->nu, ng = st->ng, i, j;
     for (i = 0; i < n; ++i) out[i] += w[i] - w[n + i];
-    if (pgqp_rows_on(d, k, ng)) {
+    if (pgqp_rows_on(d, k, ng) && kn != NULL && kn->gt != NULL) {
+        for (i = 0; i < ng; ++i) scratch[i] = w[2 * n + i] - w[2 * n + ng + i];
+        pgqp_call(kn->gt, d->G[k], scratch, NULL, scratch + ng);
+        for (j = 0; j < n; ++j) out[j] += scratch[ng + j];
+    } else if (pgqp_rows_on(d, k, ng)) {
         const pg_qp_real *G = d->G[k];
         for (j = 0; j < n; ++j) {
             pg_qp_real acc = PGQP_R(0.0);
@@ -607,13 +644,17 @@ static void pgqp_jt(const pgqp_stage *st, const pg_qp_data *d, int k, const pg_q
 }
 
 /* out = J dz for stage k (m values). */
-static void pgqp_j(const pgqp_stage *st, const pg_qp_data *d, int k, const pg_qp_real *dz, pg_qp_real *out) {
+static void pgqp_j(const pgqp_stage *st, const pg_qp_data *d, int k, const pg_qp_kernels *kn, const pg_qp_real *dz,
+                   pg_qp_real *out) {
     int n = st->nx + st->nu, ng = st->ng, i, j;
     for (i = 0; i < n; ++i) {
         out[i] = dz[i];
         out[n + i] = -dz[i];
     }
-    if (pgqp_rows_on(d, k, ng)) {
+    if (pgqp_rows_on(d, k, ng) && kn != NULL && kn->g != NULL) {
+        pgqp_call(kn->g, d->G[k], dz, NULL, out + 2 * n);
+        for (i = 0; i < ng; ++i) out[2 * n + ng + i] = -out[2 * n + i];
+    } else if (pgqp_rows_on(d, k, ng)) {
         const pg_qp_real *G = d->G[k];
         for (i = 0; i < ng; ++i) {
             pg_qp_real acc = PGQP_R(0.0);
@@ -671,21 +712,31 @@ static void pgqp_residuals(pg_qp_ws *ws, const pg_qp_data *d, pgqp_res *r) {
         pgqp_stage *st = &ws->st[k];
         int n = st->nx + st->nu, m = 2 * n + 2 * st->ng, first = k == 0 ? st->nx : 0;
         pg_qp_real *t = ws->v;
+        const pg_qp_kernels *kn = pgqp_kern(ws, d, k);
         /* t = E'pi - J'lambda (the dual part of the Lagrangian gradient) */
         for (i = 0; i < n; ++i) t[i] = PGQP_R(0.0);
         if (k < N) {
             const pg_qp_real *AB = d->AB[k];
-            int nx1 = st->nx1, j;
-            for (j = 0; j < n; ++j) {
-                pg_qp_real acc = PGQP_R(0.0);
-                for (i = 0; i < nx1; ++i) acc += AB[i + nx1 * j] * st->pi[i];
-                t[j] = acc;
+            int nx1 = st->nx1, j, fast = kn != NULL && kn->ab != NULL && kn->abt != NULL && nx1 > 0;
+            if (fast) {
+                pgqp_call(kn->abt, AB, st->pi, NULL, t);
+                pgqp_call(kn->ab, AB, st->z, NULL, st->rb);
+            } else {
+                for (j = 0; j < n; ++j) {
+                    pg_qp_real acc = PGQP_R(0.0);
+                    for (i = 0; i < nx1; ++i) acc += AB[i + nx1 * j] * st->pi[i];
+                    t[j] = acc;
+                }
             }
             /* rb = A x + B u + b - x_{k+1} */
             for (i = 0; i < nx1; ++i) {
                 pg_qp_real acc = PGQP_R(0.0);
                 int jj;
-                for (jj = 0; jj < n; ++jj) acc += AB[i + nx1 * jj] * st->z[jj];
+                if (fast) {
+                    acc = st->rb[i];
+                } else {
+                    for (jj = 0; jj < n; ++jj) acc += AB[i + nx1 * jj] * st->z[jj];
+                }
                 r->sc_eq = pgqp_maxabs(pgqp_maxabs(pgqp_maxabs(r->sc_eq, acc), d->b[k][i]), ws->st[k + 1].z[i]);
                 acc += d->b[k][i] - ws->st[k + 1].z[i];
                 st->rb[i] = acc;
@@ -699,9 +750,12 @@ static void pgqp_residuals(pg_qp_ws *ws, const pg_qp_data *d, pgqp_res *r) {
             for (i = 0; i < st->nx; ++i) t[i] -= pim[i];
         }
         for (i = 0; i < m; ++i) ws->w[i] = st->act[i] ? -st->lam[i] : PGQP_R(0.0);
-        pgqp_jt(st, d, k, ws->w, t);
+        pgqp_jt(st, d, k, kn, ws->w, t, ws->c);
         /* rd = H z + g + t */
-        pgqp_symv(d->H[k], n, ws->h_packed, st->z, st->rd);
+        if (kn != NULL && kn->h != NULL)
+            pgqp_call(kn->h, d->H[k], st->z, NULL, st->rd);
+        else
+            pgqp_symv(d->H[k], n, ws->h_packed, st->z, st->rd);
         for (i = 0; i < n; ++i) {
             r->obj += st->z[i] * (PGQP_R(0.5) * st->rd[i] + d->g[k][i]);
             if (i >= first) {
@@ -716,7 +770,7 @@ static void pgqp_residuals(pg_qp_ws *ws, const pg_qp_data *d, pgqp_res *r) {
             }
         }
         /* r_p = c(z) - s */
-        pgqp_constraints(st, d, k, st->z, 1, ws->c);
+        pgqp_constraints(st, d, k, kn, st->z, 1, ws->c);
         for (i = 0; i < m; ++i) {
             if (!st->act[i]) continue;
             r->phi -= st->lam[i] * ws->c[i];
@@ -772,7 +826,7 @@ static int pgqp_chol(const pg_qp_real *M, int n, int ncols, pg_qp_real *L) {
 /* Stage k's factor by its generated kernel (pg_qp_data.factor): the box weights with reg and the
  * row weights into the scratch ws->w (n + ng <= m values), Lxx of stage k + 1 packed by rows into
  * the scratch ws->T, the kernel, then the loops' pivot test on the diagonal. 0 on a lost pivot. */
-static int pgqp_factor_kernel(pg_qp_ws *ws, const pg_qp_data *d, int k, pg_qp_real reg) {
+static int pgqp_factor_kernel(pg_qp_ws *ws, const pg_qp_data *d, int k, pg_qp_real reg, pg_qp_kernel factor) {
     pgqp_stage *st = &ws->st[k];
     int n = st->nx + st->nu, ng = st->ng, nx1 = k < ws->N ? st->nx1 : 0, i, j;
     pg_qp_real *w = ws->w, *lxx = ws->T, pivot = PGQP_PIVOT;
@@ -804,7 +858,7 @@ static int pgqp_factor_kernel(pg_qp_ws *ws, const pg_qp_data *d, int k, pg_qp_re
     arg[5] = lxx;
     arg[6] = &pivot;
     res[0] = st->L;
-    if (d->factor[k](arg, res, NULL, NULL, 0) != 0) return 0;
+    if (factor(arg, res, NULL, NULL, 0) != 0) return 0;
     for (j = 0; j < n; ++j) {
         pg_qp_real l = st->L[PGQP_LP(j, j)];
         if (!(l > PGQP_R(0.0)) || !isfinite(l)) return 0;
@@ -824,8 +878,9 @@ static int pgqp_factor(pg_qp_ws *ws, const pg_qp_data *d, pg_qp_real reg) {
         int nx = st->nx, nu = st->nu, n = nx + nu, ng = st->ng, nx1 = st->nx1;
         pg_qp_real *M = ws->M, *T = ws->T;
         const pg_qp_real *H = d->H[k];
-        if (k > 0 && d->factor != NULL && d->factor[k] != NULL && ws->h_packed && (ng == 0 || pgqp_rows_on(d, k, ng))) {
-            if (!pgqp_factor_kernel(ws, d, k, reg)) return 0;
+        const pg_qp_kernels *kn = pgqp_kern(ws, d, k);
+        if (k > 0 && kn != NULL && kn->factor != NULL && (ng == 0 || pgqp_rows_on(d, k, ng))) {
+            if (!pgqp_factor_kernel(ws, d, k, reg, kn->factor)) return 0;
             continue;
         }
         /* M (z order, lower triangle) = H + diag(reg + box weights) */
@@ -901,8 +956,12 @@ static int pgqp_factor(pg_qp_ws *ws, const pg_qp_data *d, pg_qp_real reg) {
 
 /* out = P x + p of stage nt (P = Lxx Lxx', its cost-to-go): t = Lxx' x (rows of Lxx scaled and
  * summed), then out = p + Lxx t (row dot products). t: nx scratch. */
-static void pgqp_pmul(const pgqp_stage *nt, const pg_qp_real *x, pg_qp_real *t, pg_qp_real *out) {
+static void pgqp_pmul(const pgqp_stage *nt, const pg_qp_kernels *kn, const pg_qp_real *x, pg_qp_real *t, pg_qp_real *out) {
     int i, j, nx = nt->nx, nu = nt->nu;
+    if (kn != NULL && kn->pmul != NULL) {
+        pgqp_call(kn->pmul, nt->L, x, nt->p, out);
+        return;
+    }
     for (i = 0; i < nx; ++i) t[i] = PGQP_R(0.0);
     for (j = 0; j < nx; ++j) {
         const pg_qp_real *Lj = nt->L + PGQP_LP(nu + j, nu);
@@ -930,14 +989,20 @@ static void pgqp_backsolve(pg_qp_ws *ws, const pg_qp_data *d) {
         const pg_qp_real *L = st->L;
         if (k < N && nx1 > 0) {
             const pgqp_stage *nt = &ws->st[k + 1];
+            const pg_qp_kernels *kn = pgqp_kern(ws, d, k);
             const pg_qp_real *AB = d->AB[k];
             pg_qp_real *w = ws->w;
-            pgqp_pmul(nt, st->rb, ws->v, w);
-            for (j = 0; j < n; ++j) {
-                const pg_qp_real *ABj = AB + nx1 * j;
-                pg_qp_real a = PGQP_R(0.0);
-                for (i = 0; i < nx1; ++i) a += ABj[i] * w[i];
-                rv[j] += a;
+            pgqp_pmul(nt, pgqp_kern(ws, d, k + 1), st->rb, ws->v, w);
+            if (kn != NULL && kn->abt != NULL) {
+                pgqp_call(kn->abt, AB, w, NULL, ws->c);
+                for (j = 0; j < n; ++j) rv[j] += ws->c[j];
+            } else {
+                for (j = 0; j < n; ++j) {
+                    const pg_qp_real *ABj = AB + nx1 * j;
+                    pg_qp_real a = PGQP_R(0.0);
+                    for (i = 0; i < nx1; ++i) a += ABj[i] * w[i];
+                    rv[j] += a;
+                }
             }
         }
         for (i = 0; i < nu; ++i) {
@@ -975,14 +1040,20 @@ static void pgqp_backsolve(pg_qp_ws *ws, const pg_qp_data *d) {
         for (i = 0; i < nu; ++i) du[i] = -du[i];
         if (k < N && nx1 > 0) {
             pgqp_stage *nt = &ws->st[k + 1];
+            const pg_qp_kernels *kn = pgqp_kern(ws, d, k);
             const pg_qp_real *AB = d->AB[k];
-            for (i = 0; i < nx1; ++i) nt->dz[i] = st->rb[i];
-            for (j = 0; j < nx + nu; ++j) {
-                const pg_qp_real *ABj = AB + nx1 * j;
-                pg_qp_real a = st->dz[j];
-                for (i = 0; i < nx1; ++i) nt->dz[i] += ABj[i] * a;
+            if (kn != NULL && kn->ab != NULL) {
+                pgqp_call(kn->ab, AB, st->dz, NULL, nt->dz);
+                for (i = 0; i < nx1; ++i) nt->dz[i] += st->rb[i];
+            } else {
+                for (i = 0; i < nx1; ++i) nt->dz[i] = st->rb[i];
+                for (j = 0; j < nx + nu; ++j) {
+                    const pg_qp_real *ABj = AB + nx1 * j;
+                    pg_qp_real a = st->dz[j];
+                    for (i = 0; i < nx1; ++i) nt->dz[i] += ABj[i] * a;
+                }
             }
-            pgqp_pmul(nt, nt->dz, ws->v, st->dpi);
+            pgqp_pmul(nt, pgqp_kern(ws, d, k + 1), nt->dz, ws->v, st->dpi);
         }
     }
 }
@@ -995,7 +1066,7 @@ static void pgqp_rhs(pg_qp_ws *ws, const pg_qp_data *d, int corrector, pg_qp_rea
         pgqp_stage *st = &ws->st[k];
         int n = st->nx + st->nu, m = 2 * n + 2 * st->ng;
         pg_qp_real *w = ws->w;
-        pgqp_constraints(st, d, k, st->z, 0, ws->c);
+        pgqp_constraints(st, d, k, NULL, st->z, 0, ws->c);
         for (i = 0; i < m; ++i) {
             pg_qp_real rc;
             if (!st->act[i]) {
@@ -1013,7 +1084,7 @@ static void pgqp_rhs(pg_qp_ws *ws, const pg_qp_data *d, int corrector, pg_qp_rea
             w[i] = (st->lam[i] * (ws->c[i] - st->s[i]) + rc) / st->s[i];
         }
         for (i = 0; i < n; ++i) st->dz[i] = st->rd[i];
-        pgqp_jt(st, d, k, w, st->dz);
+        pgqp_jt(st, d, k, pgqp_kern(ws, d, k), w, st->dz, ws->c);
     }
 }
 
@@ -1027,8 +1098,8 @@ static pg_qp_real pgqp_ineq_step(pg_qp_ws *ws, const pg_qp_data *d, int correcto
         pgqp_stage *st = &ws->st[k];
         int n = st->nx + st->nu, m = 2 * n + 2 * st->ng;
         pg_qp_real *jd = ws->w;
-        pgqp_j(st, d, k, st->dz, jd);
-        pgqp_constraints(st, d, k, st->z, 0, ws->c);
+        pgqp_j(st, d, k, pgqp_kern(ws, d, k), st->dz, jd);
+        pgqp_constraints(st, d, k, NULL, st->z, 0, ws->c);
         for (i = 0; i < m; ++i) {
             pg_qp_real rc, ds;
             if (!st->act[i]) {
@@ -1107,7 +1178,7 @@ static void pgqp_start(pg_qp_ws *ws, const pg_qp_data *d, int warm) {
         for (i = 0; i < st->nx1; ++i) {
             if (!isfinite(st->pi[i])) st->pi[i] = PGQP_R(0.0);
         }
-        pgqp_constraints(st, d, k, st->z, 1, ws->c);
+        pgqp_constraints(st, d, k, pgqp_kern(ws, d, k), st->z, 1, ws->c);
         for (i = 0; i < m; ++i) {
             if (!st->act[i]) {
                 st->s[i] = PGQP_R(1.0);

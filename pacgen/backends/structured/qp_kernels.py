@@ -69,11 +69,6 @@ def shapes(stages: Stages) -> dict:
     }
 
 
-def stage_kinds(N: int) -> list:
-    """The kernel of each stage k = 0..N by name, None where the core's loops factor it."""
-    return [None] + ["qp_factor"] * (N - 1) + ["qp_factor_N"]
-
-
 def factor_kernel(name: str, s: Shape) -> ca.Function:
     """The factorization of pgqp_factor at one stage kind as a CasADi function.
 
@@ -123,6 +118,69 @@ def factor_kernel(name: str, s: Shape) -> ca.Function:
                        ["H", "w_box", "w_g", "G", "AB", "Lxx_next", "pivot"], ["L"])
 
 
+def _product(name: str, rows: int, cols: int, pattern: ca.Sparsity, transposed: bool) -> ca.Function:
+    """out = A x (or A' x with ``transposed``) for a column-major rows x cols A, on its pattern."""
+    Ain = ca.SX.sym("A", rows, cols)
+    A = ca.project(Ain, pattern)
+    x = ca.SX.sym("x", rows if transposed else cols)
+    return ca.Function(name, [Ain, x], [ca.densify(A.T @ x if transposed else A @ x)], ["A", "x"], ["out"])
+
+
+def _symmetric_product(name: str, n: int, pattern: ca.Sparsity) -> ca.Function:
+    """out = H x for H given by its lower triangle packed column by column, on its pattern."""
+    Hin = ca.SX.sym("H", ca.Sparsity.lower(n))
+    H = ca.tril2symm(ca.project(Hin, pattern.intersect(ca.Sparsity.lower(n))))
+    x = ca.SX.sym("x", n)
+    return ca.Function(name, [Hin, x], [ca.densify(H @ x)], ["H", "x"], ["out"])
+
+
+def _cost_to_go(name: str, nx: int, nu: int) -> ca.Function:
+    """out = P x + p of a stage with nx states and nu inputs: P = Lxx Lxx', Lxx the state block of
+    its factor L (packed by rows, pgqp_pmul)."""
+    n = nx + nu
+    Lin = ca.SX.sym("L", ca.Sparsity.upper(n))
+    Lxx = Lin.T[nu:, nu:]
+    x, p = ca.SX.sym("x", nx), ca.SX.sym("p", nx)
+    return ca.Function(name, [Lin, x, p], [ca.densify(Lxx @ (Lxx.T @ x) + p)], ["L", "x", "p"], ["out"])
+
+
 def kernels(stages: Stages) -> dict:
-    """Every kernel by name (without the prefix): the factorization of each stage kind."""
-    return {kind: factor_kernel(kind, s) for kind, s in shapes(stages).items()}
+    """Every kernel by name (without the prefix), of the path stages and of stage N."""
+    sh = shapes(stages)
+    path, term = sh["qp_factor"], sh["qp_factor_N"]
+    n = path.nx + path.nu
+    return {
+        "qp_factor": factor_kernel("qp_factor", path),
+        "qp_ab": _product("qp_ab", path.nx1, n, path.AB, False),
+        "qp_abt": _product("qp_abt", path.nx1, n, path.AB, True),
+        "qp_h": _symmetric_product("qp_h", n, path.H),
+        "qp_g": _product("qp_g", path.ng, n, path.G, False),
+        "qp_gt": _product("qp_gt", path.ng, n, path.G, True),
+        "qp_pmul": _cost_to_go("qp_pmul", path.nx, path.nu),
+        "qp_factor_N": factor_kernel("qp_factor_N", term),
+        "qp_h_N": _symmetric_product("qp_h_N", term.nx, term.H),
+        "qp_g_N": _product("qp_g_N", term.ng, term.nx, term.G, False),
+        "qp_gt_N": _product("qp_gt_N", term.ng, term.nx, term.G, True),
+        "qp_pmul_N": _cost_to_go("qp_pmul_N", term.nx, 0),
+    }
+
+
+# The members of pacgen_qp.h's pg_qp_kernels, in its order.
+MEMBERS = ("factor", "ab", "abt", "h", "g", "gt", "pmul")
+
+
+def tables() -> dict:
+    """The kernel table of each stage kind: member -> kernel name (None: the core's loops).
+    Stage 0 has its own Hessian block, rows and factorization (``shapes``) and shares the
+    dynamics' products with the path; stage N has no dynamics."""
+    path = {m: f"qp_{m}" for m in MEMBERS}
+    return {
+        "first": {m: path[m] if m in ("ab", "abt") else None for m in MEMBERS},
+        "path": path,
+        "N": {m: None if m in ("ab", "abt") else f"qp_{m}_N" for m in MEMBERS},
+    }
+
+
+def stage_tables(N: int) -> list:
+    """The kind of the kernel table of each stage k = 0..N."""
+    return ["first"] + ["path"] * (N - 1) + ["N"]

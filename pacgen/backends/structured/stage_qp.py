@@ -127,8 +127,10 @@ def glue_values(b: StageBuild, values: dict, rules: cg.FallbackRules, primal_tol
                 hat=int(st.separate_hat), lbs=cg.fmt(st.lbs), ubs=cg.fmt(st.ubs), lbu=cg.fmt(st.lbu),
                 ubu=cg.fmt(st.ubu), ubc=cg.fmt(st.ubc), ubc_n=cg.fmt(st.ubc_N), primal_tol="%.17g" % primal_tol,
                 dims_nx=ints(b.dims["nx"]), dims_nu=ints(b.dims["nu"]), dims_ng=ints(b.dims["ng"]),
-                factor_kernels=", ".join("NULL" if kind is None else f"{b.prefix}_st_{kind}"
-                                         for kind in qp_kernels.stage_kinds(b.problem.horizon)),
+                **{f"kernels_{kind}": ", ".join("NULL" if name is None else f"{b.prefix}_st_{name}"
+                                                for name in table.values())
+                   for kind, table in qp_kernels.tables().items()},
+                stage_kernels=", ".join(f"&kernels_{kind}" for kind in qp_kernels.stage_tables(b.problem.horizon)),
                 qp_ws_bytes=QP_WS_BYTES[real_size(b.real)], qp_stage_bytes=QP_STAGE_BYTES)
 
 

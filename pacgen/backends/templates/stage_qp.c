@@ -38,10 +38,12 @@ static const pg_real ubc_n[NC_N > 0 ? NC_N : 1] = {${ubc_n}};
 
 /* The QP core's stage dimensions. */
 static const int nx_dims[N + 1] = {${dims_nx}}, nu_dims[N + 1] = {${dims_nu}}, ng_dims[N + 1] = {${dims_ng}};
-/* The generated factorization of each stage (pacgen_qp.h's pg_qp_kernel, ${prefix}_st_stages.c,
- * pacgen/backends/structured/qp_kernels.py): stages 1..N-1 share one, stage N has its own, stage 0
- * is factored by the core's loops. */
-static const pg_qp_kernel factor_kernels[N + 1] = {${factor_kernels}};
+/* The generated kernels of each stage kind (pacgen_qp.h's pg_qp_kernels, ${prefix}_st_stages.c,
+ * pacgen/backends/structured/qp_kernels.py): stage 0 (the dynamics' products only), stages 1..N-1,
+ * stage N. */
+static const pg_qp_kernels kernels_first = {${kernels_first}}, kernels_path = {${kernels_path}},
+                           kernels_N = {${kernels_N}};
+static const pg_qp_kernels *const stage_kernels[N + 1] = {${stage_kernels}};
 
 /* The QP core's workspace in ws->qpmem: laid out anew (cleared) when the last QP left no usable
  * iterate, else the one holding the last QP's solution, whose multipliers may start the next QP. */
@@ -272,7 +274,7 @@ static int solve_stage_qp(${prefix}_workspace *ws, const pg_qp_opts *opts, pg_qp
     data.ug = ws->ugp;
     data.x0 = ws->x0;
     data.rows_off = NULL;
-    data.factor = factor_kernels;
+    data.kernels = stage_kernels;
     st = pg_qp_solve(*q, &data, opts, info);
     ws->qp_warm = st == PG_QP_SOLVED || st == PG_QP_MAX_ITER;
     return st;
