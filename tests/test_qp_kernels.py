@@ -12,10 +12,11 @@ from pacgen import design, family, load_problem
 from pacgen.backends.structured import qp_kernels, stage_code
 from pacgen.stages import Stages
 
-CASES = [pytest.param("paper_input", id="paper_input"), pytest.param("paper_state", id="paper_state"),
-         pytest.param("quadrotor", id="quadrotor")] + \
+# the paper's examples and family draws of every scale (quadrotor's kernels run in its controller
+# tests; its terminal design alone would cost half a minute here)
+CASES = [pytest.param("paper_input", id="paper_input"), pytest.param("paper_state", id="paper_state")] + \
     [pytest.param((scale, seed), id=f"{scale}_{seed}") for scale, seed in
-     (("small", 3), ("small", 7), ("small", 11), ("full", 5), ("full", 9), ("mid", 2))]
+     (("small", 3), ("small", 7), ("small", 11), ("full", 9), ("mid", 2))]
 
 
 def _stages(which) -> Stages:
@@ -59,6 +60,8 @@ def test_factor_equals_numpy_cholesky(which):
     rng = np.random.default_rng(2)
     ks = qp_kernels.kernels(st)
     for kind, s in qp_kernels.shapes(st).items():
+        if kind not in ks:
+            continue
         f = ks[kind]
         n = s.nx + s.nu
         H = _dense(s.H, rng.normal(size=s.H.nnz()))
@@ -101,6 +104,8 @@ def test_products_equal_numpy(which):
         lp = ca.DM(ca.Sparsity.upper(n), np.concatenate([L[i, :i + 1] for i in range(n)]))
         cases.append(("pmul", (lp, xs, p), Lxx @ Lxx.T @ xs + p))
         for member, args, ref in cases:
+            if f"qp_{member}{tag}" not in ks:
+                continue
             got = np.array(ks[f"qp_{member}{tag}"](*args)).ravel()
             assert got.shape == ref.shape and np.allclose(got, ref, rtol=1e-12, atol=1e-12), (member, tag)
 
@@ -110,20 +115,36 @@ def test_tables_name_generated_kernels():
     products and nothing else, stage N has no dynamics."""
     st = _stages("paper_input")
     names = set(qp_kernels.kernels(st))
-    tables = qp_kernels.tables()
+    tables = qp_kernels.tables(names)
     for table in tables.values():
         assert tuple(table) == qp_kernels.MEMBERS
         assert {v for v in table.values() if v} <= names
     assert {m for m, v in tables["first"].items() if v} == {"ab", "abt"}
     assert tables["N"]["ab"] is None and tables["N"]["abt"] is None
+    assert all(v is not None for v in tables["path"].values())
     assert qp_kernels.stage_tables(4) == ["first", "path", "path", "path", "N"]
+    assert qp_kernels.tables(names - {"qp_factor"})["path"]["factor"] is None
+
+
+def test_large_factorizations_are_left_to_the_loops(monkeypatch):
+    """A kernel longer than MAX_STATEMENTS is not generated (the loops do its work): with the limit
+    between the sizes of paper_input's products and its factorizations, the factorizations go and
+    the products stay, and the path table then has no factor."""
+    st = _stages("paper_input")
+    sizes = {name: int(f.n_instructions()) for name, f in qp_kernels.kernels(st).items()}
+    limit = max(v for name, v in sizes.items() if "factor" not in name)
+    assert limit < min(sizes["qp_factor"], sizes["qp_factor_N"])
+    monkeypatch.setattr(qp_kernels, "MAX_STATEMENTS", limit)
+    names = set(qp_kernels.kernels(st))
+    assert names == {name for name in sizes if "factor" not in name}
+    assert qp_kernels.tables(names)["path"]["factor"] is None
 
 
 def test_the_pivot_floor_is_the_cores():
     """A Newton matrix that is rank one on the support of one terminal row (M = diag(w) + g g', w = 0
     there): each pivot after the first of the support is rounding noise and is raised to the floor
     times its diagonal entry g_i^2, as pgqp_chol does; off the support the pivots are w."""
-    st = _stages("quadrotor")
+    st = _stages(("mid", 2))
     s, f = qp_kernels.shapes(st)["qp_factor_N"], qp_kernels.kernels(st)["qp_factor_N"]
     n = s.nx
     pattern = _dense(s.G, np.ones(s.G.nnz())) != 0
@@ -177,7 +198,7 @@ CASADI_SYMBOL_EXPORT int p_qp_factor(const casadi_real** arg, casadi_real** res,
 def test_generated_kernels_need_no_work_arrays(tmp_path, real):
     """The kernels' C keeps its values in locals (the core passes NULL iw and w) and reads its
     arguments without NULL tests, in double and float."""
-    st = _stages("quadrotor")
+    st = _stages(("mid", 2))
     files = stage_code.generate(st, tmp_path, "pk", real=real, kernels=qp_kernels.kernels(st))
     text = (tmp_path / files[0]).read_text()
     for kind in qp_kernels.kernels(st):

@@ -144,12 +144,20 @@ def _cost_to_go(name: str, nx: int, nu: int) -> ca.Function:
     return ca.Function(name, [Lin, x, p], [ca.densify(Lxx @ (Lxx.T @ x) + p)], ["L", "x", "p"], ["out"])
 
 
+# The largest kernel generated, in CasADi statements (Function.n_instructions; about 6 bytes of
+# Cortex-M4 code each at -Os): a factorization's straight-line code grows as n^3, the loops' code
+# not at all, and at larger stages the loops' overhead is a smaller part of their work, so beyond
+# this size the core's loops factor the stage (two such kernels stay within about 50 KB of flash).
+MAX_STATEMENTS = 4096
+
+
 def kernels(stages: Stages) -> dict:
-    """Every kernel by name (without the prefix), of the path stages and of stage N."""
+    """Every kernel by name (without the prefix), of the path stages and of stage N; a
+    factorization longer than MAX_STATEMENTS is left to the core's loops (not in the dict)."""
     sh = shapes(stages)
     path, term = sh["qp_factor"], sh["qp_factor_N"]
     n = path.nx + path.nu
-    return {
+    out = {
         "qp_factor": factor_kernel("qp_factor", path),
         "qp_ab": _product("qp_ab", path.nx1, n, path.AB, False),
         "qp_abt": _product("qp_abt", path.nx1, n, path.AB, True),
@@ -163,21 +171,24 @@ def kernels(stages: Stages) -> dict:
         "qp_gt_N": _product("qp_gt_N", term.ng, term.nx, term.G, True),
         "qp_pmul_N": _cost_to_go("qp_pmul_N", term.nx, 0),
     }
+    return {name: f for name, f in out.items() if int(f.n_instructions()) <= MAX_STATEMENTS}
 
 
 # The members of pacgen_qp.h's pg_qp_kernels, in its order.
 MEMBERS = ("factor", "ab", "abt", "h", "g", "gt", "pmul")
 
 
-def tables() -> dict:
-    """The kernel table of each stage kind: member -> kernel name (None: the core's loops).
-    Stage 0 has its own Hessian block, rows and factorization (``shapes``) and shares the
-    dynamics' products with the path; stage N has no dynamics."""
-    path = {m: f"qp_{m}" for m in MEMBERS}
+def tables(names) -> dict:
+    """The kernel table of each stage kind: member -> kernel name, None where the core's loops do
+    the work (no such kernel among ``names``, the generated ones). Stage 0 has its own Hessian
+    block, rows and factorization (``shapes``) and shares the dynamics' products with the path;
+    stage N has no dynamics."""
+    def pick(name):
+        return name if name in names else None
     return {
-        "first": {m: path[m] if m in ("ab", "abt") else None for m in MEMBERS},
-        "path": path,
-        "N": {m: None if m in ("ab", "abt") else f"qp_{m}_N" for m in MEMBERS},
+        "first": {m: pick(f"qp_{m}") if m in ("ab", "abt") else None for m in MEMBERS},
+        "path": {m: pick(f"qp_{m}") for m in MEMBERS},
+        "N": {m: None if m in ("ab", "abt") else pick(f"qp_{m}_N") for m in MEMBERS},
     }
 
 

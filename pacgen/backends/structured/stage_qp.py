@@ -69,7 +69,8 @@ class StageBuild:
 
     ``funcs`` are the whole-OCP functions of ``<prefix>_casadi.c`` (the plant's: estimator, Sigma^r,
     sensing, fallback rows), ``st_files`` the stage functions' files, ``sizes`` the CasADi work sizes
-    over both, ``dims`` the stage dimensions (nx, nu, ng per stage) and ``qpmem`` the QP core's memory.
+    over both, ``dims`` the stage dimensions (nx, nu, ng per stage), ``qpmem`` the QP core's memory
+    and ``kernels`` the names of the QP core's generated kernels (qp_kernels.kernels).
     """
 
     problem: Problem
@@ -84,6 +85,7 @@ class StageBuild:
     sizes: dict
     dims: dict
     qpmem: int
+    kernels: tuple
 
 
 def setup(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, real: str,
@@ -105,13 +107,15 @@ def setup(problem: Problem, out_dir: Path, prefix: str, terminal: Terminal, real
     funcs = cg.plant_functions(ocp, prefix, rollout=False)
     out_dir.mkdir(parents=True, exist_ok=True)
     cg_name = cg.casadi_file(funcs, out_dir, prefix, real)
-    st_files = stage_code.generate(stages, out_dir, f"{prefix}_st", real, qp_kernels.kernels(stages))
+    kernels = qp_kernels.kernels(stages)
+    st_files = stage_code.generate(stages, out_dir, f"{prefix}_st", real, kernels)
     st_funcs = stage_code.renamed(stages.functions, f"{prefix}_st")
     sizes = {k: max(1, max(int(getattr(f, f"sz_{k}")()) for f in list(funcs.values()) + list(st_funcs.values())))
              for k in stage_code.WORK}
     dims = {"nx": [nxs] * (N + 1), "nu": [nu] * N + [0], "ng": [stages.n_first] + [stages.nc] * (N - 1) + [stages.nc_N]}
     qpmem = qp_memsize(dims["nx"], dims["nu"], dims["ng"], real_size(real))
-    return StageBuild(problem, terminal, prefix, real, ocp, stages, funcs, cg_name, st_files, sizes, dims, qpmem)
+    return StageBuild(problem, terminal, prefix, real, ocp, stages, funcs, cg_name, st_files, sizes, dims, qpmem,
+                      tuple(kernels))
 
 
 def glue_values(b: StageBuild, values: dict, rules: cg.FallbackRules, primal_tol: float) -> dict:
@@ -129,7 +133,7 @@ def glue_values(b: StageBuild, values: dict, rules: cg.FallbackRules, primal_tol
                 dims_nx=ints(b.dims["nx"]), dims_nu=ints(b.dims["nu"]), dims_ng=ints(b.dims["ng"]),
                 **{f"kernels_{kind}": ", ".join("NULL" if name is None else f"{b.prefix}_st_{name}"
                                                 for name in table.values())
-                   for kind, table in qp_kernels.tables().items()},
+                   for kind, table in qp_kernels.tables(b.kernels).items()},
                 stage_kernels=", ".join(f"&kernels_{kind}" for kind in qp_kernels.stage_tables(b.problem.horizon)),
                 qp_ws_bytes=QP_WS_BYTES[real_size(b.real)], qp_stage_bytes=QP_STAGE_BYTES)
 
