@@ -823,7 +823,7 @@ static int pgqp_chol(const pg_qp_real *M, int n, int ncols, pg_qp_real *L) {
     return 1;
 }
 
-/* Stage k's factor by its generated kernel (pg_qp_data.factor): the box weights with reg and the
+/* Stage k's factor by its generated kernel (pg_qp_data.kernels): the box weights with reg and the
  * row weights into the scratch ws->w (n + ng <= m values), Lxx of stage k + 1 packed by rows into
  * the scratch ws->T, the kernel, then the loops' pivot test on the diagonal. 0 on a lost pivot. */
 static int pgqp_factor_kernel(pg_qp_ws *ws, const pg_qp_data *d, int k, pg_qp_real reg, pg_qp_kernel factor) {

@@ -9,7 +9,7 @@ known dynamics (11) and the sparsity of the covariance step (8d), the rows (12),
 cost (21)-(22)), so the same factorization is written here as a CasADi SX function of those
 entries and generated next to the stage functions: straight-line code without loops, without
 the structural zeros, with one division per pivot. The core calls it through
-``pg_qp_data.factor`` (docs/qp_core.md, "Generated kernels") and keeps its own loops as the
+``pg_qp_data.kernels`` (docs/qp_core.md, "Generated kernels") and keeps its own loops as the
 path of every other caller; the result is the same factorization up to rounding (the order of
 the sums differs).
 
